@@ -1,0 +1,251 @@
+"""Composition root: builds the HAL, the controller and the loop from a :class:`Config`.
+
+The CLI calls these; tests and tools may too. Two ways to run the same loop:
+
+* :func:`run_realtime`: wall clock, the daemon (``regenctl run``), with signals for a clean stop,
+  optional SCHED_FIFO for the control thread and a smaller GIL switch interval.
+* :func:`simulate`: virtual clock, as fast as it goes, with the simulated seat recording its true
+  state at the plant's internal rate for evaluation (``regenctl simulate``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from hal.base import Clock, VirtualClock, WallClock
+from hal.sim.excitation import ExcitationParams, make_excitation
+from hal.sim.seat import SimulatedSeat
+from regenctl.config import Config
+from regenctl.control.controller import Controller
+from regenctl.control.laws import (
+    FixedResistanceLaw,
+    HInfinityLaw,
+    Law,
+    SkyhookLaw,
+    parse_controller,
+)
+from regenctl.loop import ControlLoop, LoopResult
+from regenctl.telemetry import TelemetryWriter, replace_path
+
+#: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
+#: (Python's default is 5 ms) when the control thread wakes.
+SWITCH_INTERVAL_S = 0.0005
+
+
+def build_law(cfg: Config, spec: str | None = None) -> Law:
+    """The law from the config, or from a command-line ``spec`` (``hinf``, ``fixed:10``, ...)."""
+    if spec:
+        return parse_controller(spec)
+    c = cfg.control
+    if c.law == "hinf":
+        return HInfinityLaw(gains=c.gains)
+    if c.law == "skyhook":
+        return SkyhookLaw(c_sky_ns_m=c.skyhook_c_ns_m)
+    return FixedResistanceLaw(re_ohm=c.fixed_ohm)
+
+
+def build_controller(cfg: Config, law: Law) -> Controller:
+    """The per-cycle decision pipeline (estimate -> law -> map -> rate-limited angle)."""
+    c = cfg.control
+    return Controller(
+        law=law,
+        model=c.model,
+        estimator_params=c.estimator,
+        period_s=cfg.period_s,
+        rheostat_rate_limit_deg_s=c.rheostat.rate_limit_deg_s,
+        deg_per_ohm=c.rheostat.deg_per_ohm,
+        fail_safe_ohm=c.fail_safe_ohm,
+    )
+
+
+def build_seat(
+    cfg: Config,
+    clock: Clock,
+    excitation: ExcitationParams | None = None,
+    record_truth: bool = False,
+) -> SimulatedSeat:
+    """The simulated seat of ``hal.sim`` with the configured (or given) floor excitation."""
+    sim = cfg.hal.sim
+    exc = make_excitation(excitation or cfg.hal.excitation, dt_s=sim.dt_s, seed=sim.seed)
+    return SimulatedSeat(sim, exc, clock, record_truth=record_truth)
+
+
+@contextmanager
+def _opened(*devices: Any) -> Iterator[None]:
+    opened = []
+    try:
+        for d in devices:
+            if d not in opened:
+                d.open()
+                opened.append(d)
+        yield
+    finally:
+        for d in reversed(opened):
+            d.close()
+
+
+def _realtime_setup(priority: int, log: Any) -> None:
+    """SCHED_FIFO for the calling (control) thread only; the writer thread stays normal."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        log.info("realtime", policy="SCHED_FIFO", priority=priority)
+    except (OSError, AttributeError) as exc:
+        log.warning("realtime_unavailable", priority=priority, error=str(exc))
+
+
+def run_realtime(
+    cfg: Config,
+    log: Any,
+    duration_s: float | None = None,
+    telemetry_path: str | None = None,
+    controller_spec: str | None = None,
+) -> LoopResult:
+    """Run the daemon's loop on the wall clock until ``duration_s`` or SIGINT/SIGTERM."""
+    clock = WallClock(spin_s=cfg.loop.spin_s)
+    seat = build_seat(cfg, clock)
+    law = build_law(cfg, controller_spec)
+    controller = build_controller(cfg, law)
+    tcfg = replace_path(cfg.telemetry, telemetry_path)
+    telemetry = TelemetryWriter(tcfg) if tcfg.enabled else None
+    loop = ControlLoop(
+        seat,
+        seat,
+        controller,
+        clock,
+        cfg.period_s,
+        telemetry=telemetry,
+        log=log,
+        phase_offset_s=cfg.loop.phase_offset_s,
+        fault_log_interval_s=cfg.loop.fault_log_interval_s,
+        stats_interval_s=cfg.loop.stats_interval_s,
+    )
+
+    def _stop(signum: int, _frame: Any) -> None:
+        log.info("signal", signal=signal.Signals(signum).name)
+        loop.request_stop()
+
+    in_main = threading.current_thread() is threading.main_thread()
+    old = {}
+    if in_main:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, _stop)
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    log.info(
+        "start",
+        mode="realtime",
+        backend=cfg.hal.backend,
+        plant=cfg.hal.sim.plant,
+        law=type(law).__name__,
+        excitation=cfg.hal.excitation.kind,
+        rate_hz=cfg.loop.rate_hz,
+        telemetry=str(telemetry.path) if telemetry else None,
+        pid=os.getpid(),
+    )
+    try:
+        _realtime_setup(cfg.loop.realtime_priority, log)
+        with _opened(seat):
+            if telemetry is not None:
+                telemetry.open()
+            try:
+                result = loop.run(duration_s)
+            finally:
+                if telemetry is not None:
+                    telemetry.close()
+    finally:
+        sys.setswitchinterval(old_switch)
+        for s, h in old.items():
+            signal.signal(s, h)
+    if telemetry is not None:
+        result.telemetry_rows = telemetry.rows_written
+        if telemetry.error is not None:
+            log.error("telemetry_error", error=str(telemetry.error))
+    return result
+
+
+@dataclass
+class SimulationResult:
+    """A virtual-time run: the loop's figures and the seat's true record."""
+
+    loop: LoopResult
+    truth: dict[str, Any]
+    end_stop_hits: int
+    law: str
+
+
+def simulate(
+    cfg: Config,
+    log: Any = None,
+    duration_s: float | None = None,
+    excitation: ExcitationParams | None = None,
+    controller_spec: str | None = None,
+    telemetry_path: str | None = None,
+) -> SimulationResult:
+    """Run the same loop in virtual time on the simulated seat; record the seat's truth.
+
+    ``duration_s`` defaults to the excitation's natural length (sweep 40 s) or 60 s.
+    Telemetry is written only when ``telemetry_path`` is given.
+    """
+    clock = VirtualClock()
+    seat = build_seat(cfg, clock, excitation, record_truth=True)
+    if duration_s is None:
+        duration_s = seat_duration(seat)
+    law = build_law(cfg, controller_spec)
+    controller = build_controller(cfg, law)
+    telemetry = None
+    if telemetry_path:
+        telemetry = TelemetryWriter(replace_path(cfg.telemetry, telemetry_path))
+    loop = ControlLoop(
+        seat,
+        seat,
+        controller,
+        clock,
+        cfg.period_s,
+        telemetry=telemetry,
+        log=log,
+        phase_offset_s=0.0,
+        fault_log_interval_s=cfg.loop.fault_log_interval_s,
+        stats_interval_s=0.0,
+    )
+    with _opened(seat):
+        if telemetry is not None:
+            telemetry.open()
+        try:
+            result = loop.run(duration_s)
+        finally:
+            if telemetry is not None:
+                telemetry.close()
+    if telemetry is not None:
+        result.telemetry_rows = telemetry.rows_written
+    return SimulationResult(
+        loop=result,
+        truth=seat.truth_record(),
+        end_stop_hits=seat.end_stop_hits,
+        law=law.name,
+    )
+
+
+def seat_duration(seat: SimulatedSeat, default_s: float = 60.0) -> float:
+    """The excitation's natural length, or ``default_s`` for an endless one."""
+    d = seat.excitation.duration_s
+    return float(d) if d else default_s
+
+
+def with_overrides(cfg: Config, plant: str | None = None, seed: int | None = None) -> Config:
+    """``cfg`` with the simulated plant kind and/or seed replaced."""
+    sim = cfg.hal.sim
+    if plant is not None:
+        sim = dataclasses.replace(sim, plant=plant)
+    if seed is not None:
+        sim = dataclasses.replace(sim, seed=seed)
+    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim))

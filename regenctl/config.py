@@ -1,0 +1,176 @@
+"""The daemon's configuration: one YAML file, validated against the parameter dataclasses.
+
+Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl check-config``)::
+
+    loop:       rate, time-grid phase, wake-up spin, real-time priority, fault/stats intervals
+    control:    law and its gains (live), fail-safe resistance, rheostat limits as the controller
+                knows them, the controller's seat model (Table 2) and the estimator
+    hal:        backend selection and its settings (``sim``: the plant, rheostat, sensors, faults,
+                and the floor excitation)
+    telemetry:  CSV path, rotation, flush interval, batch size
+    logging:    level, format, destination
+
+Every key has a type, unit, default, bounds and a description, declared once next to the code
+that uses it (``hal.params.param``); unknown keys are rejected; an error names the file, the key
+and what is wrong, e.g. ``config/sim.yaml: control.gains: expected 2 numbers, got 3``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import yaml
+
+from hal.params import param, section
+from hal.sim.excitation import ExcitationParams
+from hal.sim.params import SimSeatParams
+from regenctl.control.estimator import EstimatorParams
+from regenctl.control.model import SeatModel
+from regenctl.schema import ConfigError, build, render, to_plain
+from regenctl.telemetry import TelemetryConfig
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "ControlConfig",
+    "HalConfig",
+    "LoggingConfig",
+    "LoopConfig",
+    "RheostatConfig",
+    "load_config",
+    "parse_config",
+    "render",
+    "to_plain",
+]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The fixed-rate cycle."""
+
+    rate_hz: float = param(
+        100.0, unit="Hz", lo=1.0, hi=1000.0,
+        doc="control rate; the rheostat motor's rotation rate is why the paper uses 100 Hz",
+    )
+    phase_offset_s: float = param(
+        0.0007, unit="s", lo=0.0, hi=1.0,
+        doc="offset of the deadline grid from whole periods (keeps off the 4 ms scheduler tick)",
+    )
+    spin_s: float = param(
+        300e-6, unit="s", lo=0.0, hi=0.005,
+        doc="sleep to deadline minus this, then spin (cuts wake-up lateness to ~1 us)",
+    )
+    realtime_priority: int = param(
+        0, lo=0, hi=99, doc="SCHED_FIFO priority of the control thread; 0 keeps normal scheduling"
+    )
+    fault_log_interval_s: float = param(
+        5.0, unit="s", lo=0.1, hi=3600.0, doc="an ongoing fault is logged at most this often"
+    )
+    stats_interval_s: float = param(
+        1.0, unit="s", lo=0.0, hi=3600.0, doc="stats line period; 0 disables it"
+    )
+
+
+@dataclass(frozen=True)
+class RheostatConfig:
+    """The rheostat as the controller knows it (the simulated one has its own, in hal.sim)."""
+
+    deg_per_ohm: float = param(2.0, unit="deg/Ohm", lo=0.01, hi=100.0, doc="rotation per Ohm")
+    rate_limit_deg_s: float = param(
+        600.0, unit="deg/s", lo=1.0, hi=1e5,
+        doc="rotation-rate limit of the rheostat motor; commands are rate-limited to it",
+    )
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """What decides: the law, its gains, the fail-safe, and the model behind the mapping."""
+
+    law: str = param(
+        "hinf", choices=("hinf", "skyhook", "fixed"), live=True,
+        doc="hinf: u = K X (Eq. 18); skyhook: u = -c zs'; fixed: constant resistance",
+    )
+    gains: tuple[float, float] = param(
+        (4600.0, -600.0), unit="N/m, N s/m", lo=-1e6, hi=1e6, live=True,
+        doc="K = [k1, k2] of u = k1 (zs - zv) + k2 zs' (Eq. 18); the paper's design",
+    )
+    skyhook_c_ns_m: float = param(
+        1500.0, unit="N s/m", lo=0.0, hi=1e5, live=True, doc="skyhook damping of u = -c zs'"
+    )
+    fixed_ohm: float = param(
+        50.0, unit="Ohm", lo=0.0, hi=50.0, live=True, doc="resistance of the fixed law"
+    )
+    fail_safe_ohm: float = param(
+        5.0, unit="Ohm", lo=0.0, hi=50.0, live=True,
+        doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
+    )
+    rheostat: RheostatConfig = section(RheostatConfig, doc="rheostat limits")
+    model: SeatModel = section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)")
+    estimator: EstimatorParams = section(EstimatorParams, doc="state estimator")
+
+
+@dataclass(frozen=True)
+class HalConfig:
+    """Which hardware provides the seat, and its settings."""
+
+    backend: str = param("sim", choices=("sim",), doc="sim: the simulated seat, in-process")
+    sim: SimSeatParams = section(SimSeatParams, doc="simulated seat: plant, rheostat, sensors")
+    excitation: ExcitationParams = section(ExcitationParams, doc="floor motion for the sim")
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    """Event log (structlog). 100 Hz data goes to telemetry, not here."""
+
+    level: str = param("info", choices=("debug", "info", "warning", "error"), live=True)
+    format: str = param("json", choices=("json", "console"), doc="JSON lines or human-readable")
+    path: str = param("", doc="log file; empty means standard error")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration."""
+
+    loop: LoopConfig = section(LoopConfig)
+    control: ControlConfig = section(ControlConfig)
+    hal: HalConfig = section(HalConfig)
+    telemetry: TelemetryConfig = section(TelemetryConfig)
+    logging: LoggingConfig = section(LoggingConfig)
+
+    @property
+    def period_s(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.loop.rate_hz
+
+
+def parse_config(data: object, source: str = "") -> Config:
+    """Build a :class:`Config` from a parsed YAML document (a mapping or None)."""
+    try:
+        return build(Config, data)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise exc.with_source(source) from None
+
+
+def load_config(path: str | os.PathLike[str] | None) -> Config:
+    """Read and validate a YAML config file; ``None`` gives the defaults.
+
+    Raises ConfigError (``<file>: <key>: <what is wrong>``) on any problem, including a missing
+    file or invalid YAML.
+    """
+    if path is None:
+        return Config()
+    source = os.fspath(path)
+    try:
+        with open(source, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise ConfigError("", "no such file", source) from None
+    except OSError as exc:
+        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError("", f"invalid YAML: {where}{problem}", source) from None
+    return parse_config(data, source)

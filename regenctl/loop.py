@@ -1,0 +1,362 @@
+"""The fixed-rate control cycle: read -> estimate -> law -> map -> command -> record.
+
+One :class:`ControlLoop` serves every mode: with a :class:`hal.base.WallClock` it is the daemon
+(vehicle, bench, laptop), with a :class:`hal.base.VirtualClock` it runs a simulation as fast as the
+CPU goes. What is evaluated in seconds is exactly what runs in the vehicle.
+
+Time grid: deadlines are ``t0 + k * period`` (absolute, so no drift accumulates). A cycle that
+wakes a whole period or more late skips the missed grid points (counted in ``missed_deadlines``
+and in the row's ``missed`` column) and runs once, late; it never bursts to catch up, as
+ros2_control's controller manager does. ``cycles + missed_deadlines`` equals the number of grid
+periods in the run.
+
+Faults: a HAL exception on read, a sample whose control channels (deflection, seat and base
+acceleration) are unhealthy, or a failed write never stops the loop. The controller's fail-safe
+command (the configured fail-safe resistance, rate-limited) goes out in the same cycle, the
+fault is logged once when it starts, then at most every ``fault_log_interval_s`` while it lasts,
+and once when it clears. Telemetry still gets its row.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from hal.base import (
+    CHANNEL_INDEX,
+    CHANNELS,
+    Clock,
+    HalError,
+    RheostatDrive,
+    Sample,
+    SensorSource,
+)
+from regenctl.telemetry import TelemetryWriter
+from regenctl.timing import DurationStats, window_summary_us
+
+#: Channels the control law needs; any other unhealthy channel is logged but does not stop control.
+CONTROL_CHANNELS: tuple[str, ...] = ("deflection", "seat_acc", "base_acc")
+_CONTROL_MASK = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
+
+FAULT_NONE = 0
+FAULT_READ = 1
+FAULT_SAMPLE = 2
+FAULT_WRITE = 3
+_NAN = float("nan")
+
+
+def health_mask(sample: Sample) -> int:
+    """Bit mask of unhealthy channels (bit i set when ``CHANNELS[i]`` is not OK)."""
+    mask = 0
+    for i, h in enumerate(sample.health):
+        if h:
+            mask |= 1 << i
+    return mask
+
+
+class FaultLog:
+    """Throttled fault events: start, ongoing (at most every ``interval_s``), cleared."""
+
+    def __init__(self, log: Any, interval_s: float) -> None:
+        self.log = log
+        self.interval_s = interval_s
+        self.active: dict[str, dict[str, float]] = {}
+        self.counts: dict[str, int] = {}
+
+    def raise_(self, kind: str, now: float, **details: Any) -> None:
+        """Note that fault ``kind`` happened in this cycle."""
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        st = self.active.get(kind)
+        if st is None:
+            self.active[kind] = {"since": now, "last_log": now, "n": 1}
+            if self.log is not None:
+                self.log.warning("fault", fault=kind, t_s=round(now, 4), **details)
+            return
+        st["n"] += 1
+        if now - st["last_log"] >= self.interval_s:
+            st["last_log"] = now
+            if self.log is not None:
+                self.log.warning(
+                    "fault_ongoing",
+                    fault=kind,
+                    t_s=round(now, 4),
+                    cycles=int(st["n"]),
+                    for_s=round(now - st["since"], 3),
+                    **details,
+                )
+
+    def clear(self, kind: str, now: float) -> None:
+        """Note that fault ``kind`` did not happen in this cycle."""
+        st = self.active.pop(kind, None)
+        if st is not None and self.log is not None:
+            self.log.info(
+                "fault_cleared",
+                fault=kind,
+                t_s=round(now, 4),
+                cycles=int(st["n"]),
+                lasted_s=round(now - st["since"], 3),
+            )
+
+
+@dataclass
+class LoopResult:
+    """What a run did: counts and timing figures."""
+
+    cycles: int = 0
+    missed_deadlines: int = 0
+    periods: int = 0
+    duration_s: float = 0.0
+    wall_s: float = 0.0
+    faults: dict[str, int] = field(default_factory=dict)
+    fail_safe_cycles: int = 0
+    telemetry_rows: int | None = None
+    timing: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Run time on the loop's clock divided by wall time."""
+        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "cycles": self.cycles,
+            "missed_deadlines": self.missed_deadlines,
+            "periods": self.periods,
+            "duration_s": round(self.duration_s, 6),
+            "wall_s": round(self.wall_s, 4),
+            "real_time_factor": round(self.real_time_factor, 2),
+            "faults": dict(self.faults),
+            "fail_safe_cycles": self.fail_safe_cycles,
+            "telemetry_rows": self.telemetry_rows,
+            "timing": self.timing,
+        }
+
+
+class ControlLoop:
+    """Runs a :class:`regenctl.control.controller.Controller` against a HAL at a fixed rate."""
+
+    def __init__(
+        self,
+        sensors: SensorSource,
+        rheostat: RheostatDrive,
+        controller: Any,
+        clock: Clock,
+        period_s: float,
+        *,
+        telemetry: TelemetryWriter | None = None,
+        log: Any = None,
+        phase_offset_s: float = 0.0,
+        fault_log_interval_s: float = 5.0,
+        stats_interval_s: float = 1.0,
+    ) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        self.sensors = sensors
+        self.rheostat = rheostat
+        self.controller = controller
+        self.clock = clock
+        self.period_s = float(period_s)
+        self.telemetry = telemetry
+        self.log = log
+        self.phase_offset_s = float(phase_offset_s) % self.period_s
+        self.faults = FaultLog(log, fault_log_interval_s)
+        self.stats_interval_s = stats_interval_s
+        window = stats_interval_s > 0
+        self.lateness = DurationStats(window)
+        self.read_time = DurationStats(window)
+        self.compute_time = DurationStats(window)
+        self.write_time = DurationStats(window)
+        self._stop = False
+        self._pending: Any = None
+
+    # -- control ---------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Ask the loop to stop after the current cycle (safe from a signal handler)."""
+        self._stop = True
+
+    def swap_controller(self, controller: Any) -> None:
+        """Replace the controller at the next cycle boundary (hot reload)."""
+        self._pending = controller
+
+    # -- the cycle -------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> LoopResult:
+        """Run until ``duration_s`` of loop-clock time has passed, or until request_stop()."""
+        clock = self.clock
+        period = self.period_s
+        perf = time.perf_counter
+        faults = self.faults
+        telemetry = self.telemetry
+        controller = self.controller
+        res = LoopResult()
+        n_periods = None if duration_s is None else max(1, round(duration_s / period))
+
+        now = clock.now()
+        t0 = (math.floor(now / period) + 1) * period + self.phase_offset_s
+        if t0 - period >= now:
+            t0 -= period
+        next_stats = t0 + self.stats_interval_s if self.stats_interval_s > 0 else math.inf
+        stats_cycles = 0
+        stats_missed = 0
+        k = 0
+        gc.collect()
+        gc.freeze()  # start-up objects are never scanned again: a full collection costs ~1 us
+        wall0 = perf()
+        if self.log is not None:
+            self.log.info("loop_start", period_s=period, t0_s=round(t0, 6), realtime=clock.realtime)
+        try:
+            while not self._stop and (n_periods is None or k < n_periods):
+                if self._pending is not None:
+                    controller = self.controller = self._pending
+                    self._pending = None
+                deadline = t0 + k * period
+                woke = clock.sleep_until(deadline)
+                late = woke - deadline
+                missed = 0
+                if late >= period:
+                    missed = int(late // period)
+                    if n_periods is not None:
+                        missed = min(missed, n_periods - k - 1)
+                    k += missed
+                    deadline = t0 + k * period
+                    late = woke - deadline
+                    res.missed_deadlines += missed
+                    stats_missed += missed
+                    if missed:
+                        faults.raise_("deadline_missed", woke, skipped=missed)
+                elif faults.active and "deadline_missed" in faults.active:
+                    faults.clear("deadline_missed", woke)
+
+                # read
+                p0 = perf()
+                fault = FAULT_NONE
+                try:
+                    sample = self.sensors.read()
+                except HalError as exc:
+                    sample = None
+                    fault = FAULT_READ
+                    faults.raise_("read_error", deadline, error=str(exc))
+                p1 = perf()
+
+                # estimate + law + map
+                if sample is not None:
+                    if fault == FAULT_NONE and "read_error" in faults.active:
+                        faults.clear("read_error", deadline)
+                    mask = 0 if sample.healthy else health_mask(sample)
+                    if mask & _CONTROL_MASK:
+                        fault = FAULT_SAMPLE
+                        faults.raise_(
+                            "unhealthy_sample",
+                            deadline,
+                            channels=[CHANNELS[i] for i in range(len(CHANNELS)) if mask >> i & 1],
+                        )
+                        cmd = controller.fail_safe(sample)
+                    else:
+                        if "unhealthy_sample" in faults.active:
+                            faults.clear("unhealthy_sample", deadline)
+                        cmd = controller.step(sample)
+                else:
+                    mask = (1 << len(CHANNELS)) - 1
+                    cmd = controller.fail_safe(None)
+                p2 = perf()
+
+                # command
+                try:
+                    self.rheostat.command_angle(cmd.angle_cmd_deg)
+                    if "write_error" in faults.active:
+                        faults.clear("write_error", deadline)
+                except HalError as exc:
+                    fault = fault or FAULT_WRITE
+                    faults.raise_("write_error", deadline, error=str(exc))
+                if fault:
+                    res.fail_safe_cycles += fault != FAULT_WRITE
+                p3 = perf()
+
+                if telemetry is not None:
+                    if sample is not None:
+                        cur, volt = sample.current_a, sample.voltage_v
+                        ang = sample.rheostat_angle_deg
+                        sa, ba = sample.seat_acc_mps2, sample.base_acc_mps2
+                    else:
+                        cur = volt = ang = sa = ba = _NAN
+                    telemetry.record(
+                        (
+                            deadline,
+                            k,
+                            cmd.x1_m,
+                            cmd.h_dot_mps,
+                            cmd.x2_mps,
+                            sa,
+                            ba,
+                            cmd.u_n,
+                            cmd.u_lim2_n,
+                            cmd.branch,
+                            cmd.re_cmd_ohm,
+                            cmd.angle_cmd_deg,
+                            ang,
+                            cur,
+                            volt,
+                            cur * volt,
+                            mask,
+                            fault,
+                            late * 1e6,
+                            (p1 - p0) * 1e6,
+                            (p2 - p1) * 1e6,
+                            (perf() - p2) * 1e6,
+                            missed,
+                        )
+                    )
+                self.lateness.add(late)
+                self.read_time.add(p1 - p0)
+                self.compute_time.add(p2 - p1)
+                self.write_time.add(p3 - p2)
+                res.cycles += 1
+                stats_cycles += 1
+                k += 1
+                if deadline >= next_stats:
+                    self._stats_line(deadline, stats_cycles, stats_missed)
+                    stats_cycles = stats_missed = 0
+                    next_stats += self.stats_interval_s * max(
+                        1, math.ceil((deadline - next_stats) / self.stats_interval_s)
+                    )
+        finally:
+            gc.unfreeze()
+            res.wall_s = perf() - wall0
+            res.periods = k
+            res.duration_s = k * period
+            res.faults = dict(faults.counts)
+            res.timing = {
+                "lateness": self.lateness.summary_us(),
+                "read": self.read_time.summary_us(),
+                "compute": self.compute_time.summary_us(),
+                "write": self.write_time.summary_us(),
+            }
+            if self.log is not None:
+                self.log.info(
+                    "loop_stop",
+                    cycles=res.cycles,
+                    missed_deadlines=res.missed_deadlines,
+                    wall_s=round(res.wall_s, 3),
+                )
+        return res
+
+    def _stats_line(self, now: float, cycles: int, missed: int) -> None:
+        """The 1 Hz stats event: counts and exact window percentiles since the last line."""
+        lat = window_summary_us(self.lateness.take_recent())
+        comp = window_summary_us(self.compute_time.take_recent())
+        rd = window_summary_us(self.read_time.take_recent())
+        wr = window_summary_us(self.write_time.take_recent())
+        if self.log is not None:
+            self.log.info(
+                "stats",
+                t_s=round(now, 3),
+                cycles=cycles,
+                missed=missed,
+                lateness=lat,
+                read=rd,
+                compute=comp,
+                write=wr,
+                active_faults=sorted(self.faults.active),
+            )

@@ -1,0 +1,193 @@
+"""Telemetry: one CSV row per control cycle, written off the hot path.
+
+The control thread only appends a tuple to a list (about 0.1 us) and, every ``batch_rows``
+cycles, hands the list to a writer thread through a :class:`queue.SimpleQueue`. The writer
+formats and writes whole batches, so it takes the GIL in short bursts right after a cycle,
+while the control thread sleeps to its next deadline. (A thread that formats row by row takes the
+GIL all the time and was measured to push a 100 Hz loop's median lateness to 8-12 ms; batches of
+10 rows were harmless: see shared/notes/platform-facts.md and ``benchmarks/bench_loop.py``.)
+
+Rows are never dropped: the queue is unbounded, ``close()`` drains it, and ``rows_written``
+counts what reached the file so a test can compare it with the cycles run. Files rotate by size
+(``run.csv``, ``run.1.csv``, ...), each with the header. Flushes happen after every batch that
+comes at least ``flush_interval_s`` after the previous flush, and on close.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import queue
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from hal.params import param
+
+#: The columns, with units in the names (SI; degrees at the rheostat; us for timing).
+COLUMNS: tuple[str, ...] = (
+    "t_s",  # cycle deadline on the loop's clock, s
+    "cycle",  # cycle index on the time grid (skipped periods leave gaps)
+    "h_m",  # deflection h = zs - zv (x1), m
+    "h_dot_mps",  # estimated deflection rate h', m/s
+    "zs_dot_est_mps",  # estimated seat absolute velocity (x2), m/s
+    "seat_acc_mps2",  # measured seat acceleration zs'', m/s^2
+    "base_acc_mps2",  # measured base acceleration zv'', m/s^2
+    "u_n",  # desired force u = K X (Eq. 18), N
+    "u_lim2_n",  # force at 0 Ohm (Eq. 22), N
+    "branch",  # mapping branch (regenctl.control.mapping.Branch)
+    "re_cmd_ohm",  # resistance wanted (Eq. 23-24), Ohm
+    "angle_cmd_deg",  # rheostat angle commanded after the rate limit, deg
+    "angle_meas_deg",  # rheostat angle measured, deg
+    "current_a",  # current through Re, A
+    "voltage_v",  # voltage across Re, V
+    "power_w",  # harvested power P = Ue Ie, W
+    "health",  # bit mask of unhealthy channels (bit i = hal.base.CHANNELS[i]); 0 = all OK
+    "fault",  # 0 none, 1 read error, 2 unhealthy sample, 3 write error
+    "lateness_us",  # wake-up lateness against the deadline, us
+    "read_us",  # HAL read duration, us
+    "compute_us",  # estimate + law + map duration, us
+    "write_us",  # HAL write + telemetry record duration, us
+    "missed",  # periods skipped just before this cycle
+)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    """Where and how the per-cycle rows are recorded."""
+
+    enabled: bool = param(True, doc="record one CSV row per cycle")
+    path: str = param("telemetry/regenctl.csv", doc="CSV file; rotated copies get .1, .2, ...")
+    rotate_mb: float = param(100.0, unit="MB", lo=0.01, doc="rotate when a file exceeds this size")
+    keep: int = param(5, lo=0, hi=1000, doc="rotated files kept besides the current one")
+    flush_interval_s: float = param(
+        1.0, unit="s", lo=0.0, hi=1.0, doc="flush to disk at least this often"
+    )
+    batch_rows: int = param(10, lo=1, hi=1000, doc="rows handed to the writer thread at once")
+
+
+_FMT = ",".join(
+    "%d" if c in ("cycle", "branch", "health", "fault", "missed") else "%.9g" for c in COLUMNS
+)
+
+
+class TelemetryWriter:
+    """Background CSV writer. ``record`` is called from the control thread only."""
+
+    def __init__(self, config: TelemetryConfig, path: str | os.PathLike[str] | None = None):
+        self.config = config
+        self.path = Path(path if path is not None else config.path)
+        self.rows_written = 0
+        self.rows_recorded = 0
+        self.error: BaseException | None = None
+        self._batch: list[Sequence[float]] = []
+        self._queue: queue.SimpleQueue[list[Sequence[float]] | None] = queue.SimpleQueue()
+        self._rotate_bytes = int(config.rotate_mb * 1e6)
+        self._thread: threading.Thread | None = None
+        self._file = None
+
+    # -- control-thread side ---------------------------------------------------------------
+    def open(self) -> None:
+        """Create the directory and the file (with header), start the writer thread."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self._open_new()
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+
+    def record(self, row: Sequence[float]) -> None:
+        """Append one row (a tuple in :data:`COLUMNS` order). Never blocks."""
+        batch = self._batch
+        batch.append(row)
+        self.rows_recorded += 1
+        if len(batch) >= self.config.batch_rows:
+            self._queue.put(batch)
+            self._batch = []
+
+    def close(self) -> None:
+        """Hand over the last rows, wait for the writer to drain, flush and close."""
+        if self._thread is None:
+            return
+        if self._batch:
+            self._queue.put(self._batch)
+            self._batch = []
+        self._queue.put(None)
+        self._thread.join()
+        self._thread = None
+
+    def __enter__(self) -> TelemetryWriter:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writer-thread side ----------------------------------------------------------------
+    def _open_new(self):
+        f = open(self.path, "w", buffering=1 << 16, encoding="ascii", newline="")  # noqa: SIM115
+        f.write(",".join(COLUMNS) + "\n")
+        return f
+
+    def _rotate(self) -> None:
+        assert self._file is not None
+        self._file.close()
+        keep = self.config.keep
+        stem, suffix = self.path.stem, self.path.suffix
+        if keep == 0:
+            self.path.unlink(missing_ok=True)
+        else:
+            for i in range(keep, 0, -1):
+                src = self.path if i == 1 else self.path.with_name(f"{stem}.{i - 1}{suffix}")
+                if src.exists():
+                    os.replace(src, self.path.with_name(f"{stem}.{i}{suffix}"))
+        self._file = self._open_new()
+
+    def _run(self) -> None:
+        import time
+
+        last_flush = time.monotonic()
+        fmt = _FMT
+        while True:
+            batch = self._queue.get()
+            if batch is None:
+                break
+            if self.error is not None:
+                continue  # keep draining so the control thread never blocks
+            try:
+                assert self._file is not None
+                self._file.write("".join([fmt % row + "\n" for row in batch]))
+                self.rows_written += len(batch)
+                now = time.monotonic()
+                if now - last_flush >= self.config.flush_interval_s:
+                    self._file.flush()
+                    last_flush = now
+                if self._file.tell() >= self._rotate_bytes:
+                    self._rotate()
+            except (OSError, TypeError, ValueError) as exc:  # disk full, bad row
+                self.error = exc
+        if self._file is not None:
+            try:
+                self._file.flush()
+                self._file.close()
+            except OSError as exc:
+                self.error = self.error or exc
+            self._file = None
+
+
+def read_telemetry(path: str | os.PathLike[str]):
+    """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name."""
+    import numpy as np
+
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+    if data.shape == ():
+        data = data.reshape(1)
+    return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+
+
+def replace_path(config: TelemetryConfig, path: str | None) -> TelemetryConfig:
+    """``config`` with its path replaced (``None`` keeps it; ``""`` disables telemetry)."""
+    if path is None:
+        return config
+    if path == "":
+        return dataclasses.replace(config, enabled=False)
+    return dataclasses.replace(config, path=path, enabled=True)
