@@ -315,7 +315,7 @@ class ControlLoop:
                 res.cycles += 1
                 stats_cycles += 1
                 k += 1
-                if deadline >= next_stats:
+                if t0 + k * period >= next_stats - 1e-6 * period:  # next cycle opens a window
                     self._stats_line(deadline, stats_cycles, stats_missed)
                     stats_cycles = stats_missed = 0
                     next_stats += self.stats_interval_s * max(

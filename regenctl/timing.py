@@ -60,6 +60,8 @@ class DurationStats:
             if acc >= target and c:
                 if idx == 0:
                     return _LO_S
+                if idx == _NBINS - 1:
+                    return self.max_s
                 return min(math.exp(_LOG_LO + idx / _SCALE), self.max_s)
         return self.max_s
 

@@ -1,0 +1,232 @@
+"""The fixed-rate cycle against fake HAL parts: grid, skipping, faults, rows."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+
+from hal.base import ALL_OK, CHANNEL_INDEX, Health, HalIOError, Sample, VirtualClock
+from regenctl.loop import FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
+
+
+class EventLog:
+    def __init__(self):
+        self.events: list[tuple[str, str, dict]] = []
+
+    def _add(self, level, event, **kw):
+        self.events.append((level, event, kw))
+
+    def info(self, event, **kw):
+        self._add("info", event, **kw)
+
+    def warning(self, event, **kw):
+        self._add("warning", event, **kw)
+
+    def named(self, name):
+        return [e for e in self.events if e[1] == name]
+
+
+@dataclass
+class Cmd:
+    x1_m: float = 0.0
+    h_dot_mps: float = 0.0
+    x2_mps: float = 0.0
+    u_n: float = 0.0
+    u_lim2_n: float = 0.0
+    branch: int = 0
+    re_cmd_ohm: float = 10.0
+    angle_cmd_deg: float = 20.0
+    re_at_angle_ohm: float = 10.0
+
+
+class FakeController:
+    def __init__(self):
+        self.steps = 0
+        self.fail_safes = 0
+
+    def step(self, sample):
+        self.steps += 1
+        return Cmd(x1_m=sample.deflection_m)
+
+    def fail_safe(self, sample):
+        self.fail_safes += 1
+        return Cmd(branch=99, re_cmd_ohm=5.0, angle_cmd_deg=10.0)
+
+
+class FakeSensors:
+    """Returns healthy samples; ``plan`` maps cycle number -> 'raise' | channel to mark bad."""
+
+    def __init__(self, clock, plan=None):
+        self.clock = clock
+        self.plan = plan or {}
+        self.n = 0
+
+    def read(self):
+        n = self.n
+        self.n += 1
+        what = self.plan.get(n)
+        if what == "raise":
+            raise HalIOError("bus off")
+        health = ALL_OK
+        if what:
+            h = list(ALL_OK)
+            h[CHANNEL_INDEX[what]] = Health.STALE
+            health = tuple(h)
+        return Sample(self.clock.now(), 0.001 * n, 0.0, 0.0, 0.1, 1.0, 20.0, health)
+
+
+class FakeRheostat:
+    def __init__(self, fail_on=()):
+        self.angles = []
+        self.fail_on = set(fail_on)
+
+    def command_angle(self, angle_deg):
+        n = len(self.angles)
+        self.angles.append(angle_deg)
+        if n in self.fail_on:
+            raise HalIOError("serial timeout")
+
+
+class Recorder:
+    def __init__(self):
+        self.rows = []
+
+    def record(self, row):
+        self.rows.append(row)
+
+
+class StallingClock(VirtualClock):
+    """Virtual clock that oversleeps by ``stall_s`` on the given wake-ups."""
+
+    def __init__(self, stalls):
+        super().__init__()
+        self.stalls = dict(stalls)
+        self.wakes = 0
+
+    def sleep_until(self, deadline_s):
+        t = super().sleep_until(deadline_s)
+        extra = self.stalls.get(self.wakes, 0.0)
+        self.wakes += 1
+        self.advance(extra)
+        return t + extra
+
+
+def make_loop(clock=None, plan=None, fail_on=(), log=None, **kw):
+    clock = clock or VirtualClock()
+    sensors = FakeSensors(clock, plan)
+    rheo = FakeRheostat(fail_on)
+    ctl = FakeController()
+    rec = Recorder()
+    loop = ControlLoop(sensors, rheo, ctl, clock, 0.01, telemetry=rec, log=log,
+                       stats_interval_s=kw.pop("stats_interval_s", 0.0), **kw)
+    return loop, sensors, rheo, ctl, rec
+
+
+def test_runs_one_cycle_per_period_in_virtual_time():
+    loop, _s, rheo, ctl, rec = make_loop()
+    res = loop.run(2.0)
+    assert res.cycles == 200
+    assert res.missed_deadlines == 0
+    assert len(rec.rows) == 200 == ctl.steps == len(rheo.angles)
+    times = [r[0] for r in rec.rows]
+    assert times[1] - times[0] == pytest.approx(0.01)
+    assert times[-1] - times[0] == pytest.approx(1.99)
+
+
+def test_late_wake_skips_missed_periods_and_stays_on_grid():
+    clock = StallingClock({50: 0.035})  # 3.5 periods late on the 51st wake-up
+    loop, _s, _r, _c, rec = make_loop(clock)
+    res = loop.run(1.0)
+    assert res.missed_deadlines == 3
+    assert res.cycles + res.missed_deadlines == 100
+    assert len(rec.rows) == res.cycles
+    cycles = [r[1] for r in rec.rows]
+    assert cycles[50] - cycles[49] == 4  # three grid points skipped, no burst
+    assert rec.rows[50][22] == 3  # the row says how many were skipped
+    # after the stall the deadlines are back on the original grid
+    t0 = rec.rows[0][0]
+    for row in rec.rows:
+        assert row[0] == pytest.approx(t0 + row[1] * 0.01)
+    # lateness of the late cycle is the remainder past its grid point (0.5 period)
+    assert rec.rows[50][18] == pytest.approx(5000.0, rel=1e-6)
+
+
+def test_read_error_commands_fail_safe_and_loop_keeps_going():
+    log = EventLog()
+    plan = {n: "raise" for n in range(10, 20)}
+    loop, _s, rheo, ctl, rec = make_loop(plan=plan, log=log, fault_log_interval_s=1.0)
+    res = loop.run(1.0)
+    assert res.cycles == 100 and len(rec.rows) == 100
+    assert ctl.fail_safes == 10 and ctl.steps == 90
+    assert rheo.angles[10:20] == [10.0] * 10
+    assert [r[17] for r in rec.rows[10:20]] == [FAULT_READ] * 10
+    assert res.faults["read_error"] == 10
+    assert len(log.named("fault")) == 1  # logged once, not ten times
+    assert len(log.named("fault_cleared")) == 1
+
+
+def test_ongoing_fault_is_logged_throttled():
+    log = EventLog()
+    plan = {n: "raise" for n in range(0, 350)}
+    loop, *_ = make_loop(plan=plan, log=log, fault_log_interval_s=1.0)
+    loop.run(4.0)
+    assert len(log.named("fault")) == 1
+    assert len(log.named("fault_ongoing")) == 3  # at 1, 2, 3 s into the fault
+
+
+def test_unhealthy_control_channel_goes_fail_safe_other_channel_does_not():
+    plan = {5: "seat_acc", 6: "current"}
+    loop, _s, _r, ctl, rec = make_loop(plan=plan)
+    loop.run(0.1)
+    assert rec.rows[5][17] == FAULT_SAMPLE and rec.rows[5][9] == 99
+    assert rec.rows[6][17] == 0 and rec.rows[6][9] == 0  # current is logged, control goes on
+    assert rec.rows[5][16] == 1 << CHANNEL_INDEX["seat_acc"]
+    assert rec.rows[6][16] == 1 << CHANNEL_INDEX["current"]
+    assert ctl.fail_safes == 1
+
+
+def test_write_error_is_recorded_and_does_not_stop_the_loop():
+    loop, _s, rheo, _c, rec = make_loop(fail_on={3, 4})
+    res = loop.run(0.1)
+    assert res.cycles == 10 and len(rheo.angles) == 10
+    assert [r[17] for r in rec.rows[3:5]] == [FAULT_WRITE, FAULT_WRITE]
+    assert res.faults["write_error"] == 2
+
+
+def test_request_stop_ends_after_the_current_cycle():
+    loop, sensors, *_ = make_loop()
+    orig = sensors.read
+
+    def read():
+        if sensors.n == 42:
+            loop.request_stop()
+        return orig()
+
+    sensors.read = read
+    res = loop.run(10.0)
+    assert res.cycles == 43
+
+
+def test_stats_line_once_per_interval():
+    log = EventLog()
+    loop, *_ = make_loop(log=log, stats_interval_s=1.0)
+    loop.run(5.0)
+    stats = log.named("stats")
+    assert len(stats) in (4, 5)
+    assert stats[0][2]["cycles"] == 100
+
+
+def test_swapped_controller_takes_over_at_a_cycle_boundary():
+    loop, sensors, _r, ctl, _rec = make_loop()
+    other = FakeController()
+    orig = sensors.read
+
+    def read():
+        if sensors.n == 30:
+            loop.swap_controller(other)
+        return orig()
+
+    sensors.read = read
+    loop.run(0.5)
+    assert ctl.steps == 31 and other.steps == 19

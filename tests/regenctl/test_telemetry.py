@@ -1,0 +1,74 @@
+"""The background CSV writer: every row lands, in order, with header and rotation."""
+
+import csv
+
+import pytest
+
+from regenctl.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter, read_telemetry
+
+
+def _row(i):
+    return tuple(float(i) if c not in ("cycle", "branch", "health", "fault", "missed") else i
+                 for c in COLUMNS)
+
+
+def test_rows_written_equal_rows_recorded(tmp_path):
+    path = tmp_path / "t.csv"
+    w = TelemetryWriter(TelemetryConfig(batch_rows=7), path)
+    with w:
+        for i in range(1003):
+            w.record(_row(i))
+    assert w.rows_written == w.rows_recorded == 1003
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == list(COLUMNS)
+    assert len(rows) == 1004
+    assert [int(r[1]) for r in rows[1:]] == list(range(1003))
+
+
+def test_read_back_as_arrays(tmp_path):
+    path = tmp_path / "t.csv"
+    with TelemetryWriter(TelemetryConfig(), path) as w:
+        for i in range(25):
+            w.record(_row(i))
+    data = read_telemetry(path)
+    assert set(data) == set(COLUMNS)
+    assert data["h_m"][24] == pytest.approx(24.0)
+
+
+def test_rotation_keeps_every_row_and_header(tmp_path):
+    path = tmp_path / "t.csv"
+    cfg = TelemetryConfig(rotate_mb=0.02, keep=100, batch_rows=10)
+    with TelemetryWriter(cfg, path) as w:
+        for i in range(2000):
+            w.record(_row(i))
+    files = sorted(tmp_path.glob("t*.csv"))
+    assert len(files) > 2
+    cycles = []
+    for f in files:
+        with open(f) as fh:
+            rows = list(csv.reader(fh))
+        assert rows[0] == list(COLUMNS)
+        cycles += [int(r[1]) for r in rows[1:]]
+    assert sorted(cycles) == list(range(2000))
+
+
+def test_rotation_drops_only_beyond_keep(tmp_path):
+    path = tmp_path / "t.csv"
+    cfg = TelemetryConfig(rotate_mb=0.02, keep=1, batch_rows=10)
+    with TelemetryWriter(cfg, path) as w:
+        for i in range(2000):
+            w.record(_row(i))
+    assert sorted(p.name for p in tmp_path.glob("t*.csv")) == ["t.1.csv", "t.csv"]
+
+
+def test_write_failure_is_reported_and_record_never_blocks(tmp_path):
+    path = tmp_path / "t.csv"
+    w = TelemetryWriter(TelemetryConfig(batch_rows=1), path)
+    w.open()
+    w.record(("not", "numbers"))  # a bad row: the writer notes the error, keeps draining
+    for i in range(50):
+        w.record(_row(i))
+    w.close()
+    assert isinstance(w.error, TypeError)
+    assert w.rows_recorded == 51
