@@ -1,0 +1,72 @@
+"""Validation of config mappings against parameter dataclasses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+
+from hal.params import param, section
+from regenctl.schema import ConfigError, build, iter_params, render, to_plain
+
+
+@dataclass(frozen=True)
+class Inner:
+    r_ohm: float = param(5.0, unit="Ohm", lo=0.0, hi=50.0, doc="a resistance")
+    n: int = param(3, lo=1, hi=10)
+
+
+@dataclass(frozen=True)
+class Outer:
+    gains: tuple[float, float] = param((4600.0, -600.0), unit="N/m, N s/m", live=True)
+    law: str = param("hinf", choices=("hinf", "fixed"))
+    on: bool = param(True)
+    inner: Inner = section(Inner, doc="nested")
+
+
+def test_defaults_fill_missing_keys():
+    cfg = build(Outer, {"inner": {"n": 4}})
+    assert cfg == Outer(inner=Inner(n=4))
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "message"),
+    [
+        ({"gains": [1, 2, 3]}, "gains", "expected 2 numbers, got 3"),
+        ({"gains": "fast"}, "gains", "expected a list"),
+        ({"law": "pid"}, "law", "expected one of hinf, fixed"),
+        ({"on": "yes"}, "on", "expected true or false"),
+        ({"inner": {"r_ohm": 60}}, "inner.r_ohm", "above the maximum 50.0 Ohm"),
+        ({"inner": {"r_ohm": -1}}, "inner.r_ohm", "below the minimum 0.0 Ohm"),
+        ({"inner": {"n": 2.5}}, "inner.n", "expected a whole number"),
+        ({"inner": {"r_ohm": "abc"}}, "inner.r_ohm", "expected a number"),
+        ({"inner": {"r_ohm": float("nan")}}, "inner.r_ohm", "NaN"),
+        ({"inner": {"r_ohm": True}}, "inner.r_ohm", "expected a number"),
+        ({"inner": 3}, "inner", "expected a mapping"),
+        ({"inner": {"bogus": 1}}, "inner.bogus", "unknown option (valid here: r_ohm, n)"),
+        ({"gainz": [1, 2]}, "gainz", "unknown option"),
+    ],
+)
+def test_bad_values_name_the_key_and_the_problem(data, key, message):
+    with pytest.raises(ConfigError) as ei:
+        build(Outer, data)
+    assert ei.value.key == key
+    assert message in ei.value.message
+    assert str(ei.value.with_source("x.yaml")).startswith(f"x.yaml: {key}: ")
+
+
+def test_numbers_written_as_strings_by_yaml_are_accepted():
+    assert build(Inner, {"r_ohm": "1e-3"}).r_ohm == 1e-3
+
+
+def test_render_shows_values_units_and_live_flag():
+    text = render(Outer())
+    assert "gains: [4600.0, -600.0]  # [N/m, N s/m] (live)" in text
+    assert "  r_ohm: 5.0  # [Ohm] a resistance" in text
+
+
+def test_plain_and_iter_round_trip():
+    cfg = Outer()
+    assert build(Outer, to_plain(cfg)) == cfg
+    keys = [k for k, _v, _m in iter_params(cfg)]
+    assert keys == ["gains", "law", "on", "inner.r_ohm", "inner.n"]
