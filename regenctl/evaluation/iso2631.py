@@ -99,8 +99,9 @@ class Weighting:
 
 #: Weightings by name: Wk (vertical, seated/standing/recumbent) and Wd (horizontal).
 WEIGHTINGS: dict[str, Weighting] = {
-    "Wk": Weighting("Wk", f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63,
-                    f5=2.37, q5=0.91, f6=3.35, q6=0.91),
+    "Wk": Weighting(
+        "Wk", f1=0.4, f2=100.0, f3=12.5, f4=12.5, q4=0.63, f5=2.37, q5=0.91, f6=3.35, q6=0.91
+    ),
     "Wd": Weighting("Wd", f1=0.4, f2=100.0, f3=2.0, f4=2.0, q4=0.63),
 }
 
@@ -149,8 +150,7 @@ def weighting_gain(name: str, freq_hz: float | np.ndarray) -> float | np.ndarray
     return np.abs(h)
 
 
-def _prewarped_bilinear(b: list[float], a: list[float], f0_hz: float,
-                        fs_hz: float) -> np.ndarray:
+def _prewarped_bilinear(b: list[float], a: list[float], f0_hz: float, fs_hz: float) -> np.ndarray:
     """One analog biquad (coefficients in descending powers of s) as a digital SOS row,
     bilinear transform prewarped so the response is exact at ``f0_hz``."""
     w0 = 2 * math.pi * f0_hz
@@ -186,9 +186,11 @@ def weighting_sos(name: str, fs_hz: float) -> np.ndarray:
     ]
     if w.f5 is not None and w.f6 is not None:
         w5, w6 = 2 * math.pi * w.f5, 2 * math.pi * w.f6
-        rows.append(_prewarped_bilinear(
-            [1.0, w5 / w.q5, w5**2], [1.0, w6 / w.q6, w6**2], math.sqrt(w.f5 * w.f6), fs_hz
-        ))
+        rows.append(
+            _prewarped_bilinear(
+                [1.0, w5 / w.q5, w5**2], [1.0, w6 / w.q6, w6**2], math.sqrt(w.f5 * w.f6), fs_hz
+            )
+        )
     sos = np.vstack(rows)
     sos[0, :3] *= w.k
     return sos
@@ -210,8 +212,9 @@ def _as_signal(signal: np.ndarray, what: str = "signal") -> np.ndarray:
     return x
 
 
-def weight(signal: np.ndarray, fs_hz: float, name: str = "Wk",
-           method: WeightingMethod = "fft") -> np.ndarray:
+def weight(
+    signal: np.ndarray, fs_hz: float, name: str = "Wk", method: WeightingMethod = "fft"
+) -> np.ndarray:
     """Frequency-weighted acceleration a_w(t) (m/s^2) of ``signal`` (m/s^2) sampled at ``fs_hz``.
 
     The record's mean is removed first (W(0) = 0, so it carries no weighted content; removing
@@ -235,8 +238,13 @@ def weight(signal: np.ndarray, fs_hz: float, name: str = "Wk",
     return scipy.fft.irfft(spectrum, n_fft)[: x.size]
 
 
-def weighting_error(name: str, fs_hz: float, freq_hz: np.ndarray,
-                    method: WeightingMethod = "fft", duration_s: float = 60.0) -> np.ndarray:
+def weighting_error(
+    name: str,
+    fs_hz: float,
+    freq_hz: np.ndarray,
+    method: WeightingMethod = "fft",
+    duration_s: float = 60.0,
+) -> np.ndarray:
     """Relative gain error of :func:`weight` against the analog |W(f)|, measured with sines.
 
     For each frequency, a unit sine of ``duration_s`` plus the settling time is weighted; the
@@ -252,8 +260,13 @@ def weighting_error(name: str, fs_hz: float, freq_hz: np.ndarray,
     errors = np.empty(freqs.size)
     for i, f in enumerate(freqs):
         y = weight(np.sin(2 * np.pi * f * t), fs_hz, name, method)
-        basis = np.column_stack([np.sin(2 * np.pi * f * t[steady]),
-                                 np.cos(2 * np.pi * f * t[steady]), np.ones(steady.sum())])
+        basis = np.column_stack(
+            [
+                np.sin(2 * np.pi * f * t[steady]),
+                np.cos(2 * np.pi * f * t[steady]),
+                np.ones(steady.sum()),
+            ]
+        )
         coef, *_ = np.linalg.lstsq(basis, y[steady], rcond=None)
         errors[i] = math.hypot(coef[0], coef[1]) / weighting_gain(name, float(f)) - 1.0
     return errors
@@ -271,8 +284,9 @@ def a_w(acc: np.ndarray, fs_hz: float, name: str = "Wk", method: WeightingMethod
     return rms(weight(acc, fs_hz, name, method))
 
 
-def running_rms(aw: np.ndarray, fs_hz: float,
-                integration_s: float = MTVV_INTEGRATION_S) -> np.ndarray:
+def running_rms(
+    aw: np.ndarray, fs_hz: float, integration_s: float = MTVV_INTEGRATION_S
+) -> np.ndarray:
     """Running RMS of the weighted signal, linear integration, ISO 2631-1 Eq. 2 (m/s^2).
 
     ``out[i] = sqrt(sum(aw[i-n+1 .. i]^2) / n)`` with ``n = round(integration_s * fs_hz)``
@@ -315,26 +329,43 @@ def crest_factor(aw: np.ndarray, warn: bool = True) -> float:
     if warn and value > CREST_FACTOR_LIMIT:
         warnings.warn(
             f"crest factor {value:.2f} exceeds {CREST_FACTOR_LIMIT:g}: report MTVV and VDV too",
-            CrestFactorWarning, stacklevel=2,
+            CrestFactorWarning,
+            stacklevel=2,
         )
     return value
 
 
-def seat_ratio(seat_acc: np.ndarray, floor_acc: np.ndarray, fs_hz: float, name: str = "Wk",
-               method: WeightingMethod = "fft") -> float:
+def seat_ratio(
+    seat_acc: np.ndarray,
+    floor_acc: np.ndarray,
+    fs_hz: float,
+    name: str = "Wk",
+    method: WeightingMethod = "fft",
+) -> float:
     """SEAT = a_w(seat) / a_w(floor) (dimensionless), paper Eq. 25 / Table 3."""
     return a_w(seat_acc, fs_hz, name, method) / a_w(floor_acc, fs_hz, name, method)
 
 
-def vdv_ratio(seat_acc: np.ndarray, floor_acc: np.ndarray, fs_hz: float, name: str = "Wk",
-              method: WeightingMethod = "fft") -> float:
+def vdv_ratio(
+    seat_acc: np.ndarray,
+    floor_acc: np.ndarray,
+    fs_hz: float,
+    name: str = "Wk",
+    method: WeightingMethod = "fft",
+) -> float:
     """VDV(seat) / VDV(floor) of the weighted accelerations (dimensionless), paper Table 3."""
-    return (vdv(weight(seat_acc, fs_hz, name, method), fs_hz)
-            / vdv(weight(floor_acc, fs_hz, name, method), fs_hz))
+    return vdv(weight(seat_acc, fs_hz, name, method), fs_hz) / vdv(
+        weight(floor_acc, fs_hz, name, method), fs_hz
+    )
 
 
-def ride_metrics(seat_acc: np.ndarray, floor_acc: np.ndarray, fs_hz: float, name: str = "Wk",
-                 method: WeightingMethod = "fft") -> dict[str, float | bool]:
+def ride_metrics(
+    seat_acc: np.ndarray,
+    floor_acc: np.ndarray,
+    fs_hz: float,
+    name: str = "Wk",
+    method: WeightingMethod = "fft",
+) -> dict[str, float | bool]:
     """Every Table 3 figure for one run, from raw seat and floor accelerations (m/s^2).
 
     Keys: ``rms`` (unweighted seat RMS, m/s^2), ``fw_rms`` (seat a_w, m/s^2), ``vdv`` (seat,
@@ -375,10 +406,11 @@ def _main() -> None:
             for fs in rates:
                 usable = freqs[freqs < fs / 2]
                 err = weighting_error(name, fs, usable, method)  # type: ignore[arg-type]
-                cells = " ".join(f"{f:g}:{100 * e:+.4f}%" for f, e in zip(usable, err,
-                                                                           strict=True))
-                print(f"{name} {method} fs={fs:g} Hz  max|err|={100 * np.max(np.abs(err)):.4f}%"
-                      f"  {cells}")
+                cells = " ".join(f"{f:g}:{100 * e:+.4f}%" for f, e in zip(usable, err, strict=True))
+                print(
+                    f"{name} {method} fs={fs:g} Hz  max|err|={100 * np.max(np.abs(err)):.4f}%"
+                    f"  {cells}"
+                )
 
 
 if __name__ == "__main__":

@@ -99,8 +99,13 @@ def h1_transmissibility(
             f"record of {x.size / fs_hz:.3g} s is shorter than one {resolution_hz:g} Hz "
             f"segment ({nperseg / fs_hz:.3g} s); use a coarser resolution"
         )
-    kwargs = {"fs": fs_hz, "window": window, "nperseg": nperseg,
-              "noverlap": round(overlap * nperseg), "detrend": "constant"}
+    kwargs = {
+        "fs": fs_hz,
+        "window": window,
+        "nperseg": nperseg,
+        "noverlap": round(overlap * nperseg),
+        "detrend": "constant",
+    }
     f, sxx = scipy.signal.welch(x, **kwargs)
     _, syy = scipy.signal.welch(y, **kwargs)
     _, sxy = scipy.signal.csd(x, y, **kwargs)
@@ -118,8 +123,9 @@ def h1_transmissibility(
     )
 
 
-def sine_component(signal: np.ndarray, fs_hz: float, freq_hz: float,
-                   settle_s: float = 0.0) -> complex:
+def sine_component(
+    signal: np.ndarray, fs_hz: float, freq_hz: float, settle_s: float = 0.0
+) -> complex:
     """Complex amplitude A of the ``freq_hz`` sine in ``signal``: signal ~ |A| cos(w t + arg A).
 
     Least-squares fit of cos, sin and an offset over the steady part: samples from
@@ -145,8 +151,9 @@ def sine_component(signal: np.ndarray, fs_hz: float, freq_hz: float,
     return complex(p, -q)
 
 
-def dwell_transmissibility(floor_acc: np.ndarray, seat_acc: np.ndarray, fs_hz: float,
-                           freq_hz: float, settle_s: float) -> complex:
+def dwell_transmissibility(
+    floor_acc: np.ndarray, seat_acc: np.ndarray, fs_hz: float, freq_hz: float, settle_s: float
+) -> complex:
     """Complex seat/floor ratio at one sine dwell (``freq_hz``), transients before
     ``settle_s`` (s) discarded. abs() is the transmissibility, the angle the seat's phase."""
     x, y = _pair(floor_acc, seat_acc)
@@ -156,8 +163,9 @@ def dwell_transmissibility(floor_acc: np.ndarray, seat_acc: np.ndarray, fs_hz: f
     return sine_component(y, fs_hz, freq_hz, settle_s) / floor_amp
 
 
-def dwell_sweep(dwells: Iterable[tuple[float, np.ndarray, np.ndarray]], fs_hz: float,
-                settle_s: float) -> TransmissibilityEstimate:
+def dwell_sweep(
+    dwells: Iterable[tuple[float, np.ndarray, np.ndarray]], fs_hz: float, settle_s: float
+) -> TransmissibilityEstimate:
     """Transmissibility curve from a series of sine dwells.
 
     Args:

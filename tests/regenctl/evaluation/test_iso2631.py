@@ -31,15 +31,35 @@ STEADY_S = 40.0  # every test frequency below has an integer number of periods i
 # ISO 2631-1:1997 Table A.2, factors x 1000 at the nominal one-third-octave frequencies. The
 # Annex A formula reproduces them to the last digit except Wk(16 Hz): 768.7 against 768.
 TABLE_A2_WK = {
-    0.1: 31.2, 0.2: 121, 0.5: 418, 0.8: 477, 1.0: 482, 1.6: 494, 2.0: 531, 2.5: 631, 3.15: 804,
-    4.0: 967, 5.0: 1039, 6.3: 1054, 8.0: 1036, 10.0: 988, 12.5: 902, 16.0: 768, 20.0: 636,
-    31.5: 405, 40.0: 314, 63.0: 186, 80.0: 132, 100.0: 88.7,
+    0.1: 31.2,
+    0.2: 121,
+    0.5: 418,
+    0.8: 477,
+    1.0: 482,
+    1.6: 494,
+    2.0: 531,
+    2.5: 631,
+    3.15: 804,
+    4.0: 967,
+    5.0: 1039,
+    6.3: 1054,
+    8.0: 1036,
+    10.0: 988,
+    12.5: 902,
+    16.0: 768,
+    20.0: 636,
+    31.5: 405,
+    40.0: 314,
+    63.0: 186,
+    80.0: 132,
+    100.0: 88.7,
 }
 TABLE_A2_WD = {0.5: 853, 1.0: 1011, 2.0: 890, 4.0: 512, 8.0: 253, 16.0: 125, 31.5: 63.2}
 
 
-def _steady_sine_response(f_hz: float, fs_hz: float, name: str = "Wk",
-                          method: str = "fft") -> tuple[float, float]:
+def _steady_sine_response(
+    f_hz: float, fs_hz: float, name: str = "Wk", method: str = "fft"
+) -> tuple[float, float]:
     """Amplitude and phase (rad) of the weighted unit sine over the steady part."""
     t = np.arange(round((SETTLE_S + STEADY_S) * fs_hz)) / fs_hz
     y = weight(np.sin(2 * np.pi * f_hz * t), fs_hz, name, method)  # type: ignore[arg-type]
@@ -95,12 +115,19 @@ def test_fft_weighting_is_exact_to_45hz_at_100hz_telemetry(name: str, f_hz: floa
     assert phase == pytest.approx(np.angle(h), abs=1e-3)
 
 
-@pytest.mark.parametrize(("fs_hz", "f_hz", "bound"), [
-    (1000.0, 5.0, 1e-4), (1000.0, 20.0, 1e-3), (1000.0, 45.0, 5e-3), (1000.0, 80.0, 1.5e-2),
-    (5000.0, 80.0, 1e-3),
-])
+@pytest.mark.parametrize(
+    ("fs_hz", "f_hz", "bound"),
+    [
+        (1000.0, 5.0, 1e-4),
+        (1000.0, 20.0, 1e-3),
+        (1000.0, 45.0, 5e-3),
+        (1000.0, 80.0, 1.5e-2),
+        (5000.0, 80.0, 1e-3),
+    ],
+)
 def test_iir_weighting_error_stays_within_documented_bound(
-        fs_hz: float, f_hz: float, bound: float) -> None:
+    fs_hz: float, f_hz: float, bound: float
+) -> None:
     amp, _ = _steady_sine_response(f_hz, fs_hz, method="iir")
     assert abs(amp / weighting_gain("Wk", f_hz) - 1.0) < bound
 
@@ -191,7 +218,7 @@ def test_running_rms_starts_at_rest_and_never_exceeds_steady_value() -> None:
     r = running_rms(y, fs)
     assert r.shape == y.shape
     assert r[0] < 0.1
-    assert r[: int(fs)].max() <= r[int(fs):].max() + 1e-12
+    assert r[: int(fs)].max() <= r[int(fs) :].max() + 1e-12
     assert r[-1] == pytest.approx(1 / math.sqrt(2), rel=1e-6)
 
 

@@ -52,7 +52,8 @@ def test_h1_estimate_matches_analytic_transmissibility(random_run) -> None:
 
 
 def test_h1_coherence_is_high_where_the_seat_responds_and_falls_where_noise_dominates(
-        random_run) -> None:
+    random_run,
+) -> None:
     floor, seat, fs = random_run
     est = h1_transmissibility(floor, seat, fs, resolution_hz=0.1)
     assert est.coherence is not None
@@ -108,8 +109,12 @@ def test_dwell_ignores_harmonics_and_offset_of_a_nonlinear_response() -> None:
     fs, f = 500.0, 2.5
     t = np.arange(round(13.3 * fs)) / fs  # not an integer number of periods
     floor = np.sin(2 * np.pi * f * t)
-    seat = (0.8 * np.sin(2 * np.pi * f * t + 0.3) + 0.4 * np.sin(2 * np.pi * 3 * f * t)
-            + 0.2 * np.sin(2 * np.pi * 2 * f * t) + 0.5)
+    seat = (
+        0.8 * np.sin(2 * np.pi * f * t + 0.3)
+        + 0.4 * np.sin(2 * np.pi * 3 * f * t)
+        + 0.2 * np.sin(2 * np.pi * 2 * f * t)
+        + 0.5
+    )
     h = dwell_transmissibility(floor, seat, fs, f, settle_s=1.0)
     assert abs(h) == pytest.approx(0.8, rel=1e-9)
     assert np.angle(h) == pytest.approx(0.3, abs=1e-9)
