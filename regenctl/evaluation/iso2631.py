@@ -32,7 +32,7 @@ Time-domain weighting (:func:`weight`) has two methods:
     mapped by a bilinear transform prewarped at its own corner frequency), applied with
     ``scipy.signal.sosfilt``. Use it for streaming or for very long records; it needs
     fs >= 4 f2 (400 Hz) and its error grows towards high frequency (see :func:`weighting_error`;
-    run ``python -m regenctl.evaluation.iso2631`` for the figures).
+    :func:`print_weighting_error_table` prints the figures).
 
 Metrics work on the *weighted* signal ``aw`` (output of :func:`weight`), except the ratio
 functions and :func:`ride_metrics`, which take raw accelerations and weight them. Accelerations
@@ -221,7 +221,10 @@ def weight(
     it spares a filter at rest the start-up step). ``method="fft"`` (default) is exact in
     magnitude and phase below fs/2 at any rate; ``method="iir"`` is the causal SOS filter of
     :func:`weighting_sos` (fs >= 400 Hz). Content above fs/2 is absent from a sampled record, so
-    neither method can weight it. Returns an array of the signal's length.
+    neither method can weight it. With the FFT method, components close to fs/2 (above about
+    0.45 fs) also show an edge effect in the last seconds of the record (0.3 % at 49 Hz of
+    100 Hz telemetry), from the response being cut off at fs/2. Returns an array of the
+    signal's length.
     """
     x = _as_signal(signal)
     _check_fs(fs_hz)
@@ -247,16 +250,18 @@ def weighting_error(
 ) -> np.ndarray:
     """Relative gain error of :func:`weight` against the analog |W(f)|, measured with sines.
 
-    For each frequency, a unit sine of ``duration_s`` plus the settling time is weighted; the
-    gain is taken from a least-squares sine fit over the last ``duration_s`` seconds (the
-    steady part). Returns (measured - analog) / analog per frequency.
+    For each frequency, a unit sine of ``duration_s`` plus the settling time at either end is
+    weighted; the gain is taken from a least-squares sine fit over the middle ``duration_s``
+    seconds (the steady part, away from the start-up transient and from the record's end,
+    where components near fs/2 see the edge). Returns (measured - analog) / analog per
+    frequency.
     """
     freqs = np.atleast_1d(np.asarray(freq_hz, dtype=float))
     w = get_weighting(name)
     settle_s = 25.0 / w.slowest_decay_rate()
-    n = round((settle_s + duration_s) * fs_hz)
+    n = round((2 * settle_s + duration_s) * fs_hz)
     t = np.arange(n) / fs_hz
-    steady = t >= settle_s
+    steady = (t >= settle_s) & (t < settle_s + duration_s)
     errors = np.empty(freqs.size)
     for i, f in enumerate(freqs):
         y = weight(np.sin(2 * np.pi * f * t), fs_hz, name, method)
@@ -398,8 +403,8 @@ def ride_metrics(
     }
 
 
-def _main() -> None:
-    """Print the weighting error of both methods at several sampling rates."""
+def print_weighting_error_table() -> None:
+    """Print the weighting error (%) of both methods at 100 Hz, 1 kHz and 5 kHz sampling."""
     freqs = np.array([0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 40.0, 45.0, 49.0, 63.0, 80.0])
     for name in WEIGHTINGS:
         for method, rates in (("fft", (100.0, 1000.0, 5000.0)), ("iir", (1000.0, 5000.0))):
@@ -411,7 +416,3 @@ def _main() -> None:
                     f"{name} {method} fs={fs:g} Hz  max|err|={100 * np.max(np.abs(err)):.4f}%"
                     f"  {cells}"
                 )
-
-
-if __name__ == "__main__":
-    _main()

@@ -265,3 +265,22 @@ def test_ride_metrics_reports_every_table3_figure() -> None:
 def test_ride_metrics_refuses_records_of_different_length() -> None:
     with pytest.raises(ValueError, match="differ in length"):
         ride_metrics(np.zeros(100), np.zeros(99), 100.0)
+
+
+@pytest.mark.parametrize("fs_hz", [100.0, 1000.0])
+def test_weighted_white_noise_carries_the_weighting_up_to_nyquist_and_nothing_above(
+    fs_hz: float,
+) -> None:
+    # One-sided PSD of unit white noise is 2 / fs on 0..fs/2: a_w^2 = (2/fs) * int |W|^2 df.
+    x = np.random.default_rng(4).standard_normal(round(300 * fs_hz))
+    f = np.linspace(0.0, fs_hz / 2, 200_001)
+    g2 = weighting_gain("Wk", f) ** 2
+    expected = math.sqrt(2 / fs_hz * float(np.sum((g2[1:] + g2[:-1]) / 2 * np.diff(f))))
+    assert a_w(x, fs_hz) == pytest.approx(expected, rel=0.02)
+
+
+def test_weighting_error_reports_fft_exact_near_nyquist_and_iir_low_at_80hz() -> None:
+    fft_err = iso2631.weighting_error("Wk", 100.0, np.array([10.0, 49.0]), duration_s=20.0)
+    assert np.all(np.abs(fft_err) < 1e-4)
+    iir_err = iso2631.weighting_error("Wk", 1000.0, np.array([80.0]), "iir", duration_s=20.0)
+    assert -0.02 < iir_err[0] < -0.005
