@@ -1,0 +1,244 @@
+"""Parameters of the simulated seat: plants, end stops, rheostat motor, sensors, faults.
+
+Every number is a field declared with :func:`hal.params.param` so the config loader derives the
+schema (unit, bounds, meaning) from these dataclasses. Equation and table numbers refer to Ning et
+al. 2018, MSSP 106:94-113 (restated in ``shared/spec/seat-suspension.md``).
+
+Times of faults (``start_s``) are on the plant's clock: 0 is the moment the seat was opened.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hal.params import param, section
+
+#: Sensor fault modes, in the order of their integer codes inside the sensor kernel.
+FAULT_MODES: tuple[str, ...] = ("none", "freeze", "dropout", "nan", "out_of_range")
+#: Plant models.
+PLANTS: tuple[str, ...] = ("integrated", "simplified")
+
+
+@dataclass(frozen=True)
+class EndStopParams:
+    """Rubber bump stops at both ends of the stroke (not in the paper; the real seat has them).
+
+    A stop pushes back with ``stiffness * penetration + damping * h'`` (never pulls). The default
+    stiffness keeps the penetration to about 6 mm per m/s of impact speed (sqrt(m / k)); its
+    frequency sqrt(k / m) = 158 rad/s is far inside the stability limit of a 1 ms step (2 / dt).
+    The damping gives a contact damping ratio of about 0.12 (restitution about 0.7, rubber-like).
+    """
+
+    lo_m: float = param(-0.06, unit="m", doc="deflection h where the lower stop engages",
+                        lo=-0.2, hi=0.0)
+    hi_m: float = param(0.06, unit="m", doc="deflection h where the upper stop engages",
+                        lo=0.0, hi=0.2)
+    stiffness_npm: float = param(2.0e6, unit="N/m", doc="bump-stop stiffness", lo=0.0, hi=5.0e6)
+    damping_nspm: float = param(3000.0, unit="N s/m", doc="bump-stop damping while engaged",
+                                lo=0.0, hi=2.0e4)
+
+    def __post_init__(self) -> None:
+        if not self.lo_m < self.hi_m:
+            raise ValueError(f"end stops: lo_m ({self.lo_m}) must be below hi_m ({self.hi_m})")
+
+
+@dataclass(frozen=True)
+class IntegratedParams:
+    """Integrated electromechanical model, Eq. 1-10 and Table 1."""
+
+    ri_ohm: float = param(5.0, unit="Ohm", doc="generator internal resistance Ri (Eq. 5)",
+                          lo=0.01, hi=1000.0)
+    ke_vspr: float = param(0.45, unit="V s/rad", doc="back-EMF constant ke (Eq. 4)",
+                           lo=0.0, hi=10.0)
+    kt_nmpa: float = param(0.45, unit="N m/A", doc="torque constant kT (Eq. 6)", lo=0.0, hi=10.0)
+    inductance_h: float = param(0.01, unit="H", doc="internal inductance L (Eq. 5)",
+                                lo=1e-6, hi=1.0)
+    jm_kgm2: float = param(0.26e-4, unit="kg m^2", doc="rotor inertia Jm (Eq. 7)",
+                           lo=0.0, hi=1e-2)
+    rg: float = param(20.0, doc="gear reducer ratio rg (Eq. 3)", lo=1.0, hi=200.0)
+    f0_n: float = param(60.0, unit="N", doc="Coulomb friction f0 (Eq. 8)", lo=0.0, hi=1000.0)
+    l0_m: float = param(0.287, unit="m", doc="scissor bar length L0 (Eq. 1)", lo=0.05, hi=2.0)
+    h0_m: float = param(0.01, unit="m", doc="initial suspension height term h0 (Eq. 1)",
+                        lo=-0.5, hi=0.5)
+    ks_npm: float = param(4600.0, unit="N/m", doc="spring stiffness ks (Eq. 8)",
+                          lo=0.0, hi=1.0e6)
+    mass_kg: float = param(80.0, unit="kg", doc="seat load mass m", lo=1.0, hi=500.0)
+    diode_drop_v: float = param(0.0, unit="V",
+                                doc="rectifier drop on the generator circuit (paper: none)",
+                                lo=0.0, hi=5.0)
+    test_bias_force_n: float = param(-952.87, unit="N",
+                                     doc="test rig bias force f_b (Eq. 9), imposed-motion test",
+                                     lo=-1e4, hi=1e4)
+    end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
+
+
+@dataclass(frozen=True)
+class SimplifiedParams:
+    """Simplified mass-spring-damper model for control, Eq. 11-14 and Table 2.
+
+    k(Re) = k0 + ak / (bk + Re) + ck (Eq. 11), c(Re) = c0 + ac / (bc + Re) + cc (Eq. 12).
+    """
+
+    k0_npm: float = param(4500.0, unit="N/m", doc="base stiffness k0 (Eq. 11)", lo=0.0, hi=1e6)
+    c0_nspm: float = param(136.16, unit="N s/m", doc="base damping c0 (Eq. 12)", lo=0.0, hi=1e5)
+    ak: float = param(3592.0, unit="N Ohm/m", doc="ak of Eq. 11", lo=-1e6, hi=1e6)
+    bk_ohm: float = param(2.345, unit="Ohm", doc="bk of Eq. 11", lo=1e-3, hi=1e3)
+    ck_npm: float = param(-99.94, unit="N/m", doc="ck of Eq. 11", lo=-1e6, hi=1e6)
+    ac: float = param(4065.0, unit="N s Ohm/m", doc="ac of Eq. 12", lo=-1e6, hi=1e6)
+    bc_ohm: float = param(5.292, unit="Ohm", doc="bc of Eq. 12", lo=1e-3, hi=1e3)
+    cc_nspm: float = param(-78.73, unit="N s/m", doc="cc of Eq. 12", lo=-1e6, hi=1e6)
+    mass_kg: float = param(80.0, unit="kg", doc="seat load mass m (Eq. 13)", lo=1.0, hi=500.0)
+    f0_n: float = param(60.0, unit="N", doc="Coulomb friction, the disturbance Fd of Eq. 14",
+                        lo=0.0, hi=1000.0)
+    end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
+
+
+@dataclass(frozen=True)
+class RheostatParams:
+    """The rotary rheostat and the small motor that turns it.
+
+    Re = clip(angle / deg_per_ohm, r_min, r_max). The motor turns at most ``rate_limit_deg_s``;
+    the default 600 deg/s (a hobby-servo-class drive: 60 deg in 0.1 s) sweeps the full
+    100 degrees in 1/6 s, i.e. 6 degrees (3 Ohm) per 10 ms control cycle.
+    """
+
+    r_min_ohm: float = param(0.0, unit="Ohm", doc="lowest resistance", lo=0.0, hi=1000.0)
+    r_max_ohm: float = param(50.0, unit="Ohm", doc="highest resistance", lo=0.0, hi=1000.0)
+    deg_per_ohm: float = param(2.0, unit="deg/Ohm", doc="rotation per Ohm", lo=0.01, hi=100.0)
+    angle_max_deg: float = param(100.0, unit="deg", doc="mechanical travel (0 to this)",
+                                 lo=1.0, hi=360.0)
+    rate_limit_deg_s: float = param(600.0, unit="deg/s", doc="motor rotation-rate limit",
+                                    lo=1.0, hi=1e5)
+    initial_angle_deg: float = param(100.0, unit="deg", doc="angle at open (100 = 50 Ohm)",
+                                     lo=0.0, hi=360.0)
+
+    def __post_init__(self) -> None:
+        if not self.r_min_ohm < self.r_max_ohm:
+            raise ValueError("rheostat: r_min_ohm must be below r_max_ohm")
+        if self.initial_angle_deg > self.angle_max_deg:
+            raise ValueError("rheostat: initial_angle_deg exceeds angle_max_deg")
+
+
+@dataclass(frozen=True)
+class ChannelSensorParams:
+    """One sensor channel: delay, bias, Gaussian noise, quantisation, measuring range.
+
+    The reading is ``quantise(true(t - delay) + bias + noise)``; outside [range_lo, range_hi]
+    the value saturates at the range end and the channel reports Health.OUT_OF_RANGE.
+    """
+
+    noise_std: float = param(0.0, doc="standard deviation of white noise, channel unit",
+                             lo=0.0, hi=1e3)
+    bias: float = param(0.0, doc="constant offset, channel unit", lo=-1e3, hi=1e3)
+    quantum: float = param(0.0, doc="quantisation step, channel unit (0 = none)", lo=0.0, hi=1e3)
+    delay_s: float = param(0.0, unit="s", doc="transport delay (rounded to internal steps)",
+                           lo=0.0, hi=0.5)
+    range_lo: float = param(-math.inf, doc="lower end of the measuring range, channel unit")
+    range_hi: float = param(math.inf, doc="upper end of the measuring range, channel unit")
+
+    def __post_init__(self) -> None:
+        if not self.range_lo < self.range_hi:
+            raise ValueError("sensor: range_lo must be below range_hi")
+
+
+def _laser() -> ChannelSensorParams:
+    # Laser triangulation (ILD1302 class): ~20 um noise and resolution, ~1 ms latency (750 Hz).
+    # The span (+-70 mm) covers the stroke (+-60 mm) plus the end-stop penetration, so a healthy
+    # seat stays in range; an ILD1302-100 centred on the equilibrium would cover +-50 mm.
+    return ChannelSensorParams(noise_std=20e-6, quantum=20e-6, delay_s=1e-3,
+                               range_lo=-0.07, range_hi=0.07)
+
+
+def _accelerometer() -> ChannelSensorParams:
+    # ACXL203EB class: +-2 g span, ~0.015 m/s^2 noise, 16-bit ADC over +-2 g.
+    return ChannelSensorParams(noise_std=0.015, quantum=2 * 19.6133 / 65536, delay_s=0.0,
+                               range_lo=-19.6133, range_hi=19.6133)
+
+
+def _current() -> ChannelSensorParams:
+    # Current through Re (NI 9227 class, +-5 A): ~1 mA noise.
+    return ChannelSensorParams(noise_std=1e-3, delay_s=0.0, range_lo=-5.0, range_hi=5.0)
+
+
+def _voltage() -> ChannelSensorParams:
+    # Voltage across Re: ~5 mV noise, +-100 V span.
+    return ChannelSensorParams(noise_std=5e-3, delay_s=0.0, range_lo=-100.0, range_hi=100.0)
+
+
+def _angle() -> ChannelSensorParams:
+    # Rheostat shaft potentiometer: 0.05 deg noise, 0.1 deg resolution.
+    return ChannelSensorParams(noise_std=0.05, quantum=0.1, delay_s=0.0,
+                               range_lo=-5.0, range_hi=105.0)
+
+
+@dataclass(frozen=True)
+class SensorsParams:
+    """One :class:`ChannelSensorParams` per channel of :data:`hal.base.CHANNELS`."""
+
+    deflection: ChannelSensorParams = section(_laser, doc="laser deflection sensor, m")
+    seat_acc: ChannelSensorParams = section(_accelerometer, doc="seat-top accelerometer, m/s^2")
+    base_acc: ChannelSensorParams = section(_accelerometer, doc="seat-base accelerometer, m/s^2")
+    current: ChannelSensorParams = section(_current, doc="current through Re, A")
+    voltage: ChannelSensorParams = section(_voltage, doc="voltage across Re, V")
+    rheostat_angle: ChannelSensorParams = section(_angle, doc="rheostat angle feedback, deg")
+
+
+@dataclass(frozen=True)
+class ChannelFaultParams:
+    """A fault injected on one sensor channel during [start_s, start_s + duration_s).
+
+    Modes: ``freeze`` (the value stays at the last reading before the fault, Health.STALE),
+    ``dropout`` (a fraction ``dropout_rate`` of the reads is lost; a lost read repeats the last
+    delivered value, Health.STALE), ``nan`` (NaN, Health.INVALID), ``out_of_range`` (a value 10%
+    of the span beyond the range, Health.OUT_OF_RANGE).
+    """
+
+    mode: str = param("none", doc="fault mode", choices=FAULT_MODES)
+    start_s: float = param(0.0, unit="s", doc="fault start on the plant clock", lo=0.0)
+    duration_s: float = param(math.inf, unit="s", doc="fault length (inf = forever)", lo=0.0)
+    dropout_rate: float = param(1.0, doc="fraction of reads lost in dropout mode", lo=0.0, hi=1.0)
+
+    def __post_init__(self) -> None:
+        if self.mode not in FAULT_MODES:
+            raise ValueError(f"fault mode must be one of {FAULT_MODES}, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class RheostatStuckParams:
+    """The rheostat motor stops moving during [start_s, start_s + duration_s) when enabled."""
+
+    enabled: bool = param(False, doc="inject the stuck-motor fault")
+    start_s: float = param(0.0, unit="s", doc="fault start on the plant clock", lo=0.0)
+    duration_s: float = param(math.inf, unit="s", doc="fault length (inf = forever)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class FaultsParams:
+    """Injected faults, one per sensor channel plus the stuck rheostat motor. Off by default."""
+
+    deflection: ChannelFaultParams = section(ChannelFaultParams, doc="deflection channel")
+    seat_acc: ChannelFaultParams = section(ChannelFaultParams, doc="seat acceleration channel")
+    base_acc: ChannelFaultParams = section(ChannelFaultParams, doc="base acceleration channel")
+    current: ChannelFaultParams = section(ChannelFaultParams, doc="current channel")
+    voltage: ChannelFaultParams = section(ChannelFaultParams, doc="voltage channel")
+    rheostat_angle: ChannelFaultParams = section(ChannelFaultParams, doc="angle channel")
+    rheostat_stuck: RheostatStuckParams = section(RheostatStuckParams, doc="stuck motor")
+
+
+@dataclass(frozen=True)
+class SimSeatParams:
+    """The whole simulated seat."""
+
+    plant: str = param("integrated", doc="plant model", choices=PLANTS)
+    dt_s: float = param(1e-3, unit="s", doc="internal integration step", lo=1e-6, hi=1e-3)
+    seed: int = param(0, doc="seed of the sensor noise and fault random streams", lo=0)
+    integrated: IntegratedParams = section(IntegratedParams, doc="integrated model, Eq. 1-10")
+    simplified: SimplifiedParams = section(SimplifiedParams, doc="simplified model, Eq. 11-14")
+    rheostat: RheostatParams = section(RheostatParams, doc="rheostat and its motor")
+    sensors: SensorsParams = section(SensorsParams, doc="sensor models")
+    faults: FaultsParams = section(FaultsParams, doc="fault injection")
+
+    def __post_init__(self) -> None:
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant must be one of {PLANTS}, got {self.plant!r}")

@@ -1,0 +1,613 @@
+"""Plant kernels: the seat, its generator circuit and the rheostat motor, compiled with numba.
+
+Two plants share one kernel signature and one output layout:
+
+* :func:`advance_integrated`: the electromechanical model of Eq. 1-10 (Table 1).
+* :func:`advance_simplified`: the mass-spring-damper of Eq. 11-14 (Table 2).
+
+Each call advances ``n`` internal steps of ``dt`` against a block of floor motion, turning the
+rheostat motor toward its command at its rate limit inside the loop, so the plant sees the
+resistance actually reached. Results go into a preallocated ``out`` array, one row per step, in
+the column order of :data:`OUT_COLUMNS`; rows are addressed ``(row0 + k) % out.shape[0]`` so the
+same array serves as a ring buffer (sensor delays) or as a full record.
+
+Integration (both plants) is in relative coordinates h = zs - zv, h' = zs' - zv', driven by the
+floor acceleration zv''; zs and zs' are reported as h + zv, h' + zv'. The floor sample ``j`` of a
+block is the floor at plant time ``j * dt``; step ``k`` (from ``k dt`` to ``(k+1) dt``) is driven
+by the mean of the floor accelerations at its two ends (second order in the forcing) and
+reports the floor sample at its end. The velocity update is semi-implicit: viscous terms
+(generator, Eq. 12 damping) are implicit in the new velocity, Coulomb friction is an implicit
+stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is exactly 0;
+otherwise it slides with f0 opposing), position follows with the new velocity (symplectic
+Euler). The bump stops are explicit (their frequency is far below 2 / dt).
+
+Integrated plant, per step with the lever g = 2 rg / sqrt(L0^2 - H^2), H = h0 + h (Eq. 1, 3):
+
+* Circuit (Eq. 4-5): L di/dt = ke omega - (Ri + Re) i is solved exactly over the step for
+  omega = g h' varying linearly from its old to its new value (tau = L / (Ri + Re), the pole
+  500..5500 1/s needs no sub-stepping): i(t) = i_p(t) + (i0 - i_p(0)) e^(-t/tau) with
+  i_p = ke (omega - tau omega') / R. The force uses the exact step-average current, which is
+  linear in the new velocity and enters the velocity update implicitly.
+* Force on the relative coordinate (Eq. 6-8, Jm omega' = Jm (g h'' + g' h'^2)):
+  (m + Jm g^2) h'' = -m zv'' - g kT i_avg - Jm g g' h'^2 - f0 sgn(h') - ks h - F_stop.
+  Gravity is balanced by the spring preload; h is measured from that equilibrium.
+* An optional rectifier drop Vd turns i_inf into a dead zone (ke omega - Vd sat(ke omega / Vd))
+  / R, the saturated part taken at the start of the step (bounded, so explicit is stable).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from hal.sim.params import (
+    EndStopParams,
+    IntegratedParams,
+    RheostatParams,
+    SimplifiedParams,
+    SimSeatParams,
+)
+
+#: Output columns of the kernels, in order.
+OUT_COLUMNS: tuple[str, ...] = (
+    "t",  # plant time at the end of the step, s
+    "zs",  # seat absolute displacement, m
+    "zs_dot",  # seat absolute velocity, m/s
+    "zs_acc",  # seat absolute acceleration (mean over the step), m/s^2
+    "zv",  # floor displacement, m
+    "zv_dot",  # floor velocity, m/s
+    "zv_acc",  # floor acceleration, m/s^2
+    "h",  # deflection zs - zv, m
+    "h_dot",  # deflection rate, m/s
+    "omega",  # generator shaft speed, rad/s (Eq. 3)
+    "i",  # signed generator current, A (Eq. 5)
+    "load_current",  # rectified current through Re, A
+    "load_voltage",  # voltage across Re, V (Eq. 10)
+    "power",  # power dissipated in Re, W
+    "re_ohm",  # external resistance reached by the rheostat, Ohm
+    "angle_deg",  # rheostat angle reached, deg
+    "endstop_force",  # bump-stop force on the relative coordinate (resisting), N
+    "susp_force",  # total suspension force on the seat mass = m zs'', N (Eq. 8, -F_t)
+    "friction_force",  # Coulomb friction on the relative coordinate (resisting), N
+)
+COL: dict[str, int] = {name: j for j, name in enumerate(OUT_COLUMNS)}
+N_OUT = len(OUT_COLUMNS)
+
+# --- state vector -------------------------------------------------------------------------
+S_H = 0  # deflection, m
+S_V = 1  # deflection rate, m/s
+S_I = 2  # generator current, A
+S_ANGLE = 3  # rheostat angle reached, deg
+S_CMD = 4  # rheostat angle commanded, deg
+S_STEPS = 5  # steps done
+S_HITS = 6  # end-stop entries
+S_REGION = 7  # -1 in the lower stop, +1 in the upper stop, 0 free
+S_AV_PREV = 8  # floor acceleration at the start of the next step, m/s^2
+N_STATE = 9
+
+# --- parameter vector ---------------------------------------------------------------------
+P_DT = 0
+P_MASS = 1
+P_F0 = 2
+P_STOP_LO = 3
+P_STOP_HI = 4
+P_STOP_K = 5
+P_STOP_C = 6
+P_R_MIN = 7
+P_R_MAX = 8
+P_DEG_PER_OHM = 9
+P_ANGLE_MAX = 10
+P_RATE = 11
+P_STUCK_START = 12
+P_STUCK_END = 13
+P_RI = 14
+P_KE = 15
+P_KT = 16
+P_L = 17
+P_JM = 18
+P_RG = 19
+P_L0 = 20
+P_H0 = 21
+P_KS = 22
+P_VD = 23
+P_K0 = 24
+P_C0 = 25
+P_AK = 26
+P_BK = 27
+P_CK = 28
+P_AC = 29
+P_BC = 30
+P_CC = 31
+N_PARAM = 32
+
+#: |H| is never allowed past this fraction of L0 inside sqrt(L0^2 - H^2) (defensive clamp).
+H_CLAMP_FRACTION = 0.95
+
+
+def pack_params(seat: SimSeatParams) -> np.ndarray:
+    """The float64 parameter vector the kernels read, built from a :class:`SimSeatParams`.
+
+    Mass, friction and end stops come from the section of the selected plant; the electrical
+    constants always come from the integrated section (the simplified plant uses them only to
+    report a quasi-static current, see :func:`advance_simplified`).
+    """
+    ip, sp, rh = seat.integrated, seat.simplified, seat.rheostat
+    main = ip if seat.plant == "integrated" else sp
+    stops: EndStopParams = main.end_stops
+    stuck = seat.faults.rheostat_stuck
+    p = np.zeros(N_PARAM)
+    p[P_DT] = seat.dt_s
+    p[P_MASS] = main.mass_kg
+    p[P_F0] = main.f0_n
+    p[P_STOP_LO] = stops.lo_m
+    p[P_STOP_HI] = stops.hi_m
+    p[P_STOP_K] = stops.stiffness_npm
+    p[P_STOP_C] = stops.damping_nspm
+    p[P_R_MIN] = rh.r_min_ohm
+    p[P_R_MAX] = rh.r_max_ohm
+    p[P_DEG_PER_OHM] = rh.deg_per_ohm
+    p[P_ANGLE_MAX] = rh.angle_max_deg
+    p[P_RATE] = rh.rate_limit_deg_s
+    p[P_STUCK_START] = stuck.start_s if stuck.enabled else math.inf
+    p[P_STUCK_END] = stuck.start_s + stuck.duration_s if stuck.enabled else math.inf
+    p[P_RI] = ip.ri_ohm
+    p[P_KE] = ip.ke_vspr
+    p[P_KT] = ip.kt_nmpa
+    p[P_L] = ip.inductance_h
+    p[P_JM] = ip.jm_kgm2
+    p[P_RG] = ip.rg
+    p[P_L0] = ip.l0_m
+    p[P_H0] = ip.h0_m
+    p[P_KS] = ip.ks_npm
+    p[P_VD] = ip.diode_drop_v
+    p[P_K0] = sp.k0_npm
+    p[P_C0] = sp.c0_nspm
+    p[P_AK] = sp.ak
+    p[P_BK] = sp.bk_ohm
+    p[P_CK] = sp.ck_npm
+    p[P_AC] = sp.ac
+    p[P_BC] = sp.bc_ohm
+    p[P_CC] = sp.cc_nspm
+    return p
+
+
+def new_state(seat: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0,
+              zv_acc0: float = 0.0) -> np.ndarray:
+    """A fresh state vector: deflection ``h_m`` (default the static equilibrium) and rate
+    ``h_dot_mps``, rheostat at its initial angle, no current; ``zv_acc0`` is the floor
+    acceleration at plant time 0, m/s^2."""
+    st = np.zeros(N_STATE)
+    st[S_AV_PREV] = zv_acc0
+    st[S_H] = h_m
+    st[S_V] = h_dot_mps
+    angle = min(max(seat.rheostat.initial_angle_deg, 0.0), seat.rheostat.angle_max_deg)
+    st[S_ANGLE] = angle
+    st[S_CMD] = angle
+    return st
+
+
+def resistance_of_angle(angle_deg: float, rheostat: RheostatParams) -> float:
+    """Re reached at ``angle_deg``: clip(angle / deg_per_ohm, r_min, r_max), Ohm."""
+    return min(max(angle_deg / rheostat.deg_per_ohm, rheostat.r_min_ohm), rheostat.r_max_ohm)
+
+
+def initial_row(seat: SimSeatParams, state: np.ndarray, zv: float, zv_dot: float,
+                zv_acc: float) -> np.ndarray:
+    """The output row describing ``state`` at plant time 0 (before any step)."""
+    row = np.zeros(N_OUT)
+    h, v = state[S_H], state[S_V]
+    row[COL["zs"]] = h + zv
+    row[COL["zs_dot"]] = v + zv_dot
+    row[COL["zs_acc"]] = zv_acc
+    row[COL["zv"]] = zv
+    row[COL["zv_dot"]] = zv_dot
+    row[COL["zv_acc"]] = zv_acc
+    row[COL["h"]] = h
+    row[COL["h_dot"]] = v
+    row[COL["re_ohm"]] = resistance_of_angle(state[S_ANGLE], seat.rheostat)
+    row[COL["angle_deg"]] = state[S_ANGLE]
+    return row
+
+
+# --- kernels ------------------------------------------------------------------------------
+@njit(cache=True)
+def _rheostat_step(state: np.ndarray, p: np.ndarray, t: float) -> float:
+    """Turn the rheostat toward its command at the rate limit; return the Re reached, Ohm."""
+    angle = state[S_ANGLE]
+    if not (p[P_STUCK_START] <= t < p[P_STUCK_END]):
+        d = state[S_CMD] - angle
+        dmax = p[P_RATE] * p[P_DT]
+        if d > dmax:
+            d = dmax
+        elif d < -dmax:
+            d = -dmax
+        angle += d
+        if angle < 0.0:
+            angle = 0.0
+        elif angle > p[P_ANGLE_MAX]:
+            angle = p[P_ANGLE_MAX]
+        state[S_ANGLE] = angle
+    re = angle / p[P_DEG_PER_OHM]
+    if re < p[P_R_MIN]:
+        re = p[P_R_MIN]
+    elif re > p[P_R_MAX]:
+        re = p[P_R_MAX]
+    return re
+
+
+@njit(cache=True)
+def _lever(p: np.ndarray, h: float) -> tuple[float, float]:
+    """Lever g = 2 rg / sqrt(L0^2 - H^2) (rad/m, Eq. 1 and 3) and dg/dh (rad/m^2)."""
+    l0 = p[P_L0]
+    big_h = p[P_H0] + h
+    lim = H_CLAMP_FRACTION * l0
+    if big_h > lim:
+        big_h = lim
+    elif big_h < -lim:
+        big_h = -lim
+    s = math.sqrt(l0 * l0 - big_h * big_h)
+    g = 2.0 * p[P_RG] / s
+    return g, g * big_h / (s * s)
+
+
+@njit(cache=True)
+def _stop_force(p: np.ndarray, h: float, v: float) -> float:
+    """Bump-stop force resisting the deflection (positive pushes h down), N; never pulls."""
+    if h > p[P_STOP_HI]:
+        f = p[P_STOP_K] * (h - p[P_STOP_HI]) + p[P_STOP_C] * v
+        return f if f > 0.0 else 0.0
+    if h < p[P_STOP_LO]:
+        f = p[P_STOP_K] * (h - p[P_STOP_LO]) + p[P_STOP_C] * v
+        return f if f < 0.0 else 0.0
+    return 0.0
+
+
+@njit(cache=True)
+def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
+                c_impl: float) -> tuple[float, float]:
+    """Implicit Coulomb friction: new velocity and the friction force that acted.
+
+    ``mom_free`` is M v + dt F (momentum after the step without friction and without the
+    implicit viscous term ``c_impl``). Sticks (v = 0 exactly) when f0 dt can absorb it.
+    """
+    if abs(mom_free) <= f0 * dt:
+        return 0.0, mom_free / dt
+    fr = f0 if mom_free > 0.0 else -f0
+    return (mom_free - dt * fr) / (mass_eff + dt * c_impl), fr
+
+
+@njit(cache=True)
+def _write_row(out: np.ndarray, r: int, t: float, h: float, v: float, a_rel: float,
+               zv: float, vv: float, av: float, omega: float, i: float, re: float,
+               angle: float, fstop: float, mass: float, fr: float) -> None:
+    zs_acc = a_rel + av
+    out[r, 0] = t
+    out[r, 1] = h + zv
+    out[r, 2] = v + vv
+    out[r, 3] = zs_acc
+    out[r, 4] = zv
+    out[r, 5] = vv
+    out[r, 6] = av
+    out[r, 7] = h
+    out[r, 8] = v
+    out[r, 9] = omega
+    out[r, 10] = i
+    out[r, 11] = abs(i)
+    out[r, 12] = abs(i) * re
+    out[r, 13] = i * i * re
+    out[r, 14] = re
+    out[r, 15] = angle
+    out[r, 16] = fstop
+    out[r, 17] = mass * zs_acc
+    out[r, 18] = fr
+
+
+@njit(cache=True)
+def _count_stop(state: np.ndarray, p: np.ndarray, h: float) -> None:
+    region = 0.0
+    if h > p[P_STOP_HI]:
+        region = 1.0
+    elif h < p[P_STOP_LO]:
+        region = -1.0
+    if region != 0.0 and region != state[S_REGION]:
+        state[S_HITS] += 1.0
+    state[S_REGION] = region
+
+
+@njit(cache=True)
+def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
+                       vv: np.ndarray, av: np.ndarray, ex_pos: int, out: np.ndarray,
+                       row0: int) -> int:
+    """Advance the integrated plant (Eq. 1-10) by ``n`` steps; return ``n``.
+
+    Args:
+        n: steps to take.
+        state: state vector (``S_*`` layout), updated in place; ``state[S_CMD]`` is the
+            rheostat command, deg.
+        p: parameter vector from :func:`pack_params`.
+        zv, vv, av: floor displacement (m), velocity (m/s), acceleration (m/s^2); step ``k``
+            uses index ``ex_pos + k``.
+        ex_pos: first floor index to use.
+        out: output rows (``OUT_COLUMNS``); step ``k`` writes row ``(row0 + k) % len(out)``.
+        row0: row of the first step.
+    """
+    dt = p[P_DT]
+    m = p[P_MASS]
+    f0 = p[P_F0]
+    ke = p[P_KE]
+    kt = p[P_KT]
+    jm = p[P_JM]
+    ks = p[P_KS]
+    vd = p[P_VD]
+    rows = out.shape[0]
+    h = state[S_H]
+    v = state[S_V]
+    i = state[S_I]
+    steps = state[S_STEPS]
+    for k in range(n):
+        j = ex_pos + k
+        re = _rheostat_step(state, p, steps * dt)
+        g, gp = _lever(p, h)
+        mass_eff = m + jm * g * g
+        r_tot = p[P_RI] + re
+        a = dt * r_tot / p[P_L]
+        e = math.exp(-a)
+        phi = -math.expm1(-a) / a
+        # dead-zone part of the rectifier drop, from the speed at the start of the step
+        vd_term = 0.0
+        if vd > 0.0:
+            x = ke * g * v / vd
+            if x > 1.0:
+                x = 1.0
+            elif x < -1.0:
+                x = -1.0
+            vd_term = vd * x
+        # current with omega linear over the step, from w0 = g v to w1 = g v_new (exact):
+        # i_avg = phi i + c0 w0 + c1 w1 - (1 - phi) vd_term / R, c1 > 0 taken implicitly
+        kr = ke / r_tot
+        tdt = (1.0 - phi) / a  # (tau / dt) (1 - phi)
+        c1 = kr * (0.5 - tdt)
+        c0 = kr * (0.5 + tdt - phi)
+        w0 = g * v
+        c_gen = g * kt * c1 * g
+        f_gen0 = g * kt * (phi * i + c0 * w0 - (1.0 - phi) * vd_term / r_tot)
+        fstop = _stop_force(p, h, v)
+        av_mid = 0.5 * (state[S_AV_PREV] + av[j])
+        f_free = -m * av_mid - ks * h - jm * g * gp * v * v - fstop - f_gen0
+        v_new, fr = _stick_slip(mass_eff * v + dt * f_free, dt, f0, mass_eff, c_gen)
+        omega = g * v_new
+        tau_wd = (omega - w0) / a  # tau * d(omega)/dt
+        i = kr * (omega - tau_wd) + (i - kr * (w0 - tau_wd)) * e - (1.0 - e) * vd_term / r_tot
+        a_rel = (v_new - v) / dt
+        h = h + dt * v_new
+        v = v_new
+        steps += 1.0
+        state[S_H] = h
+        state[S_V] = v
+        state[S_I] = i
+        state[S_STEPS] = steps
+        state[S_AV_PREV] = av[j]
+        _count_stop(state, p, h)
+        _write_row(out, (row0 + k) % rows, steps * dt, h, v, a_rel, zv[j], vv[j], av[j],
+                   omega, i, re, state[S_ANGLE], fstop, m, fr)
+    return n
+
+
+@njit(cache=True)
+def simplified_k(p: np.ndarray, re: float) -> float:
+    """Stiffness k(Re) = k0 + ak / (bk + Re) + ck, N/m (Eq. 11)."""
+    return p[P_K0] + p[P_AK] / (p[P_BK] + re) + p[P_CK]
+
+
+@njit(cache=True)
+def simplified_c(p: np.ndarray, re: float) -> float:
+    """Damping c(Re) = c0 + ac / (bc + Re) + cc, N s/m (Eq. 12)."""
+    return p[P_C0] + p[P_AC] / (p[P_BC] + re) + p[P_CC]
+
+
+@njit(cache=True)
+def advance_simplified(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
+                       vv: np.ndarray, av: np.ndarray, ex_pos: int, out: np.ndarray,
+                       row0: int) -> int:
+    """Advance the simplified plant by ``n`` steps; return ``n``. Arguments as
+    :func:`advance_integrated`.
+
+    m zs'' = -k(Re) (zs - zv) - c(Re) (zs' - zv') - Fd - F_stop (Eq. 11-13), with Fd the
+    Coulomb friction f0 sgn(h') (Eq. 14, model error left out). The model has no circuit; the
+    current, voltage and power columns report the quasi-static generator current
+    ke g h' / (Ri + Re) of the integrated model's constants, for harvesting estimates only.
+    """
+    dt = p[P_DT]
+    m = p[P_MASS]
+    f0 = p[P_F0]
+    rows = out.shape[0]
+    h = state[S_H]
+    v = state[S_V]
+    steps = state[S_STEPS]
+    for k in range(n):
+        j = ex_pos + k
+        re = _rheostat_step(state, p, steps * dt)
+        stiff = simplified_k(p, re)
+        damp = simplified_c(p, re)
+        fstop = _stop_force(p, h, v)
+        av_mid = 0.5 * (state[S_AV_PREV] + av[j])
+        f_free = -m * av_mid - stiff * h - fstop
+        v_new, fr = _stick_slip(m * v + dt * f_free, dt, f0, m, damp)
+        a_rel = (v_new - v) / dt
+        h = h + dt * v_new
+        v = v_new
+        g, _ = _lever(p, h)
+        omega = g * v
+        i = p[P_KE] * omega / (p[P_RI] + re)
+        steps += 1.0
+        state[S_H] = h
+        state[S_V] = v
+        state[S_I] = i
+        state[S_STEPS] = steps
+        state[S_AV_PREV] = av[j]
+        _count_stop(state, p, h)
+        _write_row(out, (row0 + k) % rows, steps * dt, h, v, a_rel, zv[j], vv[j], av[j],
+                   omega, i, re, state[S_ANGLE], fstop, m, fr)
+    return n
+
+
+def kernel_for(plant: str):
+    """The advance kernel of a plant name ("integrated" or "simplified")."""
+    return advance_integrated if plant == "integrated" else advance_simplified
+
+
+# --- offline driver -----------------------------------------------------------------------
+class Plant:
+    """Runs a plant kernel over given floor arrays (offline studies and tests).
+
+    Args:
+        params: the seat parameters (``plant`` selects the model).
+        h_m, h_dot_mps: initial deflection and rate (default: at rest at equilibrium).
+        zv_acc0: floor acceleration at plant time 0 (the first :meth:`run` sample is the floor
+            at the end of the first step).
+    """
+
+    def __init__(self, params: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0,
+                 zv_acc0: float = 0.0) -> None:
+        self.params = params
+        self.dt_s = params.dt_s
+        self._p = pack_params(params)
+        self._kernel = kernel_for(params.plant)
+        self.state = new_state(params, h_m, h_dot_mps, zv_acc0)
+
+    def command(self, angle_deg: float) -> None:
+        """Set the rheostat command, deg (clamped to the rheostat's travel)."""
+        self.state[S_CMD] = min(max(float(angle_deg), 0.0), self.params.rheostat.angle_max_deg)
+
+    def set_resistance(self, re_ohm: float) -> None:
+        """Put the rheostat at ``re_ohm`` at once (angle and command), for fixed-Re studies."""
+        angle = re_ohm * self.params.rheostat.deg_per_ohm
+        self.command(angle)
+        self.state[S_ANGLE] = self.state[S_CMD]
+
+    @property
+    def steps(self) -> int:
+        """Steps taken so far."""
+        return int(self.state[S_STEPS])
+
+    @property
+    def end_stop_hits(self) -> int:
+        """Entries into an end stop so far."""
+        return int(self.state[S_HITS])
+
+    def run(self, zv: np.ndarray, zv_dot: np.ndarray, zv_acc: np.ndarray) -> dict[str, np.ndarray]:
+        """Advance one step per floor sample; return the outputs as columns (``OUT_COLUMNS``)."""
+        zv = np.ascontiguousarray(zv, dtype=np.float64)
+        zv_dot = np.ascontiguousarray(zv_dot, dtype=np.float64)
+        zv_acc = np.ascontiguousarray(zv_acc, dtype=np.float64)
+        n = len(zv)
+        out = np.empty((n, N_OUT))
+        self._kernel(n, self.state, self._p, zv, zv_dot, zv_acc, 0, out, 0)
+        return {name: out[:, j].copy() for j, name in enumerate(OUT_COLUMNS)}
+
+
+# --- electromechanical helpers --------------------------------------------------------------
+def lever_rad_per_m(p: IntegratedParams, h_m: float = 0.0) -> float:
+    """Lever 2 rg / sqrt(L0^2 - H^2) from deflection rate to shaft speed, rad/m (Eq. 1, 3)."""
+    big_h = p.h0_m + h_m
+    return 2.0 * p.rg / math.sqrt(p.l0_m**2 - big_h**2)
+
+
+def generator_damping(p: IntegratedParams, re_ohm: float, h_m: float = 0.0) -> float:
+    """Steady-state generator damping g^2 kT ke / (Ri + Re), N s/m (about 3935 / (5 + Re))."""
+    g = lever_rad_per_m(p, h_m)
+    return g * g * p.kt_nmpa * p.ke_vspr / (p.ri_ohm + re_ohm)
+
+
+def simplified_stiffness(p: SimplifiedParams, re_ohm: float) -> float:
+    """k(Re) = k0 + ak / (bk + Re) + ck, N/m (Eq. 11)."""
+    return p.k0_npm + p.ak / (p.bk_ohm + re_ohm) + p.ck_npm
+
+
+def simplified_damping(p: SimplifiedParams, re_ohm: float) -> float:
+    """c(Re) = c0 + ac / (bc + Re) + cc, N s/m (Eq. 12)."""
+    return p.c0_nspm + p.ac / (p.bc_ohm + re_ohm) + p.cc_nspm
+
+
+@njit(cache=True)
+def _imposed_kernel(ri: float, ke: float, kt: float, ind: float, jm: float, rg: float,
+                    f0: float, l0: float, h0: float, ks: float, bias: float, re: float,
+                    amp: float, w: float, dt: float, n: int, out: np.ndarray) -> None:
+    r_tot = ri + re
+    a = dt * r_tot / ind
+    e = math.exp(-a)
+    i = 0.0
+    for k in range(n + 1):
+        t = k * dt
+        if k > 0:
+            tm = t - 0.5 * dt
+            big_hm = h0 + amp * math.sin(w * tm)
+            om_mid = 2.0 * rg / math.sqrt(l0 * l0 - big_hm * big_hm) * amp * w * math.cos(w * tm)
+            i_inf = ke * om_mid / r_tot
+            i = i_inf + (i - i_inf) * e
+        h = amp * math.sin(w * t)
+        hd = amp * w * math.cos(w * t)
+        hdd = -amp * w * w * math.sin(w * t)
+        big_h = h0 + h
+        s = math.sqrt(l0 * l0 - big_h * big_h)
+        g = 2.0 * rg / s
+        gp = g * big_h / (s * s)
+        omega = g * hd
+        omega_dot = g * hdd + gp * hd * hd
+        fr = 0.0
+        if omega > 0.0:
+            fr = f0
+        elif omega < 0.0:
+            fr = -f0
+        out[k, 0] = t
+        out[k, 1] = h
+        out[k, 2] = hd
+        out[k, 3] = omega
+        out[k, 4] = i
+        out[k, 5] = g * (kt * i + jm * omega_dot) + fr + ks * h + bias
+        out[k, 6] = i * re
+
+
+def imposed_deflection(p: IntegratedParams, re_ohm: float, amplitude_m: float = 0.02,
+                       freq_hz: float = 2.0, cycles: int = 4, dt_s: float = 1e-4,
+                       with_bias: bool = False) -> dict[str, np.ndarray]:
+    """The paper's Fig. 7 test: the test machine imposes h(t) = A sin(2 pi f t).
+
+    Returns time series ``t`` (s), ``h`` (m), ``h_dot`` (m/s), ``omega`` (rad/s), ``current`` (A,
+    signed, exact exponential update with omega held at the step midpoint), ``force`` (N: the
+    resisting force -F_t of Eq. 8, plus the rig bias f_b when ``with_bias``, i.e. Eq. 9) and
+    ``voltage`` (V, Eq. 10). Starts with no current, so the first cycle holds the transient.
+    """
+    w = 2.0 * math.pi * freq_hz
+    n = round(cycles / (freq_hz * dt_s))
+    if n < 2:
+        raise ValueError("imposed_deflection: fewer than 2 steps; lower dt_s or raise cycles")
+    out = np.empty((n + 1, 7))
+    bias = p.test_bias_force_n if with_bias else 0.0
+    _imposed_kernel(p.ri_ohm, p.ke_vspr, p.kt_nmpa, p.inductance_h, p.jm_kgm2, p.rg, p.f0_n,
+                    p.l0_m, p.h0_m, p.ks_npm, bias, float(re_ohm), float(amplitude_m), w,
+                    float(dt_s), n, out)
+    names = ("t", "h", "h_dot", "omega", "current", "force", "voltage")
+    return {name: out[:, j].copy() for j, name in enumerate(names)}
+
+
+def equivalent_damping(t: np.ndarray, h_dot: np.ndarray, force: np.ndarray, freq_hz: float,
+                       amplitude_m: float, skip_cycles: int = 1) -> float:
+    """Equivalent viscous damping: energy dissipated per cycle / (pi A^2 omega), N s/m.
+
+    The energy is the integral of ``force * h_dot`` (trapezoid) over the whole cycles after the
+    first ``skip_cycles`` (the transient); a constant force offset (the rig bias) cancels.
+    """
+    period = 1.0 / freq_hz
+    t0 = t[0] + skip_cycles * period
+    whole = math.floor((t[-1] - t0) / period + 1e-9)
+    if whole < 1:
+        raise ValueError("equivalent_damping: no whole cycle after the skipped ones")
+    i0 = int(np.searchsorted(t, t0 - 1e-12))
+    i1 = int(np.searchsorted(t, t0 + whole * period - 1e-12))
+    power = force[i0:i1 + 1] * h_dot[i0:i1 + 1]
+    energy = float(np.trapezoid(power, t[i0:i1 + 1])) / whole
+    w = 2.0 * math.pi * freq_hz
+    return energy / (math.pi * amplitude_m**2 * w)

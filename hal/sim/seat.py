@@ -1,0 +1,231 @@
+"""The simulated seat: plant + rheostat motor + sensors + faults behind the HAL interfaces.
+
+``SimulatedSeat`` is a :class:`hal.base.SensorSource` and a :class:`hal.base.RheostatDrive`.
+Its plant runs at a fixed internal step ``dt_s`` on its own clock, whose 0 is ``clock.now()`` at
+:meth:`SimulatedSeat.open`. Every :meth:`~SimulatedSeat.read` and
+:meth:`~SimulatedSeat.command_angle` first advances the plant by the whole internal steps that
+fit up to ``clock.now()`` (the remainder is carried), so in wall time the plant catches up after
+a stall and in virtual time it follows the virtual clock exactly.
+
+The floor motion comes from a :class:`hal.sim.excitation.Excitation` at the same step, fetched in
+blocks ahead of use (it does not depend on the seat); its sample ``j`` is the floor at plant time
+``j * dt_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from hal.base import Clock, HalIOError, RheostatDrive, Sample, SensorSource
+from hal.sim.params import SimSeatParams
+from hal.sim.plant import (
+    N_OUT,
+    OUT_COLUMNS,
+    S_CMD,
+    S_HITS,
+    initial_row,
+    kernel_for,
+    new_state,
+    pack_params,
+)
+from hal.sim.sensors import SensorModel
+
+if TYPE_CHECKING:
+    from hal.sim.excitation import Excitation
+
+#: Floor samples fetched from the excitation per block.
+EXCITATION_BLOCK = 1000
+#: Rows added to the truth record when it is full (at least; it doubles).
+RECORD_CHUNK = 65536
+
+
+class SeatTruth(NamedTuple):
+    """True plant outputs after the latest internal step (SI units, see ``OUT_COLUMNS``)."""
+
+    t: float
+    zs: float
+    zs_dot: float
+    zs_acc: float
+    zv: float
+    zv_dot: float
+    zv_acc: float
+    h: float
+    h_dot: float
+    omega: float
+    i: float
+    load_current: float
+    load_voltage: float
+    power: float
+    re_ohm: float
+    angle_deg: float
+    endstop_force: float
+    susp_force: float
+    friction_force: float
+
+
+if SeatTruth._fields != OUT_COLUMNS:
+    raise ImportError("SeatTruth fields out of step with hal.sim.plant.OUT_COLUMNS")
+
+
+class SimulatedSeat(SensorSource, RheostatDrive):
+    """A simulated seat suspension (plant, rheostat motor, sensors, faults).
+
+    Args:
+        params: the seat's parameters.
+        excitation: floor motion at the step ``params.dt_s``.
+        clock: the clock the plant follows (``VirtualClock`` or ``WallClock``).
+        record_truth: keep every internal step's true outputs for :meth:`truth_record`
+            (1 kHz data for ISO 2631 evaluation; about 150 kB per simulated second).
+    """
+
+    def __init__(self, params: SimSeatParams, excitation: Excitation, clock: Clock,
+                 record_truth: bool = False) -> None:
+        if not math.isclose(excitation.dt_s, params.dt_s, rel_tol=1e-9, abs_tol=0.0):
+            raise ValueError(f"excitation step {excitation.dt_s} s differs from the plant "
+                             f"step {params.dt_s} s")
+        self.params = params
+        self._excitation = excitation
+        self._clock = clock
+        self._record = record_truth
+        self._dt = params.dt_s
+        self._inv_dt = 1.0 / params.dt_s
+        self._kernel = kernel_for(params.plant)
+        self._p = pack_params(params)
+        self._sensors = SensorModel(params.sensors, params.faults, params.dt_s, params.seed)
+        ring = 64
+        while ring < self._sensors.max_delay_steps + 2:
+            ring *= 2
+        self._ring_rows = ring
+        self._angle_max = params.rheostat.angle_max_deg
+        self._open = False
+        self._t_open = 0.0
+        self._steps = 0
+        self._state = new_state(params)
+        self._out = np.zeros((ring, N_OUT))
+        self._zv = self._vv = self._av = np.zeros(0)
+        self._ex_pos = 0
+        self._ex_n = 0
+
+    # --- lifecycle --------------------------------------------------------------------------
+    def open(self) -> None:
+        """Start the plant at rest at its equilibrium, plant time 0 = ``clock.now()``.
+
+        Idempotent while open (the seat is both the sensor source and the drive); after
+        :meth:`close` it starts afresh (the excitation is reset).
+        """
+        if self._open:
+            return
+        self._excitation.reset()
+        self._steps = 0
+        self._fetch()
+        self._state = new_state(self.params, zv_acc0=float(self._av[0]))
+        row0 = initial_row(self.params, self._state, self._zv[0], self._vv[0], self._av[0])
+        self._ex_pos = 1
+        rows = RECORD_CHUNK if self._record else self._ring_rows
+        self._out = np.zeros((rows, N_OUT))
+        self._out[0] = row0
+        self._sensors.reset(row0)
+        self._t_open = self._clock.now()
+        self._open = True
+
+    def close(self) -> None:
+        """Stop; the truth record stays available. Safe to call twice."""
+        self._open = False
+
+    # --- plant ------------------------------------------------------------------------------
+    def _fetch(self) -> None:
+        zv, vv, av = self._excitation.next_block(EXCITATION_BLOCK)
+        self._zv = np.ascontiguousarray(zv, dtype=np.float64)
+        self._vv = np.ascontiguousarray(vv, dtype=np.float64)
+        self._av = np.ascontiguousarray(av, dtype=np.float64)
+        self._ex_n = len(self._zv)
+        self._ex_pos = 0
+
+    def _grow(self, rows_needed: int) -> None:
+        cap = self._out.shape[0]
+        new = np.zeros((max(2 * cap, rows_needed + RECORD_CHUNK), N_OUT))
+        new[: self._steps + 1] = self._out[: self._steps + 1]
+        self._out = new
+
+    def sync(self) -> int:
+        """Advance the plant by the whole internal steps up to ``clock.now()``; return them."""
+        if not self._open:
+            raise HalIOError("simulated seat is not open")
+        n = int((self._clock.now() - self._t_open) * self._inv_dt + 1e-6) - self._steps
+        done = 0
+        while n > 0:
+            avail = self._ex_n - self._ex_pos
+            if avail <= 0:
+                self._fetch()
+                avail = self._ex_n
+            m = n if n < avail else avail
+            if self._record and self._steps + m + 1 > self._out.shape[0]:
+                self._grow(self._steps + m + 1)
+            self._kernel(m, self._state, self._p, self._zv, self._vv, self._av, self._ex_pos,
+                         self._out, self._steps + 1)
+            self._ex_pos += m
+            self._steps += m
+            n -= m
+            done += m
+        return done
+
+    # --- HAL interfaces ---------------------------------------------------------------------
+    def read(self) -> Sample:
+        """Advance to now and return the sensors' reading of the newest internal step."""
+        self.sync()
+        t = self._steps * self._dt
+        v, health = self._sensors.read(self._out, self._steps, t)
+        return Sample(self._t_open + t, v[0], v[1], v[2], v[3], v[4], v[5], health)
+
+    def command_angle(self, angle_deg: float) -> None:
+        """Advance to now, then command the rheostat to ``angle_deg`` (clamped to its travel).
+
+        Raises HalIOError for a non-finite command.
+        """
+        a = float(angle_deg)
+        if not math.isfinite(a):
+            raise HalIOError(f"rheostat command is not finite: {angle_deg!r}")
+        self.sync()
+        self._state[S_CMD] = 0.0 if a < 0.0 else (self._angle_max if a > self._angle_max else a)
+
+    # --- inspection -------------------------------------------------------------------------
+    @property
+    def steps(self) -> int:
+        """Internal steps taken since open."""
+        return self._steps
+
+    @property
+    def plant_time_s(self) -> float:
+        """Plant time of the newest step, s (0 at open)."""
+        return self._steps * self._dt
+
+    @property
+    def t_open_s(self) -> float:
+        """``clock.now()`` at open, s."""
+        return self._t_open
+
+    @property
+    def end_stop_hits(self) -> int:
+        """Entries into an end stop since open."""
+        return int(self._state[S_HITS])
+
+    @property
+    def commanded_angle_deg(self) -> float:
+        """The rheostat command in force, deg."""
+        return float(self._state[S_CMD])
+
+    @property
+    def truth(self) -> SeatTruth:
+        """True outputs after the newest internal step (no sensor effects)."""
+        return SeatTruth(*self._out[self._steps % self._out.shape[0]].tolist())
+
+    def truth_record(self) -> dict[str, np.ndarray]:
+        """Every internal step's true outputs since open (row 0 = plant time 0), as float64
+        columns named as ``OUT_COLUMNS``. Needs ``record_truth=True``."""
+        if not self._record:
+            raise RuntimeError("truth_record() needs SimulatedSeat(record_truth=True)")
+        n = self._steps + 1
+        return {name: self._out[:n, j].copy() for j, name in enumerate(OUT_COLUMNS)}
