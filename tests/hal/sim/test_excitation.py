@@ -27,6 +27,17 @@ from hal.sim.excitation import (
 )
 
 DT = 1e-3
+#: ISO 8608 Table: geometric-mean Gd(n0 = 0.1 cycles/m) per class, m^3 (written out, not derived).
+ISO_GD = {
+    "A": 16e-6,
+    "B": 64e-6,
+    "C": 256e-6,
+    "D": 1024e-6,
+    "E": 4096e-6,
+    "F": 16384e-6,
+    "G": 65536e-6,
+    "H": 262144e-6,
+}
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list[object]] | np.ndarray) -> Path:
@@ -216,7 +227,7 @@ def _band_error_db(iso_class: str, speed_kmh: float, seed: int) -> np.ndarray:
     out = []
     for lo, hi in itertools.pairwise(edges):
         m = (n >= lo) & (n < hi)
-        iso = ISO8608_GD_N0[iso_class] * (n[m] / 0.1) ** -2
+        iso = ISO_GD[iso_class] * (n[m] / 0.1) ** -2
         out.append(10 * np.log10(gd[m].mean() / iso.mean()))
     return np.array(out)
 
@@ -230,8 +241,14 @@ def test_road_psd_matches_its_iso_8608_class_within_1_db_per_octave(
 
 
 def test_road_psd_of_a_neighbour_class_is_6_db_away() -> None:
-    err = _band_error_db("C", 36.0, seed=5) + 10 * np.log10(ISO8608_GD_N0["C"] / 64e-6)
+    err = _band_error_db("C", 36.0, seed=5) + 10 * np.log10(ISO_GD["C"] / ISO_GD["B"])
     assert np.all(np.abs(err - 6.02) < 1.0), err
+
+
+def test_iso_8608_class_table_is_the_standard_one() -> None:
+    assert ISO8608_GD_N0.keys() == ISO_GD.keys()
+    for c, g in ISO_GD.items():
+        assert ISO8608_GD_N0[c] == pytest.approx(g, rel=1e-12)
 
 
 def _quarter_car(f: np.ndarray, fb: float, zeta: float, fw: float, mu: float) -> np.ndarray:
