@@ -40,6 +40,9 @@ if TYPE_CHECKING:
 EXCITATION_BLOCK = 1000
 #: Rows added to the truth record when it is full (at least; it doubles).
 RECORD_CHUNK = 65536
+#: Fraction of a step forgiven when counting whole steps up to now (absorbs the rounding of a
+#: virtual clock advanced by 0.01 s many times; 1 us at a 1 ms step).
+_STEP_EPS = 1e-3
 
 
 class SeatTruth(NamedTuple):
@@ -154,7 +157,7 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         """Advance the plant by the whole internal steps up to ``clock.now()``; return them."""
         if not self._open:
             raise HalIOError("simulated seat is not open")
-        n = int((self._clock.now() - self._t_open) * self._inv_dt + 1e-6) - self._steps
+        n = int((self._clock.now() - self._t_open) * self._inv_dt + _STEP_EPS) - self._steps
         done = 0
         while n > 0:
             avail = self._ex_n - self._ex_pos

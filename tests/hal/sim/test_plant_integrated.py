@@ -10,8 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from hal.sim.params import IntegratedParams, SimSeatParams
+from hal.sim.params import EndStopParams, IntegratedParams, SimSeatParams
 from hal.sim.plant import (
+    Plant,
     equivalent_damping,
     generator_damping,
     imposed_deflection,
@@ -180,3 +181,33 @@ def test_rotor_inertia_adds_apparent_mass(run_plant) -> None:
     assert wd == pytest.approx(wn * math.sqrt(1 - zeta**2), rel=5e-4)
     wd_no_rotor = math.sqrt(ip.ks_npm / ip.mass_kg) * math.sqrt(1 - zeta**2)
     assert wd < wd_no_rotor * (1 - 0.002)
+
+
+def test_rectifier_drop_blocks_small_emf_and_lowers_the_current(run_plant) -> None:
+    # released at 10 mm/s (EMF ~0.6 V): a 2 V rectifier drop keeps the current near zero
+    ip = IntegratedParams(f0_n=0.0)
+    plain = Plant(SimSeatParams(integrated=ip), h_dot_mps=0.01)
+    drop = Plant(SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)),
+                 h_dot_mps=0.01)
+    z = np.zeros(20)
+    for plant in (plain, drop):
+        plant.set_resistance(0.0)
+    i_plain, i_drop = plain.run(z, z, z)["i"], drop.run(z, z, z)["i"]
+    assert np.abs(i_plain).max() > 0.05
+    assert np.abs(i_drop).max() < 0.01 * np.abs(i_plain).max()
+    # at speed the drop takes ~Vd / R off the current
+    base, _ = run_plant(SimSeatParams(integrated=ip), 5.0, 3.0, 0.02, 3.0, fade_s=1.0)
+    lossy, _ = run_plant(SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)),
+                         5.0, 3.0, 0.02, 3.0, fade_s=1.0)
+    assert np.abs(base["i"]).max() - np.abs(lossy["i"]).max() == pytest.approx(0.2, abs=0.05)
+
+
+def test_lever_is_guarded_beyond_the_bar_length() -> None:
+    # a stroke wider than L0 (misconfigured) still never takes sqrt of a negative number
+    stops = EndStopParams(lo_m=-0.5, hi_m=0.5)
+    params = SimSeatParams(integrated=IntegratedParams(end_stops=stops, f0_n=0.0))
+    plant = Plant(params, h_m=0.35)  # H = 0.36 m > L0 = 0.287 m
+    z = np.zeros(2000)
+    out = plant.run(z, z, z)
+    for name in ("h", "h_dot", "omega", "i"):
+        assert np.all(np.isfinite(out[name])), name
