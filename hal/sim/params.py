@@ -151,8 +151,8 @@ def _laser() -> ChannelSensorParams:
 
 
 def _accelerometer() -> ChannelSensorParams:
-    # ACXL203EB class: +-2 g span, ~0.015 m/s^2 noise, 16-bit ADC over +-2 g.
-    return ChannelSensorParams(noise_std=0.015, quantum=2 * 19.6133 / 65536, delay_s=0.0,
+    # ACXL203EB class: +-2 g span, ~0.015 m/s^2 noise, a 16-bit ADC over +-2 g (0.6 mm/s^2).
+    return ChannelSensorParams(noise_std=0.015, quantum=6e-4, delay_s=0.0,
                                range_lo=-19.6133, range_hi=19.6133)
 
 
