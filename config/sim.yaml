@@ -1,0 +1,35 @@
+# regenctl default configuration: the simulated seat in-process (laptop, CI, `make run`).
+# Every key is optional; `regenctl check-config config/sim.yaml` prints all of them with units,
+# bounds and meaning. Keys marked (live) there can change on a running daemon.
+loop:
+  rate_hz: 100              # Hz; the paper's rate, set by the rheostat motor's speed
+  realtime_priority: 0      # SCHED_FIFO priority of the control thread (needs CAP_SYS_NICE)
+control:
+  law: hinf                 # hinf | skyhook | fixed
+  gains: [4600.0, -600.0]   # K of u = K X (Eq. 18): N/m on h = zs - zv, N s/m on zs'
+  fail_safe_ohm: 5.0        # Ohm commanded on any fault
+  rheostat:
+    deg_per_ohm: 2.0
+    rate_limit_deg_s: 600.0
+hal:
+  backend: sim
+  sim:
+    plant: integrated       # integrated (Eq. 1-10) | simplified (Eq. 11-14)
+    dt_s: 0.001             # plant's internal step
+    seed: 1
+  excitation:
+    kind: random            # sine | sweep | bump | random | replay
+    random:                 # ISO 8608 class C at 34 km/h through a 2 Hz quarter-car cab:
+      iso_class: C          # floor FW-RMS (Wk) about 1.1 m/s^2, the paper's random test level
+      speed_kmh: 34.0
+      cabin: quarter_car
+      body_freq_hz: 2.0
+      body_damping: 0.3
+telemetry:
+  enabled: true
+  path: telemetry/regenctl.csv
+  rotate_mb: 100
+  keep: 5
+logging:
+  level: info
+  format: json

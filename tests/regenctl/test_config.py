@@ -1,0 +1,77 @@
+"""Config files: the shipped ones validate, bad ones stop start-up with a clear message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from regenctl.cli import main
+from regenctl.config import Config, ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "config").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_configs_validate(path):
+    cfg = load_config(path)
+    assert isinstance(cfg, Config)
+
+
+def test_default_config_is_the_paper_setup():
+    cfg = load_config(ROOT / "config" / "sim.yaml")
+    assert cfg.loop.rate_hz == 100.0
+    assert cfg.period_s == pytest.approx(0.01)
+    assert cfg.control.law == "hinf"
+    assert cfg.control.gains == (4600.0, -600.0)
+    assert cfg.hal.backend == "sim"
+    assert cfg.hal.excitation.kind == "random"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("control:\n  gains: [1, 2, 3]\n", "control.gains: expected 2 numbers, got 3"),
+        ("loop:\n  rate_hz: 0\n", "loop.rate_hz: 0.0 is below the minimum 1.0 Hz"),
+        ("loop:\n  rate: 100\n", "loop.rate: unknown option"),
+        ("hal:\n  backend: can0\n", "hal.backend: expected one of sim"),
+        ("control:\n  fail_safe_ohm: 80\n", "control.fail_safe_ohm: 80.0 is above the maximum"),
+        ("control: [1, 2]\n", "control: expected a mapping"),
+        ("- just\n- a list\n", "(top level): expected a mapping"),
+        ("loop: {rate_hz: 100\n", "invalid YAML: line"),
+    ],
+)
+def test_bad_config_names_file_key_and_problem(tmp_path, text, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_config(path)
+    assert str(ei.value).startswith(f"{path}: ")
+    assert expected in str(ei.value)
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_empty_file_gives_defaults(tmp_path):
+    path = tmp_path / "empty.yaml"
+    path.write_text("")
+    assert load_config(path) == Config()
+
+
+def test_check_config_prints_effective_config(capsys):
+    assert main(["check-config", str(ROOT / "config" / "sim.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "valid" in out
+    assert "gains: [4600.0, -600.0]  # [N/m, N s/m] (live)" in out
+    assert "ks_npm: 4600.0" in out
+
+
+def test_check_config_bad_file_exits_2_with_error_line(tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text("control:\n  gains: [1, 2, 3]\n")
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == f"error: {path}: control.gains: expected 2 numbers, got 3"
