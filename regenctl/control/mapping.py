@@ -16,12 +16,13 @@ F(R) = u multiplied by (bk + R)(bc + R) > 0 gives
 
     e R^2 + (e (bk + bc) - p - q) R + (e bk bc - p bc - q bk) = 0,
 
-normalised and solved with the cancellation-free form of the quadratic formula (no ``np.roots``: this runs every
-cycle). Roots in [r_min, r_max] are exact (branch ``SOLVED``; of two, the one nearest ``re_hint``,
-else the larger). Where h and h' have opposite signs F is not monotonic in R and there may be no
-root in range; then the R in [r_min, r_max] whose force is closest to u is taken among the two
-ends and the stationary point of F (branch ``NEAREST``), which is the true minimiser of |F - u|
-because F has at most one stationary point for R > -min(bk, bc).
+normalised and solved with the cancellation-free form of the quadratic formula (no
+``np.roots``: this runs every cycle). Roots in [r_min, r_max] are exact (branch ``SOLVED``; of
+two, the one nearest ``re_hint``, else the larger: two roots in the Red case need other
+parameters than Table 2's). Where h and h' have opposite signs F is not monotonic in R and there
+may be no root in range; then the R in [r_min, r_max] whose force is closest to u is taken among
+the two ends and the stationary point of F (branch ``NEAREST``). That is the true minimiser of
+|F - u|, because F has at most one stationary point for R > -min(bk, bc).
 
 What holds for the two limit branches (the paper's rule is kept as it is):
 
@@ -34,8 +35,10 @@ What holds for the two limit branches (the paper's rule is kept as it is):
 
 Edge cases: h = h' = 0 makes the force zero for every R: branch ``DEGENERATE``, Re = r_max (the
 softest state, Eq. 21's u_lim1 = 0). u = 0 with a non-zero state falls in the Red case (u_lim2 u
-= 0) and is solved like any other force. Non-finite inputs raise ``ValueError``; the controller
-checks its inputs first and goes to its fail-safe resistance instead.
+= 0) and is solved like any other force: with Table 2 the fitted force vanishes between 33.6 and
+46.3 Ohm (where dk and dc cross zero), so u = 0 does not give r_max. Non-finite inputs raise
+``ValueError``; the controller checks its inputs first and goes to its fail-safe resistance
+instead.
 """
 
 from __future__ import annotations

@@ -1,0 +1,209 @@
+"""One control cycle: estimator -> law -> force mapping (Eq. 21-24) -> angle -> rate limit.
+
+:class:`Controller` is plain Python on floats (a few microseconds per cycle) and holds all the
+state of the controller core: the estimator, the active law and the rheostat rate limiter. The
+loop calls :meth:`Controller.step` with each healthy-or-not sample, :meth:`Controller.fail_safe`
+when the HAL raised, sends ``Command.angle_cmd_deg`` to the rheostat and records the command.
+
+What an unhealthy sample does (:meth:`Controller.step` never raises on sensor trouble):
+
+- the estimator always takes the sample and copes with the missing channels itself (it coasts,
+  see :mod:`regenctl.control.estimator`);
+- a force law (H-infinity, skyhook) needs the deflection and both accelerations; while the
+  estimator is not :attr:`~regenctl.control.estimator.StateEstimator.valid` (a needed channel
+  missing for longer than ``EstimatorParams.max_coast_s``, 0 by default: from the first bad
+  sample), or the law's force is not finite, the command is the fail-safe resistance with
+  branch ``FAIL_SAFE``; control resumes by itself on the first cycle the estimate is valid again;
+- a fixed-resistance law needs no sensor and keeps commanding its resistance;
+- the measured rheostat angle, when healthy and finite, seeds the rate limiter (the command moves
+  at most one rate-limit step from where the rheostat actually is); otherwise the last command
+  does.
+
+Law changes (:meth:`Controller.swap_law`, :meth:`Controller.set_gains`) may come from another
+thread (hot reload): they are stored and take effect at the start of the next cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from hal.base import Health, Sample
+from regenctl.control.estimator import EstimatorParams, StateEstimator
+from regenctl.control.laws import HInfinityLaw, Law
+from regenctl.control.mapping import AngleRateLimiter, Branch, map_force
+from regenctl.control.model import SeatModel
+
+_NAN = math.nan
+_ANGLE = 5  # index of "rheostat_angle" in hal.base.CHANNELS
+
+
+class Command(NamedTuple):
+    """What one cycle decided (a slotted, immutable record; also a plain tuple for telemetry).
+
+    Attributes:
+        x1_m: estimated deflection x1 = h = zs - zv, m.
+        h_dot_mps: estimated deflection rate h', m/s.
+        x2_mps: estimated seat absolute velocity x2 = zs', m/s.
+        u_n: force demanded by the law (Eq. 18), N; NaN when no force was demanded (FIXED,
+            FAIL_SAFE).
+        u_lim2_n: force available at r_min (Eq. 22), N; NaN before the estimator is seeded.
+        branch: the :class:`~regenctl.control.mapping.Branch` taken, as an int.
+        re_cmd_ohm: resistance wanted this cycle, Ohm.
+        angle_cmd_deg: angle sent to the rheostat after rate limiting, degrees.
+        re_at_angle_ohm: resistance at ``angle_cmd_deg``, Ohm.
+        u_dev_n: model force at ``re_at_angle_ohm`` (Eq. 24 right side), N; NaN before the
+            estimator is seeded.
+    """
+
+    x1_m: float
+    h_dot_mps: float
+    x2_mps: float
+    u_n: float
+    u_lim2_n: float
+    branch: int
+    re_cmd_ohm: float
+    angle_cmd_deg: float
+    re_at_angle_ohm: float
+    u_dev_n: float
+
+
+class Controller:
+    """The controller core for one seat.
+
+    Args:
+        law: the initial control law.
+        model: the simplified seat model (Table 2) and resistance range.
+        estimator_params: tunables of the state estimator.
+        period_s: control period, s (0.01 at 100 Hz).
+        rheostat_rate_limit_deg_s: fastest rheostat rotation, deg/s.
+        deg_per_ohm: rheostat angle per Ohm (2 on the paper's 0-100 deg, 0-50 Ohm rheostat).
+        fail_safe_ohm: resistance commanded on a fault, Ohm, within [r_min, r_max]. The default
+            0 Ohm is the hardest, best damped state (damping ratio about 0.58 against 0.11 at
+            50 Ohm), which keeps the seat off its end stops at resonance.
+    """
+
+    def __init__(
+        self,
+        law: Law,
+        model: SeatModel,
+        estimator_params: EstimatorParams,
+        period_s: float,
+        rheostat_rate_limit_deg_s: float,
+        deg_per_ohm: float = 2.0,
+        fail_safe_ohm: float = 0.0,
+    ) -> None:
+        if not deg_per_ohm > 0.0:
+            raise ValueError(f"deg_per_ohm must be > 0, got {deg_per_ohm}")
+        if not model.r_min <= fail_safe_ohm <= model.r_max:
+            raise ValueError(
+                f"fail_safe_ohm {fail_safe_ohm} outside [{model.r_min}, {model.r_max}] Ohm"
+            )
+        self.model = model
+        self.period_s = float(period_s)
+        self.deg_per_ohm = float(deg_per_ohm)
+        self.fail_safe_ohm = float(fail_safe_ohm)
+        self.estimator = StateEstimator(estimator_params, period_s)
+        self.limiter = AngleRateLimiter(
+            rheostat_rate_limit_deg_s,
+            period_s,
+            model.r_min * deg_per_ohm,
+            model.r_max * deg_per_ohm,
+        )
+        self._law = law
+        self._pending: Law | None = None
+
+    @property
+    def law(self) -> Law:
+        """The law in use (a pending swap shows after the next cycle)."""
+        return self._law
+
+    def swap_law(self, law: Law) -> None:
+        """Use ``law`` from the start of the next cycle (safe to call from another thread)."""
+        self._pending = law
+
+    def set_gains(self, k1: float, k2: float) -> None:
+        """New H-infinity gains K = [k1, k2] from the next cycle.
+
+        Raises:
+            ValueError: when the law in use (or pending) is not an :class:`HInfinityLaw`.
+        """
+        current = self._pending or self._law
+        if not isinstance(current, HInfinityLaw):
+            raise ValueError(f"set_gains needs an H-infinity law, the law is {current!r}")
+        self.swap_law(HInfinityLaw((k1, k2)))
+
+    def reset(self) -> None:
+        """Forget the estimator state and the rate limiter's position (applies a pending law)."""
+        self._apply_pending()
+        self.estimator.reset()
+        self.limiter.reset()
+
+    def _apply_pending(self) -> None:
+        pending = self._pending
+        if pending is not None:
+            self._law = pending
+            self._pending = None
+
+    def _seed(self, sample: Sample | None) -> float | None:
+        if sample is None or sample.health[_ANGLE] != Health.OK:
+            return None
+        angle = sample.rheostat_angle_deg
+        return angle if math.isfinite(angle) else None
+
+    def _finish(self, re: float, branch: int, u: float, seed: float | None) -> Command:
+        est = self.estimator
+        h = est.h_m
+        hd = est.h_dot_mps
+        dpo = self.deg_per_ohm
+        angle = self.limiter.limit(re * dpo, seed)
+        re_at = angle / dpo
+        m = self.model
+        if est.initialised:
+            u_lim2 = -(m.ak / (m.bk + m.r_min) + m.ck) * h - (m.ac / (m.bc + m.r_min) + m.cc) * hd
+            u_dev = -(m.ak / (m.bk + re_at) + m.ck) * h - (m.ac / (m.bc + re_at) + m.cc) * hd
+        else:
+            u_lim2 = u_dev = _NAN
+        return Command(h, hd, est.zs_dot_mps, u, u_lim2, int(branch), re, angle, re_at, u_dev)
+
+    def step(self, sample: Sample) -> Command:
+        """Run one cycle on ``sample`` and return the command (see the module docstring)."""
+        if self._pending is not None:
+            self._apply_pending()
+        est = self.estimator
+        est.update_sample(sample)
+        seed = self._seed(sample)
+        law = self._law
+        fixed = law.fixed_re_ohm
+        m = self.model
+        if fixed is not None:
+            re = min(max(fixed, m.r_min), m.r_max)
+            return self._finish(re, Branch.FIXED, _NAN, seed)
+        if not est.valid:
+            return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, seed)
+        h = est.h_m
+        hd = est.h_dot_mps
+        u = law.force(h, est.zs_dot_mps, hd)
+        if not (math.isfinite(u) and math.isfinite(h) and math.isfinite(hd)):
+            if not (math.isfinite(h) and math.isfinite(hd) and math.isfinite(est.zs_dot_mps)):
+                est.reset()
+            return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, seed)
+        hint = seed / self.deg_per_ohm if seed is not None else None
+        if hint is None and self.limiter.last_deg is not None:
+            hint = self.limiter.last_deg / self.deg_per_ohm
+        res = map_force(u, h, hd, m, hint)
+        return self._finish(res.re_ohm, res.branch, u, seed)
+
+    def fail_safe(self, sample: Sample | None = None) -> Command:
+        """Command the fail-safe resistance (rate-limited), keeping the estimator consistent.
+
+        With a sample, the estimator takes it as :meth:`step` would; without one (the read
+        failed), it coasts one period.
+        """
+        if self._pending is not None:
+            self._apply_pending()
+        if sample is None:
+            self.estimator.coast()
+        else:
+            self.estimator.update_sample(sample)
+        return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, self._seed(sample))
