@@ -146,7 +146,7 @@ def run_realtime(
         mode="realtime",
         backend=cfg.hal.backend,
         plant=cfg.hal.sim.plant,
-        law=type(law).__name__,
+        law=law.spec(),
         excitation=cfg.hal.excitation.kind,
         rate_hz=cfg.loop.rate_hz,
         telemetry=str(telemetry.path) if telemetry else None,
@@ -231,7 +231,7 @@ def simulate(
         loop=result,
         truth=seat.truth_record(),
         end_stop_hits=seat.end_stop_hits,
-        law=law.name,
+        law=law.spec(),
     )
 
 

@@ -193,6 +193,8 @@ class ControlLoop:
         res = LoopResult()
         n_periods = None if duration_s is None else max(1, round(duration_s / period))
 
+        gc.collect()
+        gc.freeze()  # start-up objects are never scanned again: a full collection costs ~1 us
         now = clock.now()
         t0 = (math.floor(now / period) + 1) * period + self.phase_offset_s
         if t0 - period >= now:
@@ -201,8 +203,6 @@ class ControlLoop:
         stats_cycles = 0
         stats_missed = 0
         k = 0
-        gc.collect()
-        gc.freeze()  # start-up objects are never scanned again: a full collection costs ~1 us
         wall0 = perf()
         if self.log is not None:
             self.log.info("loop_start", period_s=period, t0_s=round(t0, 6), realtime=clock.realtime)

@@ -1,0 +1,156 @@
+"""Loop benchmark: per-cycle compute cost, virtual-time speed, and wall-clock lateness.
+
+Prints figures, asserts nothing (this is a shared VM: compare ratios within one run).
+
+1. Per-cycle compute time (estimate + law + map, and the telemetry record), median / p99 / max,
+   in virtual time on the integrated plant. Goal: p99 under 200 us.
+2. Closed-loop real-time factor in virtual time, integrated and simplified plants.
+   Goal: at least 200x real time with the integrated plant.
+3. Wall-clock wake-up lateness of the 100 Hz loop on the simulated seat: telemetry off, telemetry
+   on (batched writer thread), and a naive row-by-row writer thread for contrast, against
+   ``cyclictest`` (Debian rt-tests) run at the same time as a baseline when installed.
+
+Usage: .venv/bin/python benchmarks/bench_loop.py [--seconds S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import subprocess
+import tempfile
+
+from regenctl import app
+from regenctl.config import Config, load_config
+from regenctl.loop import ControlLoop
+from regenctl.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _cfg() -> Config:
+    return load_config(os.path.join(ROOT, "config", "sim.yaml"))
+
+
+def virtual_speed(cfg: Config, plant: str, seconds: float) -> None:
+    cfg = app.with_overrides(cfg, plant=plant)
+    app.simulate(cfg, duration_s=1.0)  # warm up (numba compile, caches)
+    with tempfile.TemporaryDirectory() as d:
+        sim = app.simulate(cfg, duration_s=seconds, telemetry_path=os.path.join(d, "t.csv"))
+    r = sim.loop
+    c = r.timing["compute"]
+    w = r.timing["write"]
+    rd = r.timing["read"]
+    print(
+        f"  {plant:<10} {seconds:.0f} s simulated in {r.wall_s:.2f} s wall: "
+        f"{r.real_time_factor:.0f}x real time; cycles {r.cycles}, rows {r.telemetry_rows}"
+    )
+    print(
+        f"  {'':<10} per cycle (us): read (plant + sensors) p50 {rd['p50_us']:.1f} "
+        f"p99 {rd['p99_us']:.1f} | compute (estimate+law+map) p50 {c['p50_us']:.1f} "
+        f"p99 {c['p99_us']:.1f} max {c['max_us']:.0f} | write+record p50 {w['p50_us']:.1f} "
+        f"p99 {w['p99_us']:.1f}"
+    )
+
+
+class NaiveWriter(TelemetryWriter):
+    """Row-by-row writer thread (the design the batched writer replaces), for contrast."""
+
+    def record(self, row):  # type: ignore[override]
+        self.rows_recorded += 1
+        self._queue.put([row])
+
+
+def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
+    clock = app.WallClock(spin_s=cfg.loop.spin_s)
+    seat = app.build_seat(cfg, clock)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    telemetry = None
+    if mode != "off":
+        tcfg = TelemetryConfig(path=os.path.join(tmp, f"{mode}.csv"))
+        telemetry = (NaiveWriter if mode == "naive" else TelemetryWriter)(tcfg)
+    loop = ControlLoop(seat, seat, controller, clock, cfg.period_s, telemetry=telemetry,
+                       phase_offset_s=cfg.loop.phase_offset_s, stats_interval_s=0.0)
+    seat.open()
+    if telemetry:
+        telemetry.open()
+    try:
+        res = loop.run(seconds)
+    finally:
+        if telemetry:
+            telemetry.close()
+        seat.close()
+    lat = res.timing["lateness"]
+    return {"mode": mode, "cycles": res.cycles, "missed": res.missed_deadlines,
+            "rows": telemetry.rows_written if telemetry else None, **lat}
+
+
+def cyclictest(seconds: float) -> subprocess.Popen | None:
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    loops = int(seconds * 100)
+    return subprocess.Popen(
+        [exe, "-q", "-i", "10000", "-l", str(loops), "-m", "-h", "200000"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+
+
+def _cyclictest_report(p: subprocess.Popen) -> str:
+    out, _ = p.communicate()
+    hist: list[tuple[int, int]] = []
+    maxv = None
+    for line in out.splitlines():
+        if line and line[0].isdigit():
+            parts = line.split()
+            us, n = int(parts[0]), int(parts[1])
+            if n:
+                hist.append((us, n))
+        elif line.startswith("# Max Latencies"):
+            maxv = line.split(":")[1].split()[0]
+    total = sum(n for _, n in hist)
+    if not total:
+        return "cyclictest: no samples"
+
+    def pct(q: float) -> int:
+        acc = 0
+        for us, n in hist:
+            acc += n
+            if acc >= q * total:
+                return us
+        return hist[-1][0]
+
+    return (f"cyclictest (C, clock_nanosleep, same run): p50 {pct(0.5)} us, p99 {pct(0.99)} us, "
+            f"p99.9 {pct(0.999)} us, max {maxv} us over {total} wake-ups")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=10.0, help="wall-clock run per mode")
+    ap.add_argument("--sim-seconds", type=float, default=120.0, help="virtual run length")
+    args = ap.parse_args()
+    cfg = _cfg()
+    cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
+    print(f"telemetry columns: {len(COLUMNS)}; loop rate {cfg.loop.rate_hz:.0f} Hz")
+    print("1+2. virtual time (closed loop, hinf law, random road):")
+    for plant in ("integrated", "simplified"):
+        virtual_speed(cfg, plant, args.sim_seconds)
+
+    print(f"3. wall clock, {args.seconds:.0f} s per mode, lateness in us:")
+    with tempfile.TemporaryDirectory() as tmp:
+        ct = cyclictest(3 * args.seconds)
+        for mode in ("off", "batched", "naive"):
+            r = wall_run(cfg, args.seconds, mode, tmp)
+            print(f"  telemetry {r['mode']:<8} cycles {r['cycles']:>5} missed {r['missed']:>3} "
+                  f"rows {r['rows']!s:>5} | p50 {r['p50_us']:>8.1f} p99 {r['p99_us']:>8.1f} "
+                  f"p99.9 {r['p999_us']:>8.1f} max {r['max_us']:>9.1f}")
+        if ct is not None:
+            print("  " + _cyclictest_report(ct))
+        else:
+            print("  cyclictest not installed (apt-get install rt-tests) - no C baseline")
+
+
+if __name__ == "__main__":
+    main()
