@@ -23,6 +23,8 @@ from regenctl.control.model import SeatModel
 MODEL = SeatModel()
 GRID = np.linspace(MODEL.r_min, MODEL.r_max, 50001)
 
+# Subnormal states are left out: at h = 5e-324 the force rounds so coarsely that an exact root
+# is reported as NEAREST (with zero error, so still the closest).
 deflections = st.one_of(
     st.just(0.0), st.floats(-0.05, 0.05, allow_nan=False, allow_subnormal=False)
 )
