@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hal.base import Clock, VirtualClock, WallClock
-from hal.sim.excitation import ExcitationParams, make_excitation
+from hal.sim.excitation import Excitation, ExcitationParams, make_excitation
 from hal.sim.seat import SimulatedSeat
 from regenctl.config import Config
 from regenctl.control.controller import Controller
@@ -38,13 +38,25 @@ from regenctl.telemetry import TelemetryWriter, replace_path
 #: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
 #: (Python's default is 5 ms) when the control thread wakes.
 SWITCH_INTERVAL_S = 0.0005
+#: Length of a simulation whose excitation is endless (random road, sine), s.
+DEFAULT_SIM_DURATION_S = 60.0
 
 
 def build_law(cfg: Config, spec: str | None = None) -> Law:
-    """The law from the config, or from a command-line ``spec`` (``hinf``, ``fixed:10``, ...)."""
-    if spec:
-        return parse_controller(spec)
+    """The law from the config, or from a command-line ``spec`` (``hinf``, ``fixed:10``, ...).
+
+    Raises ValueError for a spec that does not parse or names a resistance out of range.
+    """
     c = cfg.control
+    if spec:
+        law = parse_controller(spec)
+        fixed = law.fixed_re_ohm
+        if fixed is not None and not c.model.r_min <= fixed <= c.model.r_max:
+            raise ValueError(
+                f"{spec!r}: resistance {fixed:g} Ohm is outside the rheostat's range "
+                f"[{c.model.r_min:g}, {c.model.r_max:g}] Ohm"
+            )
+        return law
     if c.law == "hinf":
         return HInfinityLaw(gains=c.gains)
     if c.law == "skyhook":
@@ -66,16 +78,21 @@ def build_controller(cfg: Config, law: Law) -> Controller:
     )
 
 
+def build_excitation(cfg: Config, params: ExcitationParams | None = None) -> Excitation:
+    """The floor excitation of the config (or ``params``), sampled at the plant's step."""
+    sim = cfg.hal.sim
+    return make_excitation(params or cfg.hal.excitation, dt_s=sim.dt_s, seed=sim.seed)
+
+
 def build_seat(
     cfg: Config,
     clock: Clock,
-    excitation: ExcitationParams | None = None,
+    excitation: Excitation | None = None,
     record_truth: bool = False,
 ) -> SimulatedSeat:
-    """The simulated seat of ``hal.sim`` with the configured (or given) floor excitation."""
-    sim = cfg.hal.sim
-    exc = make_excitation(excitation or cfg.hal.excitation, dt_s=sim.dt_s, seed=sim.seed)
-    return SimulatedSeat(sim, exc, clock, record_truth=record_truth)
+    """The simulated seat of ``hal.sim`` driven by ``excitation`` (default: the config's)."""
+    exc = excitation if excitation is not None else build_excitation(cfg)
+    return SimulatedSeat(cfg.hal.sim, exc, clock, record_truth=record_truth)
 
 
 @contextmanager
@@ -197,9 +214,10 @@ def simulate(
     Telemetry is written only when ``telemetry_path`` is given.
     """
     clock = VirtualClock()
-    seat = build_seat(cfg, clock, excitation, record_truth=True)
+    exc = build_excitation(cfg, excitation)
+    seat = build_seat(cfg, clock, exc, record_truth=True)
     if duration_s is None:
-        duration_s = seat_duration(seat)
+        duration_s = float(exc.duration_s) if exc.duration_s else DEFAULT_SIM_DURATION_S
     law = build_law(cfg, controller_spec)
     controller = build_controller(cfg, law)
     telemetry = None
@@ -233,12 +251,6 @@ def simulate(
         end_stop_hits=seat.end_stop_hits,
         law=law.spec(),
     )
-
-
-def seat_duration(seat: SimulatedSeat, default_s: float = 60.0) -> float:
-    """The excitation's natural length, or ``default_s`` for an endless one."""
-    d = seat.excitation.duration_s
-    return float(d) if d else default_s
 
 
 def with_overrides(cfg: Config, plant: str | None = None, seed: int | None = None) -> Config:

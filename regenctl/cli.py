@@ -116,7 +116,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hal.sim.excitation import parse_scenario
     from regenctl import app
-    from regenctl.control.laws import parse_controller
     from regenctl.evaluation.runs import simulation_summary
     from regenctl.log import configure
 
@@ -126,7 +125,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.scenario:
         excitation = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.excitation)
     if args.controller:
-        _parsed("--controller", parse_controller, args.controller)
+        _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
     sim = app.simulate(
         cfg,
         log,

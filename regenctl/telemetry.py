@@ -9,8 +9,9 @@ GIL all the time and was measured to push a 100 Hz loop's median lateness to 8-1
 
 Rows are never dropped: the queue is unbounded, ``close()`` drains it, and ``rows_written``
 counts what reached the file so a test can compare it with the cycles run. Files rotate by size
-(``run.csv``, ``run.1.csv``, ...), each with the header. Flushes happen after every batch that
-comes at least ``flush_interval_s`` after the previous flush, and on close.
+(``run.csv``, ``run.1.csv``, ...), each with the header. The file is flushed after a batch that
+comes ``flush_interval_s`` or more after the previous flush, after ``flush_interval_s`` without
+any batch, and on close: what the loop recorded is on disk within about a second.
 """
 
 from __future__ import annotations
@@ -147,8 +148,18 @@ class TelemetryWriter:
 
         last_flush = time.monotonic()
         fmt = _FMT
+        interval = self.config.flush_interval_s
         while True:
-            batch = self._queue.get()
+            try:
+                batch = self._queue.get(timeout=interval if interval > 0 else None)
+            except queue.Empty:  # nothing new for a while: make what we have durable
+                if self._file is not None and self.error is None:
+                    try:
+                        self._file.flush()
+                    except OSError as exc:
+                        self.error = exc
+                last_flush = time.monotonic()
+                continue
             if batch is None:
                 break
             if self.error is not None:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from hal.base import ALL_OK, CHANNEL_INDEX, Health, HalIOError, Sample, VirtualClock
+from hal.base import ALL_OK, CHANNEL_INDEX, HalIOError, Health, Sample, VirtualClock
 from regenctl.loop import FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
 
 

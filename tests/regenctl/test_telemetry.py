@@ -72,3 +72,24 @@ def test_write_failure_is_reported_and_record_never_blocks(tmp_path):
     w.close()
     assert isinstance(w.error, TypeError)
     assert w.rows_recorded == 51
+
+
+def test_rows_reach_the_file_within_the_flush_interval_while_running(tmp_path):
+    import time
+
+    path = tmp_path / "t.csv"
+    w = TelemetryWriter(TelemetryConfig(batch_rows=5, flush_interval_s=0.2), path)
+    w.open()
+    try:
+        for i in range(5):
+            w.record(_row(i))
+        deadline = time.monotonic() + 10.0  # generous: the VM can stall; 0.2 s is the design
+        lines = 0
+        while time.monotonic() < deadline:
+            lines = len(path.read_text().splitlines())
+            if lines == 6:
+                break
+            time.sleep(0.05)
+        assert lines == 6  # header + 5 rows on disk before close()
+    finally:
+        w.close()
