@@ -20,10 +20,11 @@ ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"
 
 
-@pytest.fixture(scope="module")
-def fig15():
-    """The paper's Fig. 15 sweep (1 -> 3 Hz in 40 s, 30 mm) on the integrated plant."""
-    cfg = load_config(SIM_YAML)
+@pytest.fixture(scope="module", params=["sim.yaml", "wide-stroke.yaml"])
+def fig15(request):
+    """The paper's Fig. 15 sweep (1 -> 3 Hz in 40 s, 30 mm) on the integrated plant, with the
+    real +-60 mm stroke (50 Ohm hits the stops) and with the paper's unlimited one."""
+    cfg = load_config(ROOT / "config" / request.param)
     exc = parse_scenario("sweep", cfg.hal.excitation)
     out = {}
     for spec in ("fixed:50", "fixed:0", "hinf"):
