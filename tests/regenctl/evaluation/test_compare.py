@@ -1,0 +1,278 @@
+"""Controller comparison: Table 4 arithmetic, best-fixed search, reproducibility, telemetry
+analysis and the plot set (short runs on the simplified plant where physics is not the point)."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hal.sim.excitation import parse_scenario
+from regenctl import app
+from regenctl.config import load_config
+from regenctl.evaluation import compare
+from regenctl.evaluation.iso2631 import weighting_gain
+from regenctl.telemetry import COLUMNS
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SHORT_RANDOM = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
+
+
+def _cfg(plant: str = "simplified", seed: int = compare.STANDARD_SEED):
+    return app.with_overrides(load_config(None), plant=plant, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def comparison() -> compare.Comparison:
+    """One short comparison shared by several tests (12 s evaluated after 2 s)."""
+    return compare.evaluate(
+        _cfg(),
+        SHORT_RANDOM,
+        ["hinf", "fixed:0", "fixed:50", "best-fixed"],
+        duration_s=12.0,
+        settle_s=2.0,
+    )
+
+
+# --- arithmetic -----------------------------------------------------------------------------
+def test_table4_reproduces_the_papers_reductions_from_its_table3() -> None:
+    t3 = compare.transpose(compare.PAPER_TABLE3)
+    t4 = compare.table4(t3, "semi-active")
+    expected = {
+        "rms": {"0 Ohm": -22.16, "50 Ohm": -9.44, "passive": -18.78},
+        "fw_rms": {"0 Ohm": -27.55, "50 Ohm": -11.81, "passive": -22.84},
+        "vdv": {"0 Ohm": -29.97, "50 Ohm": -40.29, "passive": -26.04},
+        "seat": {"0 Ohm": -27.55, "50 Ohm": -11.81, "passive": -22.84},
+        "vdv_ratio": {"0 Ohm": -29.97, "50 Ohm": -40.29, "passive": -26.04},
+    }
+    for row, cols in expected.items():
+        assert set(t4[row]) == set(cols)
+        # SEAT and VDV ratio are printed to 4 digits in Table 3 (e.g. the VDV ratio vs 50 Ohm
+        # gives -40.296%); the paper's Table 4 repeats the FW-RMS and VDV rows for them
+        tol = 0.006 if row in ("rms", "fw_rms", "vdv") else 0.02
+        for col, pct in cols.items():
+            assert t4[row][col] == pytest.approx(pct, abs=tol), (row, col)
+
+
+def test_percent_change_is_against_the_other_and_nan_when_the_other_is_zero() -> None:
+    assert compare.percent_change(0.75, 1.0) == pytest.approx(-25.0)
+    assert compare.percent_change(1.0, 0.75) == pytest.approx(100.0 / 3.0)
+    assert math.isnan(compare.percent_change(1.0, 0.0))
+
+
+def test_controller_list_keeps_gain_pairs_together() -> None:
+    assert compare.parse_controllers("hinf:4600,-600,fixed:0,best-fixed") == [
+        "hinf:4600,-600",
+        "fixed:0",
+        "best-fixed",
+    ]
+    assert compare.parse_controllers(None) == list(compare.DEFAULT_CONTROLLERS)
+
+
+def test_text_table_columns_are_aligned() -> None:
+    lines = compare.format_table(
+        {"RMS": {"a": 1.0, "bbbbbb": 22.5}, "FW-RMS long": {"a": 0.5, "bbbbbb": 3.0}},
+        ["a", "bbbbbb"],
+        compare._fmt_value,
+    )
+    assert len({len(line) for line in lines}) == 1
+    assert lines[1].startswith("RMS ")
+
+
+# --- best-fixed -----------------------------------------------------------------------------
+def test_best_fixed_search_finds_an_interior_minimum_within_tolerance() -> None:
+    calls: list[float] = []
+
+    def f(re: float) -> float:
+        calls.append(re)
+        return (re - 17.3) ** 2 + 1.0
+
+    b = compare.find_best_fixed(f, 0.0, 50.0)
+    assert b.re_ohm == pytest.approx(17.3, abs=compare.CompareParams().best_fixed_xatol_ohm)
+    assert len(calls) == len(set(calls)) == b.runs
+    assert b.fw_rms == min(v for _, v in b.tried)
+
+
+def test_best_fixed_search_keeps_a_bound_when_the_minimum_is_there() -> None:
+    b = compare.find_best_fixed(lambda re: 10.0 - 0.1 * re, 0.0, 50.0)
+    assert b.re_ohm == 50.0
+
+
+def test_best_fixed_is_no_worse_than_any_resistance_it_tried(
+    comparison: compare.Comparison,
+) -> None:
+    b = comparison.best_fixed
+    assert b is not None
+    grid = set(compare.CompareParams().best_fixed_grid_ohm)
+    assert grid <= {re for re, _ in b.tried}
+    assert all(b.fw_rms <= fw for _, fw in b.tried)
+    best_run = comparison.runs["best-fixed"]
+    assert best_run.metrics["fw_rms"] == pytest.approx(b.fw_rms, rel=1e-12)
+    assert best_run.metrics["fw_rms"] <= comparison.runs["fixed:0"].metrics["fw_rms"]
+    assert best_run.metrics["fw_rms"] <= comparison.runs["fixed:50"].metrics["fw_rms"]
+    assert 0.0 <= b.re_ohm <= 50.0
+
+
+# --- running ----------------------------------------------------------------------------------
+def test_same_seed_gives_the_same_numbers_and_another_seed_does_not(
+    comparison: compare.Comparison,
+) -> None:
+    again = compare.evaluate(
+        _cfg(), SHORT_RANDOM, ["hinf", "fixed:0"], duration_s=12.0, settle_s=2.0
+    )
+    for c in ("hinf", "fixed:0"):
+        a, b = comparison.runs[c].metrics, again.runs[c].metrics
+        assert {k: v for k, v in a.items() if k != "wall_s"} == {
+            k: v for k, v in b.items() if k != "wall_s"
+        }
+    other = compare.evaluate(
+        _cfg(seed=compare.STANDARD_SEED + 1), SHORT_RANDOM, ["fixed:0"], 12.0, settle_s=2.0
+    )
+    assert other.floor["floor_fw_rms"] != comparison.floor["floor_fw_rms"]
+
+
+def test_every_controller_sees_the_same_floor(comparison: compare.Comparison) -> None:
+    floors = {r.metrics["floor_fw_rms"] for r in comparison.runs.values()}
+    assert len(floors) == 1
+    assert comparison.runs["fixed:0"].metrics["fw_rms"] != comparison.runs["hinf"].metrics["fw_rms"]
+
+
+def test_runs_keep_decimated_traces_of_the_evaluated_window_only(
+    comparison: compare.Comparison,
+) -> None:
+    p = compare.CompareParams()
+    tr = comparison.runs["hinf"].traces
+    assert tr is not None
+    assert tr.t[0] >= 2.0 - 1e-9
+    assert tr.t.size == pytest.approx(12.0 * p.plot_rate_hz, abs=2)
+    assert comparison.runs["hinf"].metrics["duration_s"] == pytest.approx(12.0, abs=1e-9)
+    # the suspension force in the traces is m zs'' (m = 80 kg)
+    assert np.allclose(tr.force, 80.0 * tr.seat_acc)
+
+
+def test_table3_and_table4_views_agree_with_the_runs(comparison: compare.Comparison) -> None:
+    t3, t4 = comparison.table3(), comparison.table4()
+    fw = {c: r.metrics["fw_rms"] for c, r in comparison.runs.items()}
+    assert t3["fw_rms"] == fw
+    assert set(t4["fw_rms"]) == {"fixed:0", "fixed:50", "best-fixed"}
+    assert t4["fw_rms"]["fixed:0"] == pytest.approx(
+        (fw["hinf"] - fw["fixed:0"]) / fw["fixed:0"] * 100
+    )
+    text = comparison.text()
+    for label in compare.TABLE3_ROWS.values():
+        assert label in text
+    json.loads(json.dumps(comparison.to_dict()))
+
+
+def test_bad_or_repeated_controllers_are_rejected_before_any_run() -> None:
+    with pytest.raises(ValueError, match="bad controller"):
+        compare.evaluate(_cfg(), SHORT_RANDOM, ["hinf", "pid"], 1.0)
+    with pytest.raises(ValueError, match="repeat"):
+        compare.evaluate(_cfg(), SHORT_RANDOM, ["fixed:0", "fixed:0"], 1.0)
+
+
+def test_dwells_show_the_soft_seats_resonance_and_isolation_above_it() -> None:
+    curves = compare.dwell_curves(_cfg(), {"fixed:50": "fixed:50"}, [1.2, 5.0])
+    t = curves["fixed:50"].magnitude
+    assert t[0] > 1.5
+    assert t[1] < 0.7
+
+
+# --- telemetry ------------------------------------------------------------------------------
+def _write_telemetry(path: Path, seconds: float = 30.0, drop: int = 0) -> dict[str, float]:
+    fs = 100.0
+    n = int(seconds * fs)
+    cycle = np.arange(n, dtype=float)
+    t = cycle / fs
+    seat_f, seat_amp, base_f, base_amp = 4.0, 0.8, 2.0, 1.5
+    cols = {c: np.zeros(n) for c in COLUMNS}
+    cols["t_s"], cols["cycle"] = t, cycle
+    cols["seat_acc_mps2"] = seat_amp * np.sin(2 * np.pi * seat_f * t)
+    cols["base_acc_mps2"] = base_amp * np.sin(2 * np.pi * base_f * t)
+    cols["re_cmd_ohm"] = np.full(n, 20.0)
+    cols["angle_meas_deg"] = np.full(n, 40.0)
+    cols["current_a"] = np.full(n, 0.5)
+    cols["power_w"] = np.full(n, 5.0)
+    cols["voltage_v"] = np.full(n, 10.0)
+    cols["fault"][10:13] = 2
+    cols["missed"][50] = 3
+    keep = np.ones(n, dtype=bool)
+    if drop:
+        keep[1000 : 1000 + drop] = False
+    table = np.column_stack([cols[c][keep] for c in COLUMNS])
+    np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+    return {
+        "seat_f": seat_f,
+        "seat_rms": seat_amp / math.sqrt(2),
+        "base_f": base_f,
+        "base_rms": base_amp / math.sqrt(2),
+    }
+
+
+def test_analyze_telemetry_of_a_known_sine_gives_w_of_f_times_rms(tmp_path: Path) -> None:
+    csv = tmp_path / "run.csv"
+    k = _write_telemetry(csv)
+    rep = compare.analyze_telemetry(csv)
+    ride = rep["ride"]
+    seat_aw = weighting_gain("Wk", k["seat_f"]) * k["seat_rms"]
+    base_aw = weighting_gain("Wk", k["base_f"]) * k["base_rms"]
+    assert rep["fs_hz"] == pytest.approx(100.0)
+    assert ride["rms"] == pytest.approx(k["seat_rms"], rel=1e-3)
+    assert ride["fw_rms"] == pytest.approx(seat_aw, rel=0.01)
+    assert ride["floor_fw_rms"] == pytest.approx(base_aw, rel=0.01)
+    assert ride["seat"] == pytest.approx(seat_aw / base_aw, rel=0.02)
+    assert rep["power_w"]["rms"] == pytest.approx(5.0)
+    assert rep["energy_j"] == pytest.approx(5.0 * 30.0, rel=1e-3)
+    assert rep["re_meas_ohm"]["mean"] == pytest.approx(20.0)
+    assert rep["faults"]["unhealthy_sample"] == 3
+    assert rep["missed_periods"] == 3
+    assert rep["missing_cycles"] == 0
+    assert "50 Hz" in rep["note"]
+    json.loads(json.dumps(rep))
+    assert "FW-RMS" in compare.telemetry_text(rep)
+
+
+def test_analyze_telemetry_fills_and_counts_missing_cycles(tmp_path: Path) -> None:
+    csv = tmp_path / "gaps.csv"
+    k = _write_telemetry(csv, drop=5)
+    rep = compare.analyze_telemetry(csv)
+    assert rep["missing_cycles"] == 5
+    assert rep["rows"] == 2995
+    assert rep["ride"]["duration_s"] == pytest.approx(30.0)
+    assert rep["ride"]["rms"] == pytest.approx(k["seat_rms"], rel=0.01)
+
+
+# --- plots ----------------------------------------------------------------------------------
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == PNG_MAGIC
+    return struct.unpack(">II", head[16:24])
+
+
+def test_write_plots_writes_every_png(comparison: compare.Comparison, tmp_path: Path) -> None:
+    files = compare.write_plots(comparison, tmp_path / "plots", "short random")
+    names = {f.name for f in files}
+    assert names == {
+        "acceleration.png",
+        "transmissibility.png",
+        "resistance.png",
+        "power.png",
+        "force_displacement.png",
+    }
+    for f in files:
+        assert f.stat().st_size > 10_000
+        assert _png_size(f) == (1000, 600)
+
+
+def test_analyze_telemetry_writes_its_plot_set(tmp_path: Path) -> None:
+    csv = tmp_path / "run.csv"
+    _write_telemetry(csv)
+    rep = compare.analyze_telemetry(csv, plots_dir=tmp_path / "p")
+    assert len(rep["plots"]) == 4
+    for f in map(Path, rep["plots"]):
+        assert f.stat().st_size > 10_000
+        assert _png_size(f) == (1000, 600)
