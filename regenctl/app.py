@@ -109,6 +109,48 @@ def _opened(*devices: Any) -> Iterator[None]:
             d.close()
 
 
+def build_loop(
+    cfg: Config,
+    seat: SimulatedSeat,
+    controller: Controller,
+    clock: Clock,
+    telemetry: TelemetryWriter | None,
+    log: Any,
+    realtime: bool,
+) -> ControlLoop:
+    """The cycle around ``seat``; in virtual time without grid phase and stats line."""
+    return ControlLoop(
+        seat,
+        seat,
+        controller,
+        clock,
+        cfg.period_s,
+        telemetry=telemetry,
+        log=log,
+        phase_offset_s=cfg.loop.phase_offset_s if realtime else 0.0,
+        fault_log_interval_s=cfg.loop.fault_log_interval_s,
+        stats_interval_s=cfg.loop.stats_interval_s if realtime else 0.0,
+    )
+
+
+def _execute(
+    loop: ControlLoop, seat: SimulatedSeat, telemetry: TelemetryWriter | None,
+    duration_s: float | None,
+) -> LoopResult:
+    """Open the HAL and telemetry, run the loop, close both (also on error); count rows."""
+    with _opened(seat):
+        if telemetry is not None:
+            telemetry.open()
+        try:
+            result = loop.run(duration_s)
+        finally:
+            if telemetry is not None:
+                telemetry.close()
+    if telemetry is not None:
+        result.telemetry_rows = telemetry.rows_written
+    return result
+
+
 def _realtime_setup(priority: int, log: Any) -> None:
     """SCHED_FIFO for the calling (control) thread only; the writer thread stays normal."""
     if priority <= 0:
@@ -134,18 +176,7 @@ def run_realtime(
     controller = build_controller(cfg, law)
     tcfg = replace_path(cfg.telemetry, telemetry_path)
     telemetry = TelemetryWriter(tcfg) if tcfg.enabled else None
-    loop = ControlLoop(
-        seat,
-        seat,
-        controller,
-        clock,
-        cfg.period_s,
-        telemetry=telemetry,
-        log=log,
-        phase_offset_s=cfg.loop.phase_offset_s,
-        fault_log_interval_s=cfg.loop.fault_log_interval_s,
-        stats_interval_s=cfg.loop.stats_interval_s,
-    )
+    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=True)
 
     def _stop(signum: int, _frame: Any) -> None:
         log.info("signal", signal=signal.Signals(signum).name)
@@ -171,22 +202,13 @@ def run_realtime(
     )
     try:
         _realtime_setup(cfg.loop.realtime_priority, log)
-        with _opened(seat):
-            if telemetry is not None:
-                telemetry.open()
-            try:
-                result = loop.run(duration_s)
-            finally:
-                if telemetry is not None:
-                    telemetry.close()
+        result = _execute(loop, seat, telemetry, duration_s)
     finally:
         sys.setswitchinterval(old_switch)
         for s, h in old.items():
             signal.signal(s, h)
-    if telemetry is not None:
-        result.telemetry_rows = telemetry.rows_written
-        if telemetry.error is not None:
-            log.error("telemetry_error", error=str(telemetry.error))
+    if telemetry is not None and telemetry.error is not None:
+        log.error("telemetry_error", error=str(telemetry.error))
     return result
 
 
@@ -223,28 +245,8 @@ def simulate(
     telemetry = None
     if telemetry_path:
         telemetry = TelemetryWriter(replace_path(cfg.telemetry, telemetry_path))
-    loop = ControlLoop(
-        seat,
-        seat,
-        controller,
-        clock,
-        cfg.period_s,
-        telemetry=telemetry,
-        log=log,
-        phase_offset_s=0.0,
-        fault_log_interval_s=cfg.loop.fault_log_interval_s,
-        stats_interval_s=0.0,
-    )
-    with _opened(seat):
-        if telemetry is not None:
-            telemetry.open()
-        try:
-            result = loop.run(duration_s)
-        finally:
-            if telemetry is not None:
-                telemetry.close()
-    if telemetry is not None:
-        result.telemetry_rows = telemetry.rows_written
+    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=False)
+    result = _execute(loop, seat, telemetry, duration_s)
     return SimulationResult(
         loop=result,
         truth=seat.truth_record(),
