@@ -461,11 +461,11 @@ def _is_number(s: str) -> bool:
 
 
 def display_name(controller: str, law: str) -> str:
-    """Label for plots and docs: ``H-infinity``, ``0 Ohm``, ``best fixed 23.4 Ohm``, ..."""
+    """Label for plots and docs: ``H-infinity``, ``0 Ohm``, ``best 23.4 Ohm`` (best-fixed), ..."""
     from regenctl.control.laws import PAPER_GAINS, parse_controller
 
     if controller == BEST_FIXED:
-        return f"best fixed {parse_controller(law).fixed_re_ohm:.1f} Ohm"
+        return f"best {parse_controller(law).fixed_re_ohm:.1f} Ohm"
     lw = parse_controller(law)
     if lw.fixed_re_ohm is not None:
         return f"{lw.fixed_re_ohm:g} Ohm"
@@ -1064,8 +1064,8 @@ def write_plots(
     out = Path(out_dir)
     title = scenario_title or comparison.title
 
-    def head(what: str) -> str:
-        return f"{what}, {comparison.plant} plant\n{title}"
+    def head(what: str, note: str = "") -> str:
+        return f"{what}, {comparison.plant} plant\n{title}" + (f"\n{note}" if note else "")
 
     labels = comparison.labels()
     tr = {labels[c]: r.traces for c, r in comparison.runs.items() if r.traces is not None}
@@ -1086,7 +1086,7 @@ def write_plots(
                     for c, e in comparison.transmissibility.items()
                 },
                 out / "transmissibility.png",
-                head(f"Transmissibility ({comparison.transmissibility_method})"),
+                head("Transmissibility", comparison.transmissibility_method),
             )
         )
     files.append(
