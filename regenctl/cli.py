@@ -3,6 +3,8 @@
 Subcommands:
     run            the daemon in real time (default config: the simulated seat, random road)
     simulate       the same loop in virtual time, as fast as it goes, with a summary
+    evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
+    analyze        the same figures from a recorded telemetry CSV
     check-config   validate a config file and print the effective configuration
 
 Every bad input gives ``error: <what>`` on standard error and exit status 2; nothing starts.
@@ -71,6 +73,29 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--plant", choices=("integrated", "simplified"), default=None,
                    help="simulated plant model (default: the config's)")
     s.add_argument("--seed", type=int, default=None, help="seed for road and sensor noise")
+    e = sub.add_parser("evaluate", help="compare controllers on one seeded excitation")
+    e.add_argument("--config", metavar="FILE", default=None,
+                   help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)")
+    e.add_argument("--scenario", metavar="S", default=None,
+                   help="as for simulate (default: the config's excitation)")
+    e.add_argument("--controllers", metavar="LIST", default=None,
+                   help="comma-separated, first is compared with the others "
+                        "(default: hinf,fixed:0,fixed:50,best-fixed,skyhook)")
+    e.add_argument("--duration", metavar="S", type=_positive_seconds, default=None,
+                   help="evaluated length, s (default: the excitation's, or 60 s)")
+    e.add_argument("--plant", choices=("integrated", "simplified"), default=None)
+    e.add_argument("--seed", type=int, default=None, help="seed for road and sensor noise")
+    e.add_argument("--dwells", metavar="HZ,...", default=None,
+                   help="sine-dwell frequencies for the transmissibility curves (Fig. 18); "
+                        "default: H1 estimate from a random run")
+    e.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    a = sub.add_parser("analyze", help="ISO 2631-1 figures of a recorded telemetry CSV")
+    a.add_argument("telemetry", metavar="TELEMETRY.csv")
+    a.add_argument("--settle", metavar="S", type=float, default=0.0,
+                   help="seconds skipped at the start of the record")
+    a.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
+    a.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
     return p
@@ -140,6 +165,67 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress() -> Any:
+    """A progress printer for a terminal; None when standard error is piped."""
+    if not sys.stderr.isatty():
+        return None
+    return lambda line: print(f"  {line}", file=sys.stderr, flush=True)
+
+
+def _frequencies(text: str) -> list[float]:
+    try:
+        freqs = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"expected comma-separated frequencies in Hz, got {text!r}") from None
+    if not freqs or any(not (0 < f < 50) for f in freqs):
+        raise ValueError(f"expected frequencies between 0 and 50 Hz, got {text!r}")
+    return freqs
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from hal.sim.excitation import parse_scenario
+    from regenctl import app
+    from regenctl.evaluation import compare
+
+    cfg = app.with_overrides(_load(args.config), plant=args.plant, seed=args.seed)
+    exc = cfg.hal.excitation
+    if args.scenario:
+        exc = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.excitation)
+    controllers = _parsed("--controllers", compare.parse_controllers, args.controllers)
+    for spec in controllers:
+        if spec != "best-fixed":
+            _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
+    dwells = _parsed("--dwells", _frequencies, args.dwells) if args.dwells else None
+    result = _parsed(
+        "--controllers",
+        lambda c: compare.evaluate(cfg, exc, c, args.duration, progress=_progress(),
+                                   dwells_hz=dwells),
+        controllers,
+    )
+    if args.plots:
+        result_plots = compare.write_plots(result, args.plots)
+    print(json.dumps(result.to_dict(), indent=2) if args.json else result.text())
+    if args.plots and not args.json:
+        print(f"plots: {len(result_plots)} files in {args.plots}")
+    return 0
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    import os
+
+    from regenctl.evaluation import compare
+
+    if not os.path.isfile(args.telemetry):
+        raise UsageError(f"{args.telemetry}: no such file")
+    report = _parsed(
+        args.telemetry,
+        lambda p: compare.analyze_telemetry(p, plots_dir=args.plots, settle_s=args.settle),
+        args.telemetry,
+    )
+    print(json.dumps(report, indent=2) if args.json else compare.telemetry_text(report))
+    return 0
+
+
 def _cmd_check_config(args: argparse.Namespace) -> int:
     from regenctl.config import load_config, render
 
@@ -155,7 +241,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from hal.base import HalError
     from regenctl.schema import ConfigError
 
-    handlers = {"run": _cmd_run, "simulate": _cmd_simulate, "check-config": _cmd_check_config}
+    handlers = {
+        "run": _cmd_run,
+        "simulate": _cmd_simulate,
+        "evaluate": _cmd_evaluate,
+        "analyze": _cmd_analyze,
+        "check-config": _cmd_check_config,
+    }
     try:
         return handlers[args.command](args)
     except ConfigError as exc:

@@ -186,12 +186,33 @@ class TelemetryWriter:
 
 
 def read_telemetry(path: str | os.PathLike[str]):
-    """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name."""
+    """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name.
+
+    Raises ValueError naming the file when it is not a regenctl telemetry file (missing
+    columns, no rows, cells that are not numbers).
+    """
+    import warnings
+
     import numpy as np
 
-    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+    with open(path, encoding="ascii", errors="replace") as f:
+        header = f.readline().strip().split(",")
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise ValueError(
+            f"{os.fspath(path)}: not a regenctl telemetry file (missing columns: "
+            f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # genfromtxt warns on ragged or empty input
+        try:
+            data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+        except (ValueError, UserWarning) as exc:
+            raise ValueError(f"{os.fspath(path)}: unreadable telemetry: {exc}") from None
     if data.shape == ():
         data = data.reshape(1)
+    if data.size == 0 or data.dtype.names is None:
+        raise ValueError(f"{os.fspath(path)}: telemetry file has no rows")
     return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
 
 

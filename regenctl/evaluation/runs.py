@@ -40,8 +40,26 @@ def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
     }
 
 
+def iso_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
+    """ISO 2631-1 figures (Wk, Eq. 25) of the true seat and floor accelerations, whole run."""
+    from regenctl.evaluation.iso2631 import ride_metrics
+
+    fs = 1.0 / float(np.median(np.diff(truth["t"])))
+    m = ride_metrics(truth["zs_acc"], truth["zv_acc"], fs)
+    return {
+        "fw_rms_seat_acc": round(m["fw_rms"], 6),
+        "vdv_seat": round(m["vdv"], 6),
+        "mtvv_seat": round(m["mtvv"], 6),
+        "crest_factor": round(m["crest"], 4),
+        "seat_ratio": round(m["seat"], 6),
+        "vdv_ratio": round(m["vdv_ratio"], 6),
+        "fw_rms_floor_acc": round(m["floor_fw_rms"], 6),
+        "vdv_floor": round(m["floor_vdv"], 6),
+    }
+
+
 def simulation_summary(sim: Any) -> dict[str, Any]:
-    """The ``regenctl simulate --json`` object: loop figures, seat figures, end-stop hits."""
+    """The ``regenctl simulate --json`` object: loop, seat, ISO 2631-1 and end-stop figures."""
     loop = sim.loop
     out: dict[str, Any] = {
         "controller": sim.law,
@@ -54,6 +72,7 @@ def simulation_summary(sim: Any) -> dict[str, Any]:
         "faults": loop.faults,
     }
     out.update(run_metrics(sim.truth))
+    out.update(iso_metrics(sim.truth))
     out["compute_us"] = loop.timing.get("compute", {})
     if loop.telemetry_rows is not None:
         out["telemetry_rows"] = loop.telemetry_rows

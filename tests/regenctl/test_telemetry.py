@@ -93,3 +93,17 @@ def test_rows_reach_the_file_within_the_flush_interval_while_running(tmp_path):
         assert lines == 6  # header + 5 rows on disk before close()
     finally:
         w.close()
+
+
+def test_reading_a_file_that_is_not_telemetry_names_the_file(tmp_path):
+    bad = tmp_path / "x.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match=r"x\.csv: not a regenctl telemetry file"):
+        read_telemetry(bad)
+
+
+def test_reading_a_header_only_file_is_a_clear_error(tmp_path):
+    empty = tmp_path / "e.csv"
+    empty.write_text(",".join(COLUMNS) + "\n")
+    with pytest.raises(ValueError, match=r"e\.csv"):
+        read_telemetry(empty)
