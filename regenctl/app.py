@@ -33,6 +33,7 @@ from regenctl.control.laws import (
     parse_controller,
 )
 from regenctl.loop import ControlLoop, LoopResult
+from regenctl.schema import to_plain
 from regenctl.telemetry import TelemetryWriter, replace_path
 
 #: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
@@ -200,6 +201,7 @@ def run_realtime(
         telemetry=str(telemetry.path) if telemetry else None,
         pid=os.getpid(),
     )
+    log.info("config", **to_plain(cfg))
     try:
         _realtime_setup(cfg.loop.realtime_priority, log)
         result = _execute(loop, seat, telemetry, duration_s)

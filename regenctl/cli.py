@@ -115,12 +115,19 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary, sort_keys=False))
         return
-    for key, value in summary.items():
-        if isinstance(value, dict):
-            inner = ", ".join(f"{k}={v}" for k, v in value.items())
-            print(f"{key:>24}: {inner}")
+
+    def show(prefix: str, value: Any) -> None:
+        if isinstance(value, dict) and any(isinstance(v, dict) for v in value.values()):
+            for k, v in value.items():
+                show(f"{prefix}.{k}", v)
+        elif isinstance(value, dict):
+            inner = ", ".join(f"{k}={v}" for k, v in value.items()) or "none"
+            print(f"{prefix:>26}: {inner}")
         else:
-            print(f"{key:>24}: {value}")
+            print(f"{prefix:>26}: {value}")
+
+    for key, value in summary.items():
+        show(key, value)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
