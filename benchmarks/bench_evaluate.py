@@ -11,6 +11,8 @@ Sections:
            the best fixed resistance.
   rheostat the same with the rheostat motor's 600 deg/s limit against a near-instant one
            (1e5 deg/s), friction 60 N and 0 N.
+  cabin    the standard random scenario with the cabin body mode at 2, 1.5 and 1.2 Hz, scale
+           1.01 and 0.7: does a floor with more energy near the seat resonance favour hinf?
   seeds    the standard random scenario on seeds 0..4 (integrated plant): is the verdict seed-
            dependent?
   dwells   transmissibility from sine dwells (Fig. 18) for hinf, 0 Ohm, 50 Ohm; with --plots
@@ -35,7 +37,7 @@ from regenctl.config import Config, load_config
 from regenctl.evaluation import compare
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SECTIONS = ("tables", "levels", "rheostat", "seeds", "dwells", "speed")
+SECTIONS = ("tables", "levels", "rheostat", "cabin", "seeds", "dwells", "speed")
 PLANTS = ("integrated", "simplified")
 SCENARIOS = {
     "standard random": compare.STANDARD_RANDOM_SCENARIO,
@@ -202,6 +204,38 @@ def section_rheostat(cfg: Config, duration: float | None) -> None:
     print()
 
 
+def section_cabin(cfg: Config, duration: float | None) -> None:
+    print("### Cabin body mode (standard random scenario with another body_freq_hz / scale)\n")
+    print(
+        "| plant | body mode (Hz) | scale | floor FW-RMS | hinf | 0 Ohm | 50 Ohm | best fixed "
+        "(Ohm) | hinf vs 50 | hinf vs best |"
+    )
+    print("|---" * 10 + "|")
+    for plant in PLANTS:
+        for body_hz in (2.0, 1.5, 1.2):
+            for scale in (1.01, 0.7):
+                exc = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
+                exc = dataclasses.replace(
+                    exc,
+                    random=dataclasses.replace(exc.random, body_freq_hz=body_hz, scale=scale),
+                )
+                c = compare.evaluate(
+                    app.with_overrides(cfg, plant=plant),
+                    exc,
+                    ["hinf", "fixed:0", "fixed:50", "best-fixed"],
+                    duration,
+                )
+                fw, t4, b = c.table3()["fw_rms"], c.table4()["fw_rms"], c.best_fixed
+                assert b is not None
+                print(
+                    f"| {plant} | {body_hz:g} | {scale:g} | {c.floor['floor_fw_rms']:.3f} | "
+                    f"{fw['hinf']:.3f} | {fw['fixed:0']:.3f} | {fw['fixed:50']:.3f} | "
+                    f"{fw['best-fixed']:.3f} ({b.re_ohm:.1f}) | {t4['fixed:50']:+.1f}% | "
+                    f"{t4['best-fixed']:+.1f}% |"
+                )
+    print()
+
+
 def section_seeds(cfg: Config, duration: float | None) -> None:
     print("### Seeds (standard random scenario, integrated plant)\n")
     print(
@@ -295,6 +329,8 @@ def main() -> None:
         section_levels(cfg, args.duration)
     if "rheostat" in todo:
         section_rheostat(cfg, args.duration)
+    if "cabin" in todo:
+        section_cabin(cfg, args.duration)
     if "seeds" in todo:
         section_seeds(cfg, args.duration)
     if "dwells" in todo:

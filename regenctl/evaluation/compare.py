@@ -97,7 +97,7 @@ TABLE3_ROWS: dict[str, str] = {
 #: Further rows: peaks and the cost side (harvesting, stroke, end stops).
 EXTRA_ROWS: dict[str, str] = {
     "mtvv": "MTVV (m/s^2)",
-    "max_abs_seat_acc": "peak |acc| (m/s^2)",
+    "max_abs_seat_acc": "peak acc (m/s^2)",
     "crest": "crest factor",
     "power_rms_w": "power RMS (W)",
     "power_max_w": "power max (W)",
@@ -105,7 +105,7 @@ EXTRA_ROWS: dict[str, str] = {
     "current_rms_a": "current RMS (A)",
     "current_max_a": "current max (A)",
     "mean_re_ohm": "mean Re (Ohm)",
-    "max_deflection_m": "max |h| (m)",
+    "max_deflection_m": "max deflection (m)",
     "end_stop_hits": "end-stop hits",
 }
 #: Rows of Table 4 (percent change of the first controller against each other one): the
@@ -627,7 +627,7 @@ def find_best_fixed(
     seen: dict[float, float] = {}
 
     def f(re: float) -> float:
-        key = round(float(re), 6)
+        key = round(float(re), 3)  # 1 mOhm: a refinement step onto a grid point is a repeat
         if key not in seen:
             seen[key] = float(objective(key))
         return seen[key]
