@@ -976,7 +976,7 @@ def analyze_telemetry(
         out = Path(plots_dir)
         files = [
             plots.plot_acceleration(
-                {"seat": (tgrid, seat), "floor": (tgrid, base)},
+                {"floor": (tgrid, base), "seat": (tgrid, seat)},
                 out / "telemetry_acceleration.png",
                 f"{name}: seat and floor acceleration",
             ),
