@@ -303,7 +303,7 @@ def plot_power(
     pow_ax.set(xlabel="Time (s)", ylabel="Harvested power (W)", title="Power")
     for ax in (cur_ax, pow_ax):
         ax.grid(True, alpha=0.3)
-    _figure_legend(fig, cur_ax, ncols=2)
+    _figure_legend(fig, cur_ax, ncols=1)  # long labels: one per line, never clipped
     fig.suptitle(title)
     return _save(fig, path)
 

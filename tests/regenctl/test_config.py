@@ -75,3 +75,14 @@ def test_check_config_bad_file_exits_2_with_error_line(tmp_path, capsys):
     assert main(["check-config", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.strip() == f"error: {path}: control.gains: expected 2 numbers, got 3"
+
+
+def test_default_config_runs_the_documented_standard_random_scenario():
+    from hal.sim.excitation import parse_scenario
+    from regenctl.evaluation import compare
+
+    cfg = load_config(ROOT / "config" / "sim.yaml")
+    assert cfg.hal.sim.seed == compare.STANDARD_SEED
+    assert cfg.hal.excitation == parse_scenario(
+        compare.STANDARD_RANDOM_SCENARIO, cfg.hal.excitation
+    )
