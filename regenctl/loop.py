@@ -23,23 +23,31 @@ import gc
 import math
 import time
 from dataclasses import dataclass, field
+from math import isfinite
 from typing import Any
 
 from hal.base import (
     CHANNEL_INDEX,
     CHANNELS,
     Clock,
-    HalError,
+    HalIOError,
     RheostatDrive,
     Sample,
     SensorSource,
 )
+from regenctl.control.mapping import Branch
 from regenctl.telemetry import TelemetryWriter
 from regenctl.timing import DurationStats, window_summary_us
 
 #: Channels the control law needs; any other unhealthy channel is logged but does not stop control.
 CONTROL_CHANNELS: tuple[str, ...] = ("deflection", "seat_acc", "base_acc")
 _CONTROL_MASK = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
+_ALL_MASK = (1 << len(CHANNELS)) - 1
+_CONTROL_FIELDS = (
+    ("deflection", "deflection_m"),
+    ("seat_acc", "seat_acc_mps2"),
+    ("base_acc", "base_acc_mps2"),
+)
 
 FAULT_NONE = 0
 FAULT_READ = 1
@@ -57,41 +65,74 @@ def health_mask(sample: Sample) -> int:
     return mask
 
 
+def _nonfinite_mask(sample: Sample) -> int:
+    """Bits of the control channels whose value is NaN or infinite (whatever their health)."""
+    mask = 0
+    for channel, attr in _CONTROL_FIELDS:
+        if not isfinite(getattr(sample, attr)):
+            mask |= 1 << CHANNEL_INDEX[channel]
+    return mask
+
+
+def _names(mask: int) -> list[str]:
+    """Channel names of the bits set in ``mask``."""
+    return [CHANNELS[i] for i in range(len(CHANNELS)) if mask >> i & 1]
+
+
 class FaultLog:
-    """Throttled fault events: start, ongoing (at most every ``interval_s``), cleared."""
+    """Throttled fault events per kind: at most one log line every ``interval_s``.
+
+    A fault is logged when it starts (``fault``), while it lasts (``fault_ongoing``) and when
+    it clears (``fault_cleared``), but never more often than once per ``interval_s`` for the
+    same kind, also when it keeps coming and going: starts inside the interval are counted
+    and reported with the next line (``episodes_not_logged``). ``counts`` has every cycle.
+    """
 
     def __init__(self, log: Any, interval_s: float) -> None:
         self.log = log
         self.interval_s = interval_s
-        self.active: dict[str, dict[str, float]] = {}
+        self.active: dict[str, dict[str, Any]] = {}
         self.counts: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+        self._not_logged: dict[str, int] = {}
+
+    def _may_log(self, kind: str, now: float) -> bool:
+        last = self._last_log.get(kind)
+        if last is not None and now - last < self.interval_s:
+            return False
+        self._last_log[kind] = now
+        return self.log is not None
 
     def raise_(self, kind: str, now: float, **details: Any) -> None:
         """Note that fault ``kind`` happened in this cycle."""
         self.counts[kind] = self.counts.get(kind, 0) + 1
         st = self.active.get(kind)
         if st is None:
-            self.active[kind] = {"since": now, "last_log": now, "n": 1}
-            if self.log is not None:
-                self.log.warning("fault", fault=kind, t_s=round(now, 4), **details)
+            st = self.active[kind] = {"since": now, "n": 1, "logged": False}
+            if self._may_log(kind, now):
+                st["logged"] = True
+                self.log.warning("fault", fault=kind, t_s=round(now, 4),
+                                 episodes_not_logged=self._not_logged.pop(kind, 0), **details)
+            else:
+                self._not_logged[kind] = self._not_logged.get(kind, 0) + 1
             return
         st["n"] += 1
-        if now - st["last_log"] >= self.interval_s:
-            st["last_log"] = now
-            if self.log is not None:
-                self.log.warning(
-                    "fault_ongoing",
-                    fault=kind,
-                    t_s=round(now, 4),
-                    cycles=int(st["n"]),
-                    for_s=round(now - st["since"], 3),
-                    **details,
-                )
+        if self._may_log(kind, now):
+            st["logged"] = True
+            self.log.warning(
+                "fault_ongoing",
+                fault=kind,
+                t_s=round(now, 4),
+                cycles=int(st["n"]),
+                for_s=round(now - st["since"], 3),
+                episodes_not_logged=self._not_logged.pop(kind, 0),
+                **details,
+            )
 
     def clear(self, kind: str, now: float) -> None:
         """Note that fault ``kind`` did not happen in this cycle."""
         st = self.active.pop(kind, None)
-        if st is not None and self.log is not None:
+        if st is not None and st["logged"] and self.log is not None:
             self.log.info(
                 "fault_cleared",
                 fault=kind,
@@ -169,6 +210,7 @@ class ControlLoop:
         self.read_time = DurationStats(window)
         self.compute_time = DurationStats(window)
         self.write_time = DurationStats(window)
+        self.record_time = DurationStats(window)
         self._stop = False
         self._pending: Any = None
 
@@ -202,6 +244,7 @@ class ControlLoop:
         next_stats = t0 + self.stats_interval_s if self.stats_interval_s > 0 else math.inf
         stats_cycles = 0
         stats_missed = 0
+        telemetry_error_reported = False
         k = 0
         wall0 = perf()
         if self.log is not None:
@@ -234,32 +277,43 @@ class ControlLoop:
                 fault = FAULT_NONE
                 try:
                     sample = self.sensors.read()
-                except HalError as exc:
+                    if not isinstance(sample, Sample):
+                        raise HalIOError(f"backend returned {type(sample).__name__}, not a Sample")
+                except Exception as exc:  # any HAL failure: fail safe, go on
                     sample = None
                     fault = FAULT_READ
-                    faults.raise_("read_error", deadline, error=str(exc))
+                    faults.raise_("read_error", deadline, error=f"{type(exc).__name__}: {exc}")
                 p1 = perf()
 
                 # estimate + law + map
                 if sample is not None:
-                    if fault == FAULT_NONE and "read_error" in faults.active:
+                    if "read_error" in faults.active:
                         faults.clear("read_error", deadline)
                     mask = 0 if sample.healthy else health_mask(sample)
+                    if not (
+                        isfinite(sample.deflection_m)
+                        and isfinite(sample.seat_acc_mps2)
+                        and isfinite(sample.base_acc_mps2)
+                    ):
+                        mask |= _nonfinite_mask(sample)
+                    try:
+                        cmd = controller.step(sample)
+                    except Exception as exc:  # a controller bug must not stop it
+                        faults.raise_("controller_error", deadline,
+                                      error=f"{type(exc).__name__}: {exc}")
+                        cmd = controller.fail_safe(sample)
                     if mask & _CONTROL_MASK:
                         fault = FAULT_SAMPLE
-                        faults.raise_(
-                            "unhealthy_sample",
-                            deadline,
-                            channels=[CHANNELS[i] for i in range(len(CHANNELS)) if mask >> i & 1],
-                        )
-                        cmd = controller.fail_safe(sample)
-                    else:
-                        if "unhealthy_sample" in faults.active:
-                            faults.clear("unhealthy_sample", deadline)
-                        cmd = controller.step(sample)
+                        faults.raise_("unhealthy_sample", deadline, channels=_names(mask))
+                        if cmd.branch != Branch.FAIL_SAFE and cmd.branch != Branch.FIXED:
+                            cmd = controller.fail_safe(sample)  # defence in depth
+                    elif "unhealthy_sample" in faults.active:
+                        faults.clear("unhealthy_sample", deadline)
                 else:
-                    mask = (1 << len(CHANNELS)) - 1
+                    mask = _ALL_MASK
                     cmd = controller.fail_safe(None)
+                if cmd.branch == Branch.FAIL_SAFE:
+                    res.fail_safe_cycles += 1
                 p2 = perf()
 
                 # command
@@ -267,13 +321,12 @@ class ControlLoop:
                     self.rheostat.command_angle(cmd.angle_cmd_deg)
                     if "write_error" in faults.active:
                         faults.clear("write_error", deadline)
-                except HalError as exc:
+                except Exception as exc:  # any HAL failure: report, go on
                     fault = fault or FAULT_WRITE
-                    faults.raise_("write_error", deadline, error=str(exc))
-                if fault:
-                    res.fail_safe_cycles += fault != FAULT_WRITE
+                    faults.raise_("write_error", deadline, error=f"{type(exc).__name__}: {exc}")
                 p3 = perf()
 
+                # record
                 if telemetry is not None:
                     if sample is not None:
                         cur, volt = sample.current_a, sample.voltage_v
@@ -304,10 +357,14 @@ class ControlLoop:
                             late * 1e6,
                             (p1 - p0) * 1e6,
                             (p2 - p1) * 1e6,
-                            (perf() - p2) * 1e6,
+                            (p3 - p2) * 1e6,
                             missed,
                         )
                     )
+                    if telemetry.error is not None and not telemetry_error_reported:
+                        telemetry_error_reported = True
+                        faults.raise_("telemetry_error", deadline, error=str(telemetry.error))
+                self.record_time.add(perf() - p3)
                 self.lateness.add(late)
                 self.read_time.add(p1 - p0)
                 self.compute_time.add(p2 - p1)
@@ -332,6 +389,7 @@ class ControlLoop:
                 "read": self.read_time.summary_us(),
                 "compute": self.compute_time.summary_us(),
                 "write": self.write_time.summary_us(),
+                "record": self.record_time.summary_us(),
             }
             if self.log is not None:
                 self.log.info(
@@ -348,6 +406,7 @@ class ControlLoop:
         comp = window_summary_us(self.compute_time.take_recent())
         rd = window_summary_us(self.read_time.take_recent())
         wr = window_summary_us(self.write_time.take_recent())
+        rec = window_summary_us(self.record_time.take_recent())
         if self.log is not None:
             self.log.info(
                 "stats",
@@ -358,5 +417,6 @@ class ControlLoop:
                 read=rd,
                 compute=comp,
                 write=wr,
+                record=rec,
                 active_faults=sorted(self.faults.active),
             )

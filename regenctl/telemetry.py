@@ -8,7 +8,9 @@ GIL all the time and was measured to push a 100 Hz loop's median lateness to 8-1
 10 rows were harmless: see shared/notes/platform-facts.md and ``benchmarks/bench_loop.py``.)
 
 Rows are never dropped: the queue is unbounded, ``close()`` drains it, and ``rows_written``
-counts what reached the file so a test can compare it with the cycles run. Files rotate by size
+counts the rows flushed to the file so a test can compare it with the cycles run. A write error
+(disk full, device gone) is kept in ``error`` for the loop to report; later rows are drained
+and not written, so ``rows_written`` stays the number of rows really on disk. Files rotate by size
 (``run.csv``, ``run.1.csv``, ...), each with the header. The file is flushed after a batch that
 comes ``flush_interval_s`` or more after the previous flush, after ``flush_interval_s`` without
 any batch, and on close: what the loop recorded is on disk within about a second.
@@ -49,7 +51,7 @@ COLUMNS: tuple[str, ...] = (
     "lateness_us",  # wake-up lateness against the deadline, us
     "read_us",  # HAL read duration, us
     "compute_us",  # estimate + law + map duration, us
-    "write_us",  # HAL write + telemetry record duration, us
+    "write_us",  # HAL write (rheostat command) duration, us
     "missed",  # periods skipped just before this cycle
 )
 
@@ -79,8 +81,10 @@ class TelemetryWriter:
     def __init__(self, config: TelemetryConfig, path: str | os.PathLike[str] | None = None):
         self.config = config
         self.path = Path(path if path is not None else config.path)
-        self.rows_written = 0
-        self.rows_recorded = 0
+        self.rows_written = 0  # rows flushed to the file (durable as far as the OS goes)
+        self.rows_recorded = 0  # rows handed over by the control thread
+        self.rows_rejected = 0  # rows that could not be formatted (a bug upstream), skipped
+        self._pending = 0
         self.error: BaseException | None = None
         self._batch: list[Sequence[float]] = []
         self._queue: queue.SimpleQueue[list[Sequence[float]] | None] = queue.SimpleQueue()
@@ -131,6 +135,7 @@ class TelemetryWriter:
 
     def _rotate(self) -> None:
         assert self._file is not None
+        self._flush()
         self._file.close()
         keep = self.config.keep
         stem, suffix = self.path.stem, self.path.suffix
@@ -143,42 +148,59 @@ class TelemetryWriter:
                     os.replace(src, self.path.with_name(f"{stem}.{i}{suffix}"))
         self._file = self._open_new()
 
+    def _format(self, batch: list[Sequence[float]]) -> tuple[str, int]:
+        """The batch as CSV text; a row that cannot be formatted is counted and skipped."""
+        fmt = _FMT
+        try:
+            return "".join([fmt % row + "\n" for row in batch]), len(batch)
+        except (TypeError, ValueError):
+            lines = []
+            for row in batch:
+                try:
+                    lines.append(fmt % row + "\n")
+                except (TypeError, ValueError):
+                    self.rows_rejected += 1
+            return "".join(lines), len(lines)
+
+    def _flush(self) -> None:
+        """Flush to the OS; the rows written before it now count as written."""
+        assert self._file is not None
+        self._file.flush()
+        self.rows_written += self._pending
+        self._pending = 0
+
     def _run(self) -> None:
         import time
 
         last_flush = time.monotonic()
-        fmt = _FMT
         interval = self.config.flush_interval_s
         while True:
             try:
                 batch = self._queue.get(timeout=interval if interval > 0 else None)
             except queue.Empty:  # nothing new for a while: make what we have durable
-                if self._file is not None and self.error is None:
-                    try:
-                        self._file.flush()
-                    except OSError as exc:
-                        self.error = exc
-                last_flush = time.monotonic()
-                continue
+                batch = []
             if batch is None:
                 break
             if self.error is not None:
                 continue  # keep draining so the control thread never blocks
             try:
                 assert self._file is not None
-                self._file.write("".join([fmt % row + "\n" for row in batch]))
-                self.rows_written += len(batch)
+                if batch:
+                    text, n = self._format(batch)
+                    self._file.write(text)
+                    self._pending += n
                 now = time.monotonic()
-                if now - last_flush >= self.config.flush_interval_s:
-                    self._file.flush()
+                if now - last_flush >= interval or not batch:
+                    self._flush()
                     last_flush = now
                 if self._file.tell() >= self._rotate_bytes:
                     self._rotate()
-            except (OSError, TypeError, ValueError) as exc:  # disk full, bad row
+            except OSError as exc:  # disk full, device gone: stop writing, keep draining
                 self.error = exc
         if self._file is not None:
             try:
-                self._file.flush()
+                if self.error is None:
+                    self._flush()
                 self._file.close()
             except OSError as exc:
                 self.error = self.error or exc

@@ -63,7 +63,7 @@ def test_run_10_s_real_time_counts_every_period_and_every_row(tmp_path, capsys):
     assert summary["telemetry_rows"] == summary["cycles"]
     data = read_telemetry(tele)
     assert len(data["t_s"]) == summary["cycles"]
-    assert set(summary["timing"]) == {"lateness", "read", "compute", "write"}
+    assert set(summary["timing"]) == {"lateness", "read", "compute", "write", "record"}
     # misses are reported in the rows, never hidden: skipped + run = grid periods
     assert int(data["missed"].sum()) == summary["missed_deadlines"]
 

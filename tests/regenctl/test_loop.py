@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import pytest
 
 from hal.base import ALL_OK, CHANNEL_INDEX, HalIOError, Health, Sample, VirtualClock
+from regenctl.control.mapping import Branch
 from regenctl.loop import FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
 
 
@@ -51,7 +52,7 @@ class FakeController:
 
     def fail_safe(self, sample):
         self.fail_safes += 1
-        return Cmd(branch=99, re_cmd_ohm=5.0, angle_cmd_deg=10.0)
+        return Cmd(branch=Branch.FAIL_SAFE, re_cmd_ohm=5.0, angle_cmd_deg=10.0)
 
 
 class FakeSensors:
@@ -89,6 +90,8 @@ class FakeRheostat:
 
 
 class Recorder:
+    error = None
+
     def __init__(self):
         self.rows = []
 
@@ -179,7 +182,7 @@ def test_unhealthy_control_channel_goes_fail_safe_other_channel_does_not():
     plan = {5: "seat_acc", 6: "current"}
     loop, _s, _r, ctl, rec = make_loop(plan=plan)
     loop.run(0.1)
-    assert rec.rows[5][17] == FAULT_SAMPLE and rec.rows[5][9] == 99
+    assert rec.rows[5][17] == FAULT_SAMPLE and rec.rows[5][9] == Branch.FAIL_SAFE
     assert rec.rows[6][17] == 0 and rec.rows[6][9] == 0  # current is logged, control goes on
     assert rec.rows[5][16] == 1 << CHANNEL_INDEX["seat_acc"]
     assert rec.rows[6][16] == 1 << CHANNEL_INDEX["current"]
@@ -230,3 +233,85 @@ def test_swapped_controller_takes_over_at_a_cycle_boundary():
     sensors.read = read
     loop.run(0.5)
     assert ctl.steps == 31 and other.steps == 19
+
+
+def test_fault_that_comes_and_goes_is_logged_at_most_once_per_interval():
+    log = EventLog()
+    plan = {n: "raise" for n in range(0, 300, 2)}  # every other cycle for 3 s
+    loop, *_ = make_loop(plan=plan, log=log, fault_log_interval_s=1.0)
+    res = loop.run(3.0)
+    assert res.faults["read_error"] == 150  # every cycle is counted...
+    starts = log.named("fault")
+    assert len(starts) == 3  # ...but one line per second is logged
+    assert starts[1][2]["episodes_not_logged"] == 49
+    assert len(log.named("fault_cleared")) <= 3
+
+
+@pytest.mark.parametrize("exc", [OSError("ttyUSB0 vanished"), ValueError("bad frame")])
+def test_any_exception_from_the_hal_is_a_read_fault_not_a_crash(exc):
+    loop, sensors, _r, ctl, rec = make_loop()
+    orig = sensors.read
+
+    def read():
+        if 5 <= sensors.n < 8:
+            sensors.n += 1
+            raise exc
+        return orig()
+
+    sensors.read = read
+    res = loop.run(0.2)
+    assert res.cycles == 20 and len(rec.rows) == 20
+    assert [r[17] for r in rec.rows[5:8]] == [FAULT_READ] * 3
+    assert ctl.fail_safes == 3
+
+
+def test_a_backend_returning_nothing_is_a_read_fault():
+    loop, sensors, _r, _c, rec = make_loop()
+    sensors.read = lambda: None
+    res = loop.run(0.05)
+    assert res.cycles == 5 and res.fail_safe_cycles == 5
+    assert all(r[17] == FAULT_READ for r in rec.rows)
+
+
+def test_nan_marked_healthy_is_caught_as_an_unhealthy_sample():
+    clock = VirtualClock()
+    loop, sensors, _r, _c, rec = make_loop(clock)
+    orig = sensors.read
+
+    def read():
+        s = orig()
+        if sensors.n == 4:
+            return Sample(s.t_s, float("nan"), s.seat_acc_mps2, float("inf"), 0.0, 0.0, 0.0)
+        return s
+
+    sensors.read = read
+    loop.run(0.1)
+    row = rec.rows[3]
+    assert row[17] == FAULT_SAMPLE and row[9] == Branch.FAIL_SAFE
+    assert row[16] == (1 << CHANNEL_INDEX["deflection"]) | (1 << CHANNEL_INDEX["base_acc"])
+
+
+def test_fixed_law_is_not_overridden_by_an_unhealthy_sample():
+    loop, _s, rheo, ctl, rec = make_loop(plan={3: "seat_acc"})
+    ctl.step = lambda sample: Cmd(branch=Branch.FIXED, re_cmd_ohm=50.0, angle_cmd_deg=100.0)
+    loop.run(0.1)
+    assert rec.rows[3][17] == FAULT_SAMPLE  # the fault is still recorded
+    assert rec.rows[3][9] == Branch.FIXED and rheo.angles[3] == 100.0
+    assert ctl.fail_safes == 0
+
+
+def test_controller_exception_fails_safe_and_the_loop_goes_on():
+    log = EventLog()
+    loop, _s, _r, ctl, rec = make_loop(log=log)
+    orig = ctl.step
+
+    def step(sample):
+        if ctl.steps == 2:
+            ctl.steps += 1
+            raise ZeroDivisionError("bug")
+        return orig(sample)
+
+    ctl.step = step
+    res = loop.run(0.1)
+    assert res.cycles == 10 and rec.rows[2][9] == Branch.FAIL_SAFE
+    assert log.named("fault")[0][2]["fault"] == "controller_error"

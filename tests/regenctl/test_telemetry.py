@@ -62,16 +62,28 @@ def test_rotation_drops_only_beyond_keep(tmp_path):
     assert sorted(p.name for p in tmp_path.glob("t*.csv")) == ["t.1.csv", "t.csv"]
 
 
-def test_write_failure_is_reported_and_record_never_blocks(tmp_path):
+def test_a_row_that_cannot_be_formatted_is_counted_and_the_rest_written(tmp_path):
     path = tmp_path / "t.csv"
-    w = TelemetryWriter(TelemetryConfig(batch_rows=1), path)
+    w = TelemetryWriter(TelemetryConfig(batch_rows=4), path)
     w.open()
-    w.record(("not", "numbers"))  # a bad row: the writer notes the error, keeps draining
+    w.record(("not", "numbers"))
     for i in range(50):
         w.record(_row(i))
     w.close()
-    assert isinstance(w.error, TypeError)
-    assert w.rows_recorded == 51
+    assert w.rows_rejected == 1
+    assert w.rows_written == 50 and w.error is None
+    assert len(path.read_text().splitlines()) == 51
+
+
+def test_disk_full_is_reported_and_rows_written_counts_only_what_is_on_disk():
+    w = TelemetryWriter(TelemetryConfig(batch_rows=10, flush_interval_s=0.0), "/dev/full")
+    w.open()
+    for i in range(300):
+        w.record(_row(i))  # never blocks, even though nothing can be written
+    w.close()
+    assert isinstance(w.error, OSError)
+    assert w.rows_recorded == 300
+    assert w.rows_written == 0
 
 
 def test_rows_reach_the_file_within_the_flush_interval_while_running(tmp_path):
