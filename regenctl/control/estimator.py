@@ -56,9 +56,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from hal.base import Health, Sample
 from hal.params import param
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,27 +133,94 @@ class EstimatorParams:
 def kalman_gains(params: EstimatorParams, period_s: float) -> tuple[float, float, float]:
     """Steady-state Kalman gains (for h, h', b) of the relative-motion filter at ``period_s``.
 
-    Iterates the discrete Riccati equation to convergence (numpy, at construction only).
+    K = P H^T / (H P H^T + r) with P from :func:`prior_covariance`.
+
+    Raises:
+        ValueError: see :func:`prior_covariance`.
+    """
+    p = prior_covariance(params, period_s)
+    s = p[0, 0] + params.deflection_noise_m**2
+    return float(p[0, 0] / s), float(p[1, 0] / s), float(p[2, 0] / s)
+
+
+def prior_covariance(params: EstimatorParams, period_s: float) -> np.ndarray:
+    """Steady-state prior (predicted) covariance P (3x3) of the filter's state [h, h', b].
+
+    Solves the discrete algebraic Riccati equation
+
+        P = F (P - P H^T (H P H^T + r)^-1 H P) F^T + Q,  H = [1, 0, 0],
+
+    with F, Q and r as in the module docstring, by ``scipy.linalg.solve_discrete_are``
+    (imported here: this runs at construction only, about a millisecond), then checks the
+    solution against the equation (:func:`riccati_residual` at most 1e-9; at the corners of
+    the parameter ranges it is below 1e-11).
+
+    Raises:
+        ValueError: when ``period_s`` or a noise parameter is not finite and > 0, or the
+            equation has no accurate positive-definite solution for these parameters.
     """
     import numpy as np
+    from scipy.linalg import solve_discrete_are
 
-    dt = period_s
+    if not (math.isfinite(period_s) and period_s > 0.0):
+        raise ValueError(f"period_s must be finite and > 0, got {period_s}")
+    for name in ("deflection_noise_m", "acc_noise_mps2", "bias_walk_mps2"):
+        value = getattr(params, name)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"Kalman gains: {name} must be finite and > 0, got {value}")
+    what = (
+        f"deflection_noise_m={params.deflection_noise_m}, acc_noise_mps2="
+        f"{params.acc_noise_mps2}, bias_walk_mps2={params.bias_walk_mps2}, period_s={period_s}"
+    )
+    f, q, r = _filter_matrices(params, period_s)
+    # Solved in units of the reading noise (h / sigma, h' dt / sigma, b dt^2 / sigma): the raw
+    # covariances span some 20 decades, which costs the solver up to 6 digits.
+    sigma = params.deflection_noise_m
+    s = np.array([sigma, sigma / period_s, sigma / period_s**2])
+    try:
+        ps = solve_discrete_are(
+            (f * s[None, :] / s[:, None]).T,
+            np.array([[1.0], [0.0], [0.0]]),
+            q / np.outer(s, s),
+            np.array([[r / sigma**2]]),
+        )
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"Kalman gains: Riccati equation not solved ({exc}) for {what}") from None
+    p = ps * np.outer(s, s)
+    if not (np.all(np.isfinite(p)) and np.all(np.diag(p) > 0.0)):
+        raise ValueError(f"Kalman gains: no positive-definite steady-state covariance for {what}")
+    residual = riccati_residual(p, params, period_s)
+    if not residual <= 1e-9:
+        raise ValueError(f"Kalman gains: Riccati residual {residual:.3g} > 1e-9 for {what}")
+    return p
+
+
+def _filter_matrices(params: EstimatorParams, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """F, Q and r of the relative-motion filter at step ``dt`` (module docstring)."""
+    import numpy as np
+
     f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
     g = np.array([[0.5 * dt * dt], [dt], [0.0]])
     q = 2.0 * params.acc_noise_mps2**2 * (g @ g.T)
     q[2, 2] += params.bias_walk_mps2**2 * dt
-    r = params.deflection_noise_m**2
-    p = np.diag([r, 1.0, 1.0])
-    k = np.zeros(3)
-    for _ in range(200000):
-        pp = f @ p @ f.T + q
-        k_new = pp[:, 0] / (pp[0, 0] + r)
-        p = pp - np.outer(k_new, pp[0, :])
-        if np.max(np.abs(k_new - k)) < 1e-13:
-            k = k_new
-            break
-        k = k_new
-    return float(k[0]), float(k[1]), float(k[2])
+    return f, q, params.deflection_noise_m**2
+
+
+def riccati_residual(p: np.ndarray, params: EstimatorParams, period_s: float) -> float:
+    """Scaled residual of the filter's Riccati equation at a prior covariance ``p`` (3x3).
+
+    max_ij |F (P - P H^T H P / (H P H^T + r)) F^T + Q - P|_ij / sqrt(P_ii P_jj), dimensionless:
+    0 at the exact solution; scaling by the diagonal makes states of very different size (h in
+    m, b in m/s^2) count alike. ``p`` needs a positive diagonal.
+    """
+    import numpy as np
+
+    f, q, r = _filter_matrices(params, period_s)
+    p = np.asarray(p, dtype=float)
+    post = p - np.outer(p[:, 0], p[0, :]) / (p[0, 0] + r)
+    resid = f @ post @ f.T + q - p
+    diag = np.diag(p)
+    return float(np.max(np.abs(resid) / np.sqrt(np.outer(diag, diag))))
 
 
 class StateEstimator:

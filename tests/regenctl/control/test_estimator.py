@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
 import pytest
 
 from hal.base import ALL_OK, Health, Sample, VirtualClock
-from regenctl.control.estimator import EstimatorParams, StateEstimator
+from regenctl.control.estimator import (
+    EstimatorParams,
+    StateEstimator,
+    kalman_gains,
+    prior_covariance,
+    riccati_residual,
+)
 
 T = 0.01
 
@@ -243,6 +250,84 @@ def test_update_sample_reads_health_from_the_sample() -> None:
 def test_rejects_a_bad_period() -> None:
     with pytest.raises(ValueError):
         StateEstimator(EstimatorParams(), 0.0)
+
+
+# --- steady-state Kalman gains -------------------------------------------------------------------
+def _bounds(name: str) -> tuple[float, float]:
+    meta = {f.name: f.metadata for f in dataclasses.fields(EstimatorParams)}[name]
+    return meta["lo"], meta["hi"]
+
+
+# Every corner of the three noise parameters' ranges, at 1 kHz, 100 Hz and 20 Hz; the first
+# corner below (1e-2 m, 1e-5 m/s^2) is where a fixed-point iteration of the Riccati equation had
+# stopped unconverged.
+NOISE_CORNERS = [
+    (dn, an, bw, dt)
+    for (dn, an, bw), dt in itertools.product(
+        itertools.product(
+            _bounds("deflection_noise_m")[::-1],
+            _bounds("acc_noise_mps2"),
+            _bounds("bias_walk_mps2")[::-1],
+        ),
+        (0.01, 0.001, 0.05),
+    )
+]
+
+
+def own_riccati_residual(p: np.ndarray, dn: float, an: float, bw: float, dt: float) -> float:
+    """The Riccati equation of the module docstring, written out independently of the module."""
+    f = np.array([[1.0, dt, -dt * dt / 2], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+    g = np.array([dt * dt / 2, dt, 0.0])
+    q = 2 * an**2 * np.outer(g, g) + np.diag([0.0, 0.0, bw**2 * dt])
+    hm = np.array([[1.0, 0.0, 0.0]])
+    k = p @ hm.T / (hm @ p @ hm.T + dn**2)
+    rhs = f @ (np.eye(3) - k @ hm) @ p @ f.T + q
+    d = np.sqrt(np.diag(p))
+    return float(np.max(np.abs(rhs - p) / np.outer(d, d)))
+
+
+@pytest.mark.parametrize(("dn", "an", "bw", "dt"), NOISE_CORNERS)
+def test_kalman_gains_solve_the_riccati_equation_at_every_corner_of_the_ranges(
+    dn: float, an: float, bw: float, dt: float
+) -> None:
+    params = EstimatorParams(deflection_noise_m=dn, acc_noise_mps2=an, bias_walk_mps2=bw)
+    p = prior_covariance(params, dt)
+    assert np.allclose(p, p.T, rtol=1e-9, atol=0.0)
+    assert np.all(np.linalg.eigvalsh(0.5 * (p + p.T)) > 0.0)
+    assert own_riccati_residual(p, dn, an, bw, dt) < 1e-10
+    assert riccati_residual(p, params, dt) < 1e-10
+    k = np.array(kalman_gains(params, dt))
+    np.testing.assert_allclose(k, p[:, 0] / (p[0, 0] + dn**2), rtol=1e-12)
+    assert 0.0 < k[0] < 1.0 and k[1] > 0.0 and k[2] < 0.0
+    # The steady-state error dynamics (I - K H) F are stable.
+    f = np.array([[1.0, dt, -dt * dt / 2], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+    closed = (np.eye(3) - np.outer(k, [1.0, 0.0, 0.0])) @ f
+    assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0
+
+
+def test_kalman_gains_of_a_slow_filter_are_the_converged_ones() -> None:
+    # Regression: 1e-2 m, 1e-5 m/s^2 and 1e-7 m/s^2/sqrt(s) at 100 Hz. A fixed-point iteration
+    # stopped on a 1e-13 step and returned k0 = 9.604e-4 (0.14 % off), k1 = 4.614e-5 (0.3 %).
+    params = EstimatorParams(deflection_noise_m=1e-2, acc_noise_mps2=1e-5, bias_walk_mps2=1e-7)
+    k = kalman_gains(params, 0.01)
+    np.testing.assert_allclose(k, (9.590477e-4, 4.601069e-5, -9.995204e-7), rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "period", "match"),
+    [
+        ({"bias_walk_mps2": 0.0}, 0.01, "bias_walk_mps2 must be"),
+        ({"deflection_noise_m": 0.0}, 0.01, "deflection_noise_m must be"),
+        ({"acc_noise_mps2": math.nan}, 0.01, "acc_noise_mps2 must be"),
+        ({}, 0.0, "period_s"),
+        ({}, math.inf, "period_s"),
+    ],
+)
+def test_kalman_gains_without_an_accurate_solution_raise(
+    kwargs: dict[str, float], period: float, match: str
+) -> None:
+    with pytest.raises(ValueError, match=match):
+        kalman_gains(EstimatorParams(**kwargs), period)
 
 
 # --- on the simulated seat -----------------------------------------------------------------------
