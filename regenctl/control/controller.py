@@ -31,11 +31,15 @@ from typing import NamedTuple
 from hal.base import Health, Sample
 from regenctl.control.estimator import EstimatorParams, StateEstimator
 from regenctl.control.laws import HInfinityLaw, Law
-from regenctl.control.mapping import AngleRateLimiter, Branch, map_force
+from regenctl.control.mapping import AngleRateLimiter, Branch, force_at_resistance, map_force
 from regenctl.control.model import SeatModel
 
 _NAN = math.nan
 _ANGLE = 5  # index of "rheostat_angle" in hal.base.CHANNELS
+# Module constants: an enum member lookup on its class costs ~70 ns, every cycle.
+_OK = Health.OK
+_FIXED = int(Branch.FIXED)
+_FAIL_SAFE = int(Branch.FAIL_SAFE)
 
 
 class Command(NamedTuple):
@@ -79,8 +83,10 @@ class Controller:
         rheostat_rate_limit_deg_s: fastest rheostat rotation, deg/s.
         deg_per_ohm: rheostat angle per Ohm (2 on the paper's 0-100 deg, 0-50 Ohm rheostat).
         fail_safe_ohm: resistance commanded on a fault, Ohm, within [r_min, r_max]. The default
-            0 Ohm is the hardest, best damped state (damping ratio about 0.58 against 0.11 at
-            50 Ohm), which keeps the seat off its end stops at resonance.
+            5 Ohm is the daemon's configured default (``regenctl.config``
+            ``ControlConfig.fail_safe_ohm``, the source of truth): with Table 2, c(5) = 452
+            N s/m and k(5) = 4889 N/m, a damping ratio of 0.36 at 80 kg (0.60 at 0 Ohm, 0.11 at
+            50 Ohm).
     """
 
     def __init__(
@@ -91,7 +97,7 @@ class Controller:
         period_s: float,
         rheostat_rate_limit_deg_s: float,
         deg_per_ohm: float = 2.0,
-        fail_safe_ohm: float = 0.0,
+        fail_safe_ohm: float = 5.0,
     ) -> None:
         if not deg_per_ohm > 0.0:
             raise ValueError(f"deg_per_ohm must be > 0, got {deg_per_ohm}")
@@ -146,22 +152,39 @@ class Controller:
             self._pending = None
 
     def _seed(self, sample: Sample | None) -> float | None:
-        if sample is None or sample.health[_ANGLE] != Health.OK:
+        if sample is None or sample.health[_ANGLE] != _OK:
             return None
         angle = sample.rheostat_angle_deg
         return angle if math.isfinite(angle) else None
 
-    def _finish(self, re: float, branch: int, u: float, seed: float | None) -> Command:
+    def _finish(
+        self,
+        re: float,
+        branch: int,
+        u: float,
+        seed: float | None,
+        u_lim2: float = _NAN,
+        force_at_re: float = _NAN,
+    ) -> Command:
+        """The command for resistance ``re``: rate-limited angle and the model forces.
+
+        ``u_lim2`` and ``force_at_re`` are the mapping's F(r_min) and F(re) for the present
+        estimate, when it ran (they are not computed again); NaN otherwise.
+        """
         est = self.estimator
         h = est.h_m
         hd = est.h_dot_mps
         dpo = self.deg_per_ohm
         angle = self.limiter.limit(re * dpo, seed)
         re_at = angle / dpo
-        m = self.model
         if est.initialised:
-            u_lim2 = -(m.ak / (m.bk + m.r_min) + m.ck) * h - (m.ac / (m.bc + m.r_min) + m.cc) * hd
-            u_dev = -(m.ak / (m.bk + re_at) + m.ck) * h - (m.ac / (m.bc + re_at) + m.cc) * hd
+            m = self.model
+            if u_lim2 != u_lim2:  # NaN: the mapping did not run
+                u_lim2 = force_at_resistance(m.r_min, h, hd, m)
+            if re_at == re and force_at_re == force_at_re:
+                u_dev = force_at_re
+            else:
+                u_dev = force_at_resistance(re_at, h, hd, m)
         else:
             u_lim2 = u_dev = _NAN
         return Command(h, hd, est.zs_dot_mps, u, u_lim2, int(branch), re, angle, re_at, u_dev)
@@ -178,21 +201,21 @@ class Controller:
         m = self.model
         if fixed is not None:
             re = min(max(fixed, m.r_min), m.r_max)
-            return self._finish(re, Branch.FIXED, _NAN, seed)
+            return self._finish(re, _FIXED, _NAN, seed)
         if not est.valid:
-            return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, seed)
+            return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
         h = est.h_m
         hd = est.h_dot_mps
         u = law.force(h, est.zs_dot_mps, hd)
         if not (math.isfinite(u) and math.isfinite(h) and math.isfinite(hd)):
             if not (math.isfinite(h) and math.isfinite(hd) and math.isfinite(est.zs_dot_mps)):
                 est.reset()
-            return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, seed)
+            return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
         hint = seed / self.deg_per_ohm if seed is not None else None
         if hint is None and self.limiter.last_deg is not None:
             hint = self.limiter.last_deg / self.deg_per_ohm
         res = map_force(u, h, hd, m, hint)
-        return self._finish(res.re_ohm, res.branch, u, seed)
+        return self._finish(res.re_ohm, res.branch, u, seed, res.u_lim2, res.force_at_re)
 
     def fail_safe(self, sample: Sample | None = None) -> Command:
         """Command the fail-safe resistance (rate-limited), keeping the estimator consistent.
@@ -206,4 +229,4 @@ class Controller:
             self.estimator.coast()
         else:
             self.estimator.update_sample(sample)
-        return self._finish(self.fail_safe_ohm, Branch.FAIL_SAFE, _NAN, self._seed(sample))
+        return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, self._seed(sample))

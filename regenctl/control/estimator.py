@@ -64,6 +64,8 @@ from hal.params import param
 if TYPE_CHECKING:
     import numpy as np
 
+_OK = Health.OK  # a module constant: an enum member lookup costs ~70 ns, three per cycle
+
 
 @dataclass(frozen=True, slots=True)
 class EstimatorParams:
@@ -325,9 +327,9 @@ class StateEstimator:
             sample.deflection_m,
             sample.seat_acc_mps2,
             sample.base_acc_mps2,
-            health[0] == Health.OK,
-            health[1] == Health.OK,
-            health[2] == Health.OK,
+            health[0] == _OK,
+            health[1] == _OK,
+            health[2] == _OK,
         )
 
     def coast(self) -> None:

@@ -64,6 +64,14 @@ class Branch(IntEnum):
     FAIL_SAFE = 6  # fault or missing data: configured fail-safe resistance
 
 
+# Members as module constants: looking one up on the enum class costs ~70 ns, once per cycle.
+_SOLVED = Branch.SOLVED
+_NEAREST = Branch.NEAREST
+_SOFT_LIMIT = Branch.SOFT_LIMIT
+_HARD_LIMIT = Branch.HARD_LIMIT
+_DEGENERATE = Branch.DEGENERATE
+
+
 class MappingResult(NamedTuple):
     """Result of :func:`map_force`.
 
@@ -83,16 +91,17 @@ class MappingResult(NamedTuple):
 def force_at_resistance(re_ohm: float, h: float, h_dot: float, model: SeatModel) -> float:
     """Device force F(Re) = -dk(Re) h - dc(Re) h', N (right side of Eq. 24).
 
+    The one implementation of the generator's force in the controller (the mapping and the
+    controller's commands use it; dk and dc are :meth:`SeatModel.dk` and :meth:`SeatModel.dc`).
+    Works elementwise on numpy arrays too.
+
     Args:
         re_ohm: external resistance, Ohm.
         h: deflection zs - zv, m.
         h_dot: deflection rate, m/s.
         model: the seat model (Table 2).
     """
-    return (
-        -(model.ak / (model.bk + re_ohm) + model.ck) * h
-        - (model.ac / (model.bc + re_ohm) + model.cc) * h_dot
-    )
+    return -model.dk(re_ohm) * h - model.dc(re_ohm) * h_dot
 
 
 def map_force(
@@ -113,29 +122,25 @@ def map_force(
     """
     if not (math.isfinite(u) and math.isfinite(h) and math.isfinite(h_dot)):
         raise ValueError(f"map_force: non-finite input u={u}, h={h}, h_dot={h_dot}")
-    ak = model.ak
-    bk = model.bk
-    ck = model.ck
-    ac = model.ac
-    bc = model.bc
-    cc = model.cc
     r_lo = model.r_min
     r_hi = model.r_max
-    # Forces are evaluated exactly as force_at_resistance does, so u = F(R) round-trips.
-    u_lim2 = -(ak / (bk + r_lo) + ck) * h - (ac / (bc + r_lo) + cc) * h_dot
     if h == 0.0 and h_dot == 0.0:
-        return MappingResult(r_hi, Branch.DEGENERATE, 0.0, 0.0)
+        return MappingResult(r_hi, _DEGENERATE, 0.0, 0.0)
+    u_lim2 = force_at_resistance(r_lo, h, h_dot, model)
     prod = u_lim2 * u
     if prod < 0.0:
-        f_hi = -(ak / (bk + r_hi) + ck) * h - (ac / (bc + r_hi) + cc) * h_dot
-        return MappingResult(r_hi, Branch.SOFT_LIMIT, u_lim2, f_hi)
+        return MappingResult(r_hi, _SOFT_LIMIT, u_lim2, force_at_resistance(r_hi, h, h_dot, model))
     if prod > 0.0 and abs(u) > abs(u_lim2):
-        return MappingResult(r_lo, Branch.HARD_LIMIT, u_lim2, u_lim2)
+        return MappingResult(r_lo, _HARD_LIMIT, u_lim2, u_lim2)
 
     # Eq. 24 as a quadratic a2 R^2 + a1 R + a0 = 0.
+    ak = model.ak
+    bk = model.bk
+    ac = model.ac
+    bc = model.bc
     p = -ak * h
     q = -ac * h_dot
-    e = u + ck * h + cc * h_dot
+    e = u + model.ck * h + model.cc * h_dot
     a2 = e
     a1 = e * (bk + bc) - p - q
     a0 = e * bk * bc - p * bc - q * bk
@@ -173,13 +178,12 @@ def map_force(
             best = min(max(r1, r_lo), r_hi)
             n_roots = 1
     if n_roots:
-        f_best = -(ak / (bk + best) + ck) * h - (ac / (bc + best) + cc) * h_dot
-        return MappingResult(best, Branch.SOLVED, u_lim2, f_best)
+        return MappingResult(best, _SOLVED, u_lim2, force_at_resistance(best, h, h_dot, model))
 
     # No exact root in range: the closest force among the ends and the stationary point.
     best = r_lo
     f_best = u_lim2
-    f_hi = -(ak / (bk + r_hi) + ck) * h - (ac / (bc + r_hi) + cc) * h_dot
+    f_hi = force_at_resistance(r_hi, h, h_dot, model)
     if abs(f_hi - u) < abs(f_best - u):
         best = r_hi
         f_best = f_hi
@@ -188,11 +192,11 @@ def map_force(
         if s != 1.0:
             r_st = (bc - s * bk) / (s - 1.0)
             if r_lo < r_st < r_hi:
-                f_st = -(ak / (bk + r_st) + ck) * h - (ac / (bc + r_st) + cc) * h_dot
+                f_st = force_at_resistance(r_st, h, h_dot, model)
                 if abs(f_st - u) < abs(f_best - u):
                     best = r_st
                     f_best = f_st
-    return MappingResult(best, Branch.NEAREST, u_lim2, f_best)
+    return MappingResult(best, _NEAREST, u_lim2, f_best)
 
 
 def resistance_for_force(

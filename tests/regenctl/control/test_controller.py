@@ -69,6 +69,46 @@ def test_command_is_consistent_with_estimate_law_and_mapping() -> None:
     )
 
 
+def test_every_command_reports_the_model_forces_of_force_at_resistance() -> None:
+    # u_lim2 = F(r_min) and u_dev = F(re_at_angle) for every branch, whether or not the rate
+    # limit held the angle back (the controller reuses the mapping's forces when it can).
+    c = make()
+    measured = [10.0 + 17.0 * (k % 5) for k in range(400)]
+    samples = list(sine_samples(400, angle_of=lambda k: measured[k]))
+    branches = set()
+    limited = unlimited = 0
+    for k, s in enumerate(samples):
+        if k == 150:
+            c.swap_law(FixedResistanceLaw(33.0))
+        if k == 250:
+            c.swap_law(SkyhookLaw())
+        cmd = c.fail_safe(s) if k % 37 == 0 else c.step(s)
+        if not c.estimator.initialised:
+            continue
+        branches.add(cmd.branch)
+        h, hd = cmd.x1_m, cmd.h_dot_mps
+        assert cmd.u_lim2_n == force_at_resistance(MODEL.r_min, h, hd, MODEL)
+        assert cmd.u_dev_n == force_at_resistance(cmd.re_at_angle_ohm, h, hd, MODEL)
+        if cmd.re_at_angle_ohm == cmd.re_cmd_ohm:
+            unlimited += 1
+        else:
+            limited += 1
+    assert limited > 20 and unlimited > 20
+    assert {Branch.SOLVED, Branch.SOFT_LIMIT, Branch.FIXED, Branch.FAIL_SAFE} <= branches
+
+
+def test_default_fail_safe_resistance_is_the_configured_default() -> None:
+    from regenctl.config import ControlConfig
+
+    c = Controller(HInfinityLaw(), MODEL, EstimatorParams(), T, RATE)
+    assert c.fail_safe_ohm == ControlConfig().fail_safe_ohm == 5.0
+    # The figures in the docstring: c(5) = 452 N s/m, k(5) = 4889 N/m, damping ratio 0.36.
+    zeta = MODEL.damping(5.0) / (2.0 * math.sqrt(MODEL.stiffness(5.0) * MODEL.mass_kg))
+    assert MODEL.damping(5.0) == pytest.approx(452.4, abs=0.1)
+    assert MODEL.stiffness(5.0) == pytest.approx(4889.1, abs=0.1)
+    assert zeta == pytest.approx(0.36, abs=0.005)
+
+
 def test_commanded_angle_moves_at_most_one_rate_step_from_the_measured_angle() -> None:
     c = make()
     measured = [10.0 + 3.0 * (k % 7) for k in range(300)]
