@@ -202,6 +202,8 @@ def run_realtime(
         pid=os.getpid(),
     )
     log.info("config", **to_plain(cfg))
+    for text in cfg.warnings():
+        log.warning("config_warning", detail=text)
     try:
         _realtime_setup(cfg.loop.realtime_priority, log)
         result = _execute(loop, seat, telemetry, duration_s)

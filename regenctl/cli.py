@@ -26,12 +26,48 @@ class UsageError(Exception):
     """A command-line value that parsed as a string but does not mean anything valid."""
 
 
-def _parsed(what: str, parse: Any, text: str, *args: Any) -> Any:
-    """``parse(text, *args)``, turning its ValueError into a UsageError naming ``what``."""
+def _parsed(what: str, parse: Any, text: Any, *args: Any) -> Any:
+    """``parse(text, *args)``, turning its ValueError into a UsageError naming ``what``
+    (an empty ``what`` when the message already names its subject)."""
     try:
         return parse(text, *args)
     except ValueError as exc:
-        raise UsageError(f"{what}: {exc}") from None
+        raise UsageError(f"{what}: {exc}" if what else str(exc)) from None
+
+
+def _check_run_args(args: argparse.Namespace, cfg: Any) -> None:
+    """Reject what the config makes invalid: a law out of range, a run shorter than a cycle."""
+    from regenctl import app
+
+    if getattr(args, "controller", None):
+        _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
+    if args.duration is not None and args.duration < cfg.period_s:
+        raise UsageError(
+            f"--duration: {args.duration:g} s is shorter than one control period "
+            f"({cfg.period_s:g} s)"
+        )
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return v
+
+
+def _nonnegative_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected seconds (a number >= 0), got {text!r}"
+        ) from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected seconds (a number >= 0), got {text!r}")
+    return v
 
 
 def _positive_seconds(text: str) -> float:
@@ -72,7 +108,7 @@ def _parser() -> argparse.ArgumentParser:
                         "key=value overrides, e.g. sine:freq_hz=2 (default: the config's)")
     s.add_argument("--plant", choices=("integrated", "simplified"), default=None,
                    help="simulated plant model (default: the config's)")
-    s.add_argument("--seed", type=int, default=None, help="seed for road and sensor noise")
+    s.add_argument("--seed", type=_seed, default=None, help="seed for road and sensor noise")
     e = sub.add_parser("evaluate", help="compare controllers on one seeded excitation")
     e.add_argument("--config", metavar="FILE", default=None,
                    help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)")
@@ -84,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--duration", metavar="S", type=_positive_seconds, default=None,
                    help="evaluated length, s (default: the excitation's, or 60 s)")
     e.add_argument("--plant", choices=("integrated", "simplified"), default=None)
-    e.add_argument("--seed", type=int, default=None, help="seed for road and sensor noise")
+    e.add_argument("--seed", type=_seed, default=None, help="seed for road and sensor noise")
     e.add_argument("--dwells", metavar="HZ,...", default=None,
                    help="sine-dwell frequencies for the transmissibility curves (Fig. 18); "
                         "default: H1 estimate from a random run")
@@ -92,7 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print one JSON object")
     a = sub.add_parser("analyze", help="ISO 2631-1 figures of a recorded telemetry CSV")
     a.add_argument("telemetry", metavar="TELEMETRY.csv")
-    a.add_argument("--settle", metavar="S", type=float, default=0.0,
+    a.add_argument("--settle", metavar="S", type=_nonnegative_seconds, default=0.0,
                    help="seconds skipped at the start of the record")
     a.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     a.add_argument("--json", action="store_true", help="print one JSON object")
@@ -106,9 +142,19 @@ def _load(path: str | None):
 
     from regenctl.config import load_config
 
-    if path is None and os.path.exists(DEFAULT_CONFIG):
-        path = DEFAULT_CONFIG
-    return load_config(path)
+    if path is None:
+        if os.path.exists(DEFAULT_CONFIG):
+            path = DEFAULT_CONFIG
+        else:
+            print(
+                f"warning: no --config given and no {DEFAULT_CONFIG} in {os.getcwd()}: "
+                "using the built-in defaults",
+                file=sys.stderr,
+            )
+    cfg = load_config(path)
+    for text in cfg.warnings():
+        print(f"warning: {path or 'built-in defaults'}: {text}", file=sys.stderr)
+    return cfg
 
 
 def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
@@ -132,12 +178,10 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from regenctl import app
-    from regenctl.control.laws import parse_controller
     from regenctl.log import configure
 
     cfg = _load(args.config)
-    if args.controller:
-        _parsed("--controller", parse_controller, args.controller)
+    _check_run_args(args, cfg)
     log = configure(cfg.logging.level, cfg.logging.format, cfg.logging.path)
     result = app.run_realtime(cfg, log, args.duration, args.telemetry, args.controller)
     summary = result.as_dict()
@@ -156,8 +200,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     excitation = None
     if args.scenario:
         excitation = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.excitation)
-    if args.controller:
-        _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
+    _check_run_args(args, cfg)
     sim = app.simulate(
         cfg,
         log,
@@ -203,6 +246,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if spec != "best-fixed":
             _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
     dwells = _parsed("--dwells", _frequencies, args.dwells) if args.dwells else None
+    if args.plots:
+        import os
+
+        os.makedirs(args.plots, exist_ok=True)  # fail now, not after the simulations
     result = _parsed(
         "--controllers",
         lambda c: compare.evaluate(cfg, exc, c, args.duration, progress=_progress(),
@@ -225,7 +272,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if not os.path.isfile(args.telemetry):
         raise UsageError(f"{args.telemetry}: no such file")
     report = _parsed(
-        args.telemetry,
+        "",
         lambda p: compare.analyze_telemetry(p, plots_dir=args.plots, settle_s=args.settle),
         args.telemetry,
     )
@@ -238,6 +285,8 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.file)
     print(f"# {args.file}: valid. Effective configuration (defaults filled in):")
+    for text in cfg.warnings():
+        print(f"# warning: {text}")
     print(render(cfg))
     return 0
 
@@ -265,6 +314,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 3
     except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if isinstance(exc, BrokenPipeError):  # `regenctl ... | head`: the reader left
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 1
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

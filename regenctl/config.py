@@ -109,6 +109,16 @@ class ControlConfig:
     model: SeatModel = section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)")
     estimator: EstimatorParams = section(EstimatorParams, doc="state estimator")
 
+    def __post_init__(self) -> None:
+        lo, hi = self.model.r_min, self.model.r_max
+        for name in ("fail_safe_ohm", "fixed_ohm"):
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise ValueError(
+                    f"{name}: {value:g} Ohm is outside the model's resistance range "
+                    f"[{lo:g}, {hi:g}] Ohm (control.model.r_min / r_max)"
+                )
+
 
 @dataclass(frozen=True)
 class HalConfig:
@@ -143,6 +153,57 @@ class Config:
         """Control period, s."""
         return 1.0 / self.loop.rate_hz
 
+    def warnings(self) -> list[str]:
+        """Settings that are valid alone but disagree with each other.
+
+        The controller's view of the seat (``control``) and the simulated seat (``hal.sim``)
+        are separate on purpose (a model error can be studied that way), but a difference is
+        usually a slip, so every one is reported: the CLI prints them, the daemon logs them.
+        """
+        out: list[str] = []
+        if self.hal.backend != "sim":
+            return out
+        sim, ctl = self.hal.sim, self.control
+        pairs = [
+            ("control.rheostat.deg_per_ohm", ctl.rheostat.deg_per_ohm,
+             "hal.sim.rheostat.deg_per_ohm", sim.rheostat.deg_per_ohm),
+            ("control.rheostat.rate_limit_deg_s", ctl.rheostat.rate_limit_deg_s,
+             "hal.sim.rheostat.rate_limit_deg_s", sim.rheostat.rate_limit_deg_s),
+            ("control.model.r_min", ctl.model.r_min, "hal.sim.rheostat.r_min_ohm",
+             sim.rheostat.r_min_ohm),
+            ("control.model.r_max", ctl.model.r_max, "hal.sim.rheostat.r_max_ohm",
+             sim.rheostat.r_max_ohm),
+            ("control.model.mass_kg", ctl.model.mass_kg, f"hal.sim.{sim.plant}.mass_kg",
+             getattr(sim, sim.plant).mass_kg),
+        ]
+        for a_key, a, b_key, b in pairs:
+            if abs(a - b) > 1e-9 * max(1.0, abs(a), abs(b)):
+                out.append(f"{a_key} = {a:g} but {b_key} = {b:g} (controller and simulated "
+                           "seat disagree)")
+        return out
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping (YAML keeps the last)."""
+
+
+def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
+    seen: dict[object, int] = {}
+    for key_node, _value in node.value:
+        key = loader.construct_object(key_node)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} appears twice (first on line {seen[key]})",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line + 1
+    return loader.construct_mapping(node)
+
+
+_StrictLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates
+)
+
 
 def parse_config(data: object, source: str = "") -> Config:
     """Build a :class:`Config` from a parsed YAML document (a mapping or None)."""
@@ -163,7 +224,7 @@ def load_config(path: str | os.PathLike[str] | None) -> Config:
     source = os.fspath(path)
     try:
         with open(source, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
+            data = yaml.load(f, Loader=_StrictLoader)  # a SafeLoader subclass
     except FileNotFoundError:
         raise ConfigError("", "no such file", source) from None
     except OSError as exc:

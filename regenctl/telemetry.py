@@ -210,32 +210,37 @@ class TelemetryWriter:
 def read_telemetry(path: str | os.PathLike[str]):
     """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name.
 
-    Raises ValueError naming the file when it is not a regenctl telemetry file (missing
-    columns, no rows, cells that are not numbers).
+    A last line cut short (the daemon was killed or lost power mid-write) is dropped, so a
+    record is readable up to its last complete row. Raises ValueError naming the file when it is not
+    a regenctl telemetry file (missing columns, no rows, cells that are not numbers).
     """
     import warnings
 
     import numpy as np
 
+    name = os.fspath(path)
     with open(path, encoding="ascii", errors="replace") as f:
-        header = f.readline().strip().split(",")
+        lines = f.read().splitlines(keepends=True)
+    header = lines[0].strip().split(",") if lines else []
     missing = [c for c in COLUMNS if c not in header]
     if missing:
         raise ValueError(
-            f"{os.fspath(path)}: not a regenctl telemetry file (missing columns: "
+            f"{name}: not a regenctl telemetry file (missing columns: "
             f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
         )
+    rows = lines[1:]
+    if rows and (not rows[-1].endswith("\n") or rows[-1].count(",") != len(header) - 1):
+        rows = rows[:-1]
+    if not rows:
+        raise ValueError(f"{name}: telemetry file has no rows")
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # genfromtxt warns on ragged or empty input
+        warnings.simplefilter("error")  # genfromtxt warns on ragged input
         try:
-            data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+            data = np.genfromtxt([lines[0], *rows], delimiter=",", names=True, dtype=float)
         except (ValueError, UserWarning) as exc:
-            raise ValueError(f"{os.fspath(path)}: unreadable telemetry: {exc}") from None
-    if data.shape == ():
-        data = data.reshape(1)
-    if data.size == 0 or data.dtype.names is None:
-        raise ValueError(f"{os.fspath(path)}: telemetry file has no rows")
-    return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+            raise ValueError(f"{name}: unreadable telemetry: {exc}") from None
+    data = data.reshape(-1)
+    return {col: np.asarray(data[col], dtype=float) for col in data.dtype.names}
 
 
 def replace_path(config: TelemetryConfig, path: str | None) -> TelemetryConfig:

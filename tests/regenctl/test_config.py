@@ -39,6 +39,8 @@ def test_default_config_is_the_paper_setup():
         ("control: [1, 2]\n", "control: expected a mapping"),
         ("- just\n- a list\n", "(top level): expected a mapping"),
         ("loop: {rate_hz: 100\n", "invalid YAML: line"),
+        ("loop:\n  rate_hz: 100\n  rate_hz: 50\n", "key 'rate_hz' appears twice"),
+        ("control:\n  model: {r_min: 10}\n", "fail_safe_ohm: 5 Ohm is outside the model's"),
     ],
 )
 def test_bad_config_names_file_key_and_problem(tmp_path, text, expected):
@@ -86,3 +88,16 @@ def test_default_config_runs_the_documented_standard_random_scenario():
     assert cfg.hal.excitation == parse_scenario(
         compare.STANDARD_RANDOM_SCENARIO, cfg.hal.excitation
     )
+
+
+def test_controller_and_simulated_seat_disagreeing_is_warned(tmp_path, capsys):
+    path = tmp_path / "w.yaml"
+    path.write_text("hal:\n  sim:\n    rheostat: {rate_limit_deg_s: 300}\n")
+    cfg = load_config(path)
+    assert cfg.warnings() == [
+        "control.rheostat.rate_limit_deg_s = 600 but hal.sim.rheostat.rate_limit_deg_s = 300 "
+        "(controller and simulated seat disagree)"
+    ]
+    assert main(["check-config", str(path)]) == 0
+    assert "# warning: control.rheostat.rate_limit_deg_s = 600" in capsys.readouterr().out
+    assert load_config(ROOT / "config" / "sim.yaml").warnings() == []

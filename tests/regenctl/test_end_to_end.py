@@ -126,6 +126,10 @@ def test_telemetry_has_units_in_every_column_header(tmp_path):
         (["simulate", "--scenario", "sine:freq=2"], "--scenario:"),
         (["simulate", "--plant", "quarter"], "invalid choice"),
         (["run", "--config", "/nonexistent.yaml"], "no such file"),
+        (["run", "--controller", "fixed:60", "--duration", "1"], "outside the rheostat's range"),
+        (["run", "--duration", "1", "--telemetry", "/proc/no/x.csv"], "error: /proc/no"),
+        (["simulate", "--seed", "-1"], "expected a whole number >= 0"),
+        (["simulate", "--duration", "1e-9"], "shorter than one control period"),
     ],
 )
 def test_bad_command_line_gives_a_clear_error_and_exit_2(argv, message, capsys):

@@ -119,3 +119,15 @@ def test_reading_a_header_only_file_is_a_clear_error(tmp_path):
     empty.write_text(",".join(COLUMNS) + "\n")
     with pytest.raises(ValueError, match=r"e\.csv"):
         read_telemetry(empty)
+
+
+def test_a_last_row_cut_short_by_a_crash_is_dropped_the_rest_read(tmp_path):
+    path = tmp_path / "t.csv"
+    with TelemetryWriter(TelemetryConfig(), path) as w:
+        for i in range(20):
+            w.record(_row(i))
+    text = path.read_text()
+    path.write_text(text[: len(text) - 17])  # the power went off mid-row
+    data = read_telemetry(path)
+    assert len(data["t_s"]) == 19
+    assert data["cycle"][-1] == 18
