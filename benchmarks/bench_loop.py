@@ -40,23 +40,21 @@ def virtual_speed(cfg: Config, plant: str, seconds: float) -> None:
     with tempfile.TemporaryDirectory() as d:
         sim = app.simulate(cfg, duration_s=seconds, telemetry_path=os.path.join(d, "t.csv"))
     r = sim.loop
-    c = r.timing["compute"]
-    w = r.timing["write"]
-    rd = r.timing["read"]
+    t = r.timing
     print(
         f"  {plant:<10} {seconds:.0f} s simulated in {r.wall_s:.2f} s wall: "
         f"{r.real_time_factor:.0f}x real time; cycles {r.cycles}, rows {r.telemetry_rows}"
     )
-    print(
-        f"  {'':<10} per cycle (us): read (plant + sensors) p50 {rd['p50_us']:.1f} "
-        f"p99 {rd['p99_us']:.1f} | compute (estimate+law+map) p50 {c['p50_us']:.1f} "
-        f"p99 {c['p99_us']:.1f} max {c['max_us']:.0f} | write+record p50 {w['p50_us']:.1f} "
-        f"p99 {w['p99_us']:.1f}"
-    )
+    print(f"  {'':<10} per cycle (us):")
+    for key, what in (("read", "read (plant + sensors)"), ("compute", "estimate + law + map"),
+                      ("write", "rheostat command"), ("record", "telemetry record")):
+        d = t[key]
+        print(f"  {'':<12}{what:<24} p50 {d['p50_us']:7.1f}  p99 {d['p99_us']:7.1f}  "
+              f"max {d['max_us']:8.1f}")
 
 
 class NaiveWriter(TelemetryWriter):
-    """Row-by-row writer thread (the design the batched writer replaces), for contrast."""
+    """Hands every row to the writer thread on its own (no batching), for contrast."""
 
     def record(self, row):  # type: ignore[override]
         self.rows_recorded += 1
