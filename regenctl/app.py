@@ -118,6 +118,7 @@ def build_loop(
     telemetry: TelemetryWriter | None,
     log: Any,
     realtime: bool,
+    progress: Any = None,
 ) -> ControlLoop:
     """The cycle around ``seat``; in virtual time without grid phase and stats line."""
     return ControlLoop(
@@ -131,6 +132,7 @@ def build_loop(
         phase_offset_s=cfg.loop.phase_offset_s if realtime else 0.0,
         fault_log_interval_s=cfg.loop.fault_log_interval_s,
         stats_interval_s=cfg.loop.stats_interval_s if realtime else 0.0,
+        progress=progress,
     )
 
 
@@ -233,11 +235,13 @@ def simulate(
     excitation: ExcitationParams | None = None,
     controller_spec: str | None = None,
     telemetry_path: str | None = None,
+    progress: Any = None,
 ) -> SimulationResult:
     """Run the same loop in virtual time on the simulated seat; record the seat's truth.
 
     ``duration_s`` defaults to the excitation's natural length (sweep 40 s) or 60 s.
-    Telemetry is written only when ``telemetry_path`` is given.
+    Telemetry is written only when ``telemetry_path`` is given. ``progress(done_s, total_s)``
+    is called every 10 s of simulated time.
     """
     clock = VirtualClock()
     exc = build_excitation(cfg, excitation)
@@ -249,7 +253,8 @@ def simulate(
     telemetry = None
     if telemetry_path:
         telemetry = TelemetryWriter(replace_path(cfg.telemetry, telemetry_path))
-    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=False)
+    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=False,
+                      progress=progress)
     result = _execute(loop, seat, telemetry, duration_s)
     return SimulationResult(
         loop=result,

@@ -208,7 +208,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         excitation=excitation,
         controller_spec=args.controller,
         telemetry_path=args.telemetry or None,
+        progress=_sim_progress(),
     )
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
     summary = {"scenario": args.scenario or cfg.hal.excitation.kind, "plant": cfg.hal.sim.plant}
     summary.update(simulation_summary(sim))
     _print_summary(summary, args.json)
@@ -220,6 +223,18 @@ def _progress() -> Any:
     if not sys.stderr.isatty():
         return None
     return lambda line: print(f"  {line}", file=sys.stderr, flush=True)
+
+
+def _sim_progress() -> Any:
+    """A one-line ``simulated 120 / 3600 s`` counter on a terminal; None when piped."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(done_s: float, total_s: float | None) -> None:
+        total = f" / {total_s:.0f}" if total_s else ""
+        print(f"\r  simulated {done_s:.0f}{total} s", end="", file=sys.stderr, flush=True)
+
+    return show
 
 
 def _frequencies(text: str) -> list[float]:

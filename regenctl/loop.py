@@ -22,6 +22,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from math import isfinite
 from typing import Any
@@ -177,7 +178,11 @@ class LoopResult:
 
 
 class ControlLoop:
-    """Runs a :class:`regenctl.control.controller.Controller` against a HAL at a fixed rate."""
+    """Runs a :class:`regenctl.control.controller.Controller` against a HAL at a fixed rate.
+
+    ``progress(done_s, total_s)`` (optional) is called every ``progress_interval_s`` of loop
+    time, for long virtual-time runs on a terminal.
+    """
 
     def __init__(
         self,
@@ -192,6 +197,8 @@ class ControlLoop:
         phase_offset_s: float = 0.0,
         fault_log_interval_s: float = 5.0,
         stats_interval_s: float = 1.0,
+        progress: Callable[[float, float | None], None] | None = None,
+        progress_interval_s: float = 10.0,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
@@ -205,6 +212,8 @@ class ControlLoop:
         self.phase_offset_s = float(phase_offset_s) % self.period_s
         self.faults = FaultLog(log, fault_log_interval_s)
         self.stats_interval_s = stats_interval_s
+        self.progress = progress
+        self.progress_interval_s = progress_interval_s
         window = stats_interval_s > 0
         self.lateness = DurationStats(window)
         self.read_time = DurationStats(window)
@@ -245,6 +254,9 @@ class ControlLoop:
         stats_cycles = 0
         stats_missed = 0
         telemetry_error_reported = False
+        progress = self.progress
+        total_s = None if n_periods is None else n_periods * period
+        next_progress = self.progress_interval_s if progress is not None else math.inf
         k = 0
         wall0 = perf()
         if self.log is not None:
@@ -372,6 +384,9 @@ class ControlLoop:
                 res.cycles += 1
                 stats_cycles += 1
                 k += 1
+                if k * period >= next_progress:
+                    progress(k * period, total_s)
+                    next_progress += self.progress_interval_s
                 if t0 + k * period >= next_stats - 1e-6 * period:  # next cycle opens a window
                     self._stats_line(deadline, stats_cycles, stats_missed)
                     stats_cycles = stats_missed = 0
