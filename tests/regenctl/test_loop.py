@@ -315,3 +315,11 @@ def test_controller_exception_fails_safe_and_the_loop_goes_on():
     res = loop.run(0.1)
     assert res.cycles == 10 and rec.rows[2][9] == Branch.FAIL_SAFE
     assert log.named("fault")[0][2]["fault"] == "controller_error"
+
+
+def test_progress_is_reported_every_interval_of_loop_time():
+    calls = []
+    loop, *_ = make_loop(progress=lambda d, t: calls.append((round(d, 6), t)),
+                         progress_interval_s=1.0)
+    loop.run(3.5)
+    assert calls == [(1.0, 3.5), (2.0, 3.5), (3.0, 3.5)]
