@@ -18,6 +18,29 @@ from hal.params import param, section
 FAULT_MODES: tuple[str, ...] = ("none", "freeze", "dropout", "nan", "out_of_range")
 #: Plant models.
 PLANTS: tuple[str, ...] = ("integrated", "simplified")
+#: The integrated plant never lets |H| = |h0 + h| past this fraction of L0 inside
+#: sqrt(L0^2 - H^2) of Eq. 1 (a defensive clamp, reached only far beyond an end stop).
+H_CLAMP_FRACTION = 0.95
+#: Room kept beyond each stroke end for bump-stop penetration, m: the geometry must keep
+#: |h0 + h| + this under H_CLAMP_FRACTION * L0 over the whole stroke (the default stops let a
+#: 1 m/s impact in by about 6 mm).
+STOP_PENETRATION_MARGIN_M = 0.02
+
+
+def _require(ok: bool, where: str, message: str) -> None:
+    """Raise ValueError("<where>: <message>") unless ``ok`` (a NaN comparison is not ok)."""
+    if not ok:
+        raise ValueError(f"{where}: {message}")
+
+
+def _positive(where: str, **values: float) -> None:
+    for name, value in values.items():
+        _require(value > 0.0, where, f"{name} must be a positive number, got {value!r}")
+
+
+def _non_negative(where: str, **values: float) -> None:
+    for name, value in values.items():
+        _require(value >= 0.0, where, f"{name} must be zero or more, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -39,8 +62,11 @@ class EndStopParams:
                                 lo=0.0, hi=2.0e4)
 
     def __post_init__(self) -> None:
-        if not self.lo_m < self.hi_m:
-            raise ValueError(f"end stops: lo_m ({self.lo_m}) must be below hi_m ({self.hi_m})")
+        _require(self.lo_m < 0.0 < self.hi_m, "end stops",
+                 f"need lo_m < 0 < hi_m (the equilibrium h = 0 inside the stroke), got lo_m "
+                 f"{self.lo_m!r}, hi_m {self.hi_m!r}")
+        _non_negative("end stops", stiffness_npm=self.stiffness_npm,
+                      damping_nspm=self.damping_nspm)
 
 
 @dataclass(frozen=True)
@@ -72,6 +98,25 @@ class IntegratedParams:
                                      lo=-1e4, hi=1e4)
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
 
+    def __post_init__(self) -> None:
+        where = "integrated"
+        _positive(where, ri_ohm=self.ri_ohm, ke_vspr=self.ke_vspr, kt_nmpa=self.kt_nmpa,
+                  inductance_h=self.inductance_h, rg=self.rg, l0_m=self.l0_m,
+                  mass_kg=self.mass_kg)
+        _non_negative(where, jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm,
+                      diode_drop_v=self.diode_drop_v)
+        _require(math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n), where,
+                 "h0_m and test_bias_force_n must be finite")
+        stops = self.end_stops
+        reach = max(abs(self.h0_m + stops.lo_m), abs(self.h0_m + stops.hi_m))
+        limit = H_CLAMP_FRACTION * self.l0_m
+        _require(reach + STOP_PENETRATION_MARGIN_M <= limit, where,
+                 f"the stroke reaches |H| = |h0_m + h| = {reach:.4g} m (h0_m {self.h0_m:g}, "
+                 f"end_stops lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}); with "
+                 f"{STOP_PENETRATION_MARGIN_M:g} m for bump-stop penetration it must stay "
+                 f"within {H_CLAMP_FRACTION:g} * l0_m = {limit:.4g} m, or sqrt(L0^2 - H^2) of "
+                 f"Eq. 1 leaves the scissor's geometry: shorten the stroke or check l0_m, h0_m")
+
 
 @dataclass(frozen=True)
 class SimplifiedParams:
@@ -92,6 +137,23 @@ class SimplifiedParams:
     f0_n: float = param(60.0, unit="N", doc="Coulomb friction, the disturbance Fd of Eq. 14",
                         lo=0.0, hi=1000.0)
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
+
+    def __post_init__(self) -> None:
+        where = "simplified"
+        _positive(where, mass_kg=self.mass_kg, bk_ohm=self.bk_ohm, bc_ohm=self.bc_ohm)
+        _non_negative(where, f0_n=self.f0_n)
+        for name in ("k0_npm", "c0_nspm", "ak", "ck_npm", "ac", "cc_nspm"):
+            value = getattr(self, name)
+            _require(math.isfinite(value), where, f"{name} must be finite, got {value!r}")
+        # k(Re) and c(Re) are monotonic in Re >= 0: their extremes are at Re = 0 and Re -> inf
+        k_ends = (self.k0_npm + self.ak / self.bk_ohm + self.ck_npm, self.k0_npm + self.ck_npm)
+        c_ends = (self.c0_nspm + self.ac / self.bc_ohm + self.cc_nspm, self.c0_nspm + self.cc_nspm)
+        _require(min(k_ends) > 0.0, where,
+                 f"the stiffness k(Re) of Eq. 11 must stay positive for Re >= 0; it runs from "
+                 f"{k_ends[0]:.6g} (0 Ohm) to {k_ends[1]:.6g} N/m (Re -> inf)")
+        _require(min(c_ends) >= 0.0, where,
+                 f"the damping c(Re) of Eq. 12 must not go negative for Re >= 0; it runs from "
+                 f"{c_ends[0]:.6g} (0 Ohm) to {c_ends[1]:.6g} N s/m (Re -> inf)")
 
 
 @dataclass(frozen=True)
@@ -114,10 +176,22 @@ class RheostatParams:
                                      lo=0.0, hi=360.0)
 
     def __post_init__(self) -> None:
-        if not self.r_min_ohm < self.r_max_ohm:
-            raise ValueError("rheostat: r_min_ohm must be below r_max_ohm")
-        if self.initial_angle_deg > self.angle_max_deg:
-            raise ValueError("rheostat: initial_angle_deg exceeds angle_max_deg")
+        where = "rheostat"
+        _require(0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf, where,
+                 f"need 0 <= r_min_ohm < r_max_ohm (finite), got {self.r_min_ohm!r} and "
+                 f"{self.r_max_ohm!r}")
+        _positive(where, deg_per_ohm=self.deg_per_ohm, angle_max_deg=self.angle_max_deg,
+                  rate_limit_deg_s=self.rate_limit_deg_s)
+        _require(math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg), where,
+                 "deg_per_ohm and angle_max_deg must be finite")
+        full = self.deg_per_ohm * self.r_max_ohm
+        _require(full <= self.angle_max_deg * (1.0 + 1e-9), where,
+                 f"r_max_ohm {self.r_max_ohm:g} Ohm sits at {full:g} deg (deg_per_ohm "
+                 f"{self.deg_per_ohm:g}), beyond the travel angle_max_deg "
+                 f"{self.angle_max_deg:g} deg: the top of the range could never be reached")
+        _require(0.0 <= self.initial_angle_deg <= self.angle_max_deg, where,
+                 f"initial_angle_deg {self.initial_angle_deg!r} is outside the travel "
+                 f"0 .. {self.angle_max_deg:g} deg")
 
 
 @dataclass(frozen=True)
@@ -140,6 +214,11 @@ class ChannelSensorParams:
     def __post_init__(self) -> None:
         if not self.range_lo < self.range_hi:
             raise ValueError("sensor: range_lo must be below range_hi")
+        _non_negative("sensor", noise_std=self.noise_std, quantum=self.quantum,
+                      delay_s=self.delay_s)
+        _require(math.isfinite(self.bias) and math.isfinite(self.noise_std)
+                 and math.isfinite(self.quantum) and math.isfinite(self.delay_s), "sensor",
+                 "bias, noise_std, quantum and delay_s must be finite")
 
 
 def _laser() -> ChannelSensorParams:
@@ -202,6 +281,9 @@ class ChannelFaultParams:
     def __post_init__(self) -> None:
         if self.mode not in FAULT_MODES:
             raise ValueError(f"fault mode must be one of {FAULT_MODES}, got {self.mode!r}")
+        _non_negative("fault", start_s=self.start_s, duration_s=self.duration_s)
+        _require(0.0 <= self.dropout_rate <= 1.0, "fault",
+                 f"dropout_rate must be in [0, 1], got {self.dropout_rate!r}")
 
 
 @dataclass(frozen=True)
@@ -211,6 +293,9 @@ class RheostatStuckParams:
     enabled: bool = param(False, doc="inject the stuck-motor fault")
     start_s: float = param(0.0, unit="s", doc="fault start on the plant clock", lo=0.0)
     duration_s: float = param(math.inf, unit="s", doc="fault length (inf = forever)", lo=0.0)
+
+    def __post_init__(self) -> None:
+        _non_negative("rheostat fault", start_s=self.start_s, duration_s=self.duration_s)
 
 
 @dataclass(frozen=True)
@@ -242,3 +327,5 @@ class SimSeatParams:
     def __post_init__(self) -> None:
         if self.plant not in PLANTS:
             raise ValueError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        _require(0.0 < self.dt_s < math.inf, "sim",
+                 f"dt_s must be a positive number of seconds, got {self.dt_s!r}")

@@ -15,13 +15,20 @@ Integration (both plants) is in relative coordinates h = zs - zv, h' = zs' - zv'
 floor acceleration zv''; zs and zs' are reported as h + zv, h' + zv'. The floor sample ``j`` of a
 block is the floor at plant time ``j * dt``; step ``k`` (from ``k dt`` to ``(k+1) dt``) is driven
 by the mean of the floor accelerations at its two ends (second order in the forcing) and
-reports the floor sample at its end. The velocity update is semi-implicit: viscous terms
+reports the floor sample at its end. ``zs_acc`` is the step-mean h'' plus the floor sample
+zv'' at the step end (so a seat locked by friction reads exactly the floor) and ``susp_force``
+is m * zs_acc: it differs from the step-mean force that acted, m (h'' + mean zv''), by
+m (zv''_end - mean zv'') = O(dt) (a floor-jerk term; with a 1 ms step it biases a regression
+of the force on h' at 3 Hz by about 15 N s/m). The velocity update is semi-implicit: viscous terms
 (generator, Eq. 12 damping) are implicit in the new velocity, Coulomb friction is an implicit
 stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is exactly 0;
 otherwise it slides with f0 opposing), position follows with the new velocity (symplectic
 Euler). The bump stops are explicit (their frequency is far below 2 / dt).
 
-Integrated plant, per step with the lever g = 2 rg / sqrt(L0^2 - H^2), H = h0 + h (Eq. 1, 3):
+Integrated plant, per step with the lever g = 2 rg / sqrt(L0^2 - H^2), H = h0 + h (Eq. 1, 3),
+written once in :func:`_electromech_step` and :func:`_current_after`, which both the
+free-running :func:`advance_integrated` and the imposed-motion :func:`imposed_deflection` (the
+paper's Fig. 7 test) step with:
 
 * Circuit (Eq. 4-5): L di/dt = ke omega - (Ri + Re) i is solved exactly over the step for
   omega = g h' varying linearly from its old to its new value (tau = L / (Ri + Re), the pole
@@ -43,6 +50,7 @@ import numpy as np
 from numba import njit
 
 from hal.sim.params import (
+    H_CLAMP_FRACTION,
     EndStopParams,
     IntegratedParams,
     RheostatParams,
@@ -55,7 +63,7 @@ OUT_COLUMNS: tuple[str, ...] = (
     "t",  # plant time at the end of the step, s
     "zs",  # seat absolute displacement, m
     "zs_dot",  # seat absolute velocity, m/s
-    "zs_acc",  # seat absolute acceleration (mean over the step), m/s^2
+    "zs_acc",  # seat absolute acceleration: step-mean h'' + zv'' at the step end, m/s^2
     "zv",  # floor displacement, m
     "zv_dot",  # floor velocity, m/s
     "zv_acc",  # floor acceleration, m/s^2
@@ -69,7 +77,7 @@ OUT_COLUMNS: tuple[str, ...] = (
     "re_ohm",  # external resistance reached by the rheostat, Ohm
     "angle_deg",  # rheostat angle reached, deg
     "endstop_force",  # bump-stop force on the relative coordinate (resisting), N
-    "susp_force",  # total suspension force on the seat mass = m zs'', N (Eq. 8, -F_t)
+    "susp_force",  # suspension force on the seat mass, m * zs_acc, N (Eq. 8, -F_t)
     "friction_force",  # Coulomb friction on the relative coordinate (resisting), N
 )
 COL: dict[str, int] = {name: j for j, name in enumerate(OUT_COLUMNS)}
@@ -121,9 +129,6 @@ P_AC = 29
 P_BC = 30
 P_CC = 31
 N_PARAM = 32
-
-#: |H| is never allowed past this fraction of L0 inside sqrt(L0^2 - H^2) (defensive clamp).
-H_CLAMP_FRACTION = 0.95
 
 
 def pack_params(seat: SimSeatParams) -> np.ndarray:
@@ -265,6 +270,16 @@ def _stop_force(p: np.ndarray, h: float, v: float) -> float:
 
 
 @njit(cache=True)
+def _slip_friction(direction: float, f0: float) -> float:
+    """Coulomb friction f0 sgn(direction) resisting a motion in ``direction`` (Eq. 8), N."""
+    if direction > 0.0:
+        return f0
+    if direction < 0.0:
+        return -f0
+    return 0.0
+
+
+@njit(cache=True)
 def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
                 c_impl: float) -> tuple[float, float]:
     """Implicit Coulomb friction: new velocity and the friction force that acted.
@@ -274,14 +289,76 @@ def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
     """
     if abs(mom_free) <= f0 * dt:
         return 0.0, mom_free / dt
-    fr = f0 if mom_free > 0.0 else -f0
+    fr = _slip_friction(mom_free, f0)
     return (mom_free - dt * fr) / (mass_eff + dt * c_impl), fr
+
+
+@njit(cache=True)
+def _electromech_step(p: np.ndarray, h: float, v: float, i: float,
+                      re: float) -> tuple[float, float, float, float, float, float, float, float]:
+    """The integrated plant's physics over one step (Eq. 1-8), from the step-start deflection
+    ``h`` (m), rate ``v`` (m/s), current ``i`` (A) and load ``re`` (Ohm).
+
+    The one place the lever, the rotor, the spring and the generator force are written: the
+    free-running kernel :func:`advance_integrated` and the imposed-motion kernel behind
+    :func:`imposed_deflection` both step with it. With ``v1`` the rate at the step end, the mean
+    force over the step resisting the deflection (the paper's -F_t of Eq. 8, friction aside) is
+
+        f_known + c_gen v1 + jm_g2 (v1 - v) / dt
+
+    i.e. spring ks h, rotor centripetal Jm g g' v^2 and the generator force g kT i_avg from the
+    exact step-average current (its part linear in v1 is the implicit damping ``c_gen``, N s/m),
+    plus the rotor inertia Jm g^2 h'' (``jm_g2``, kg).
+
+    Returns (g, jm_g2, f_known, c_gen, kr, a, e, vd_r): the lever g (rad/m) and the circuit
+    terms :func:`_current_after` needs (ke / R in A s/rad, dt / tau, exp(-dt / tau), and the
+    rectifier dead-zone current Vd sat(ke omega / Vd) / R taken at the step start, A).
+    """
+    g, gp = _lever(p, h)
+    r_tot = p[P_RI] + re
+    a = p[P_DT] * r_tot / p[P_L]
+    e = math.exp(-a)
+    phi = -math.expm1(-a) / a
+    vd = p[P_VD]
+    vd_r = 0.0
+    if vd > 0.0:
+        x = p[P_KE] * g * v / vd
+        if x > 1.0:
+            x = 1.0
+        elif x < -1.0:
+            x = -1.0
+        vd_r = vd * x / r_tot
+    # current with omega linear over the step, from w0 = g v to w1 = g v1 (exact):
+    # i_avg = phi i + c0 w0 + c1 w1 - (1 - phi) vd_r, the c1 part taken implicitly
+    kr = p[P_KE] / r_tot
+    tdt = (1.0 - phi) / a  # (tau / dt) (1 - phi)
+    c1 = kr * (0.5 - tdt)
+    c0 = kr * (0.5 + tdt - phi)
+    gk = g * p[P_KT]
+    jm = p[P_JM]
+    f_gen0 = gk * (phi * i + c0 * g * v - (1.0 - phi) * vd_r)
+    f_known = p[P_KS] * h + jm * g * gp * v * v + f_gen0
+    return g, jm * g * g, f_known, gk * c1 * g, kr, a, e, vd_r
+
+
+@njit(cache=True)
+def _current_after(i: float, w0: float, w1: float, kr: float, a: float, e: float,
+                   vd_r: float) -> float:
+    """Generator current at the step end (Eq. 5 solved exactly), A, for a shaft speed going
+    linearly from ``w0`` to ``w1`` (rad/s); the other arguments from :func:`_electromech_step`.
+
+    i(t) = i_p(t) + (i0 - i_p(0)) e^(-t / tau), i_p = ke (omega - tau omega') / R - vd_r.
+    """
+    tau_wd = (w1 - w0) / a  # tau * d(omega)/dt
+    return kr * (w1 - tau_wd) + (i - kr * (w0 - tau_wd)) * e - (1.0 - e) * vd_r
 
 
 @njit(cache=True)
 def _write_row(out: np.ndarray, r: int, t: float, h: float, v: float, a_rel: float,
                zv: float, vv: float, av: float, omega: float, i: float, re: float,
                angle: float, fstop: float, mass: float, fr: float) -> None:
+    """Write one step's outputs (``OUT_COLUMNS``) to row ``r``; ``a_rel`` is the step-mean
+    relative acceleration, ``av`` the floor acceleration at the step end."""
     zs_acc = a_rel + av
     out[r, 0] = t
     out[r, 1] = h + zv
@@ -336,11 +413,6 @@ def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
     dt = p[P_DT]
     m = p[P_MASS]
     f0 = p[P_F0]
-    ke = p[P_KE]
-    kt = p[P_KT]
-    jm = p[P_JM]
-    ks = p[P_KS]
-    vd = p[P_VD]
     rows = out.shape[0]
     h = state[S_H]
     v = state[S_V]
@@ -349,37 +421,14 @@ def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
     for k in range(n):
         j = ex_pos + k
         re = _rheostat_step(state, p, steps * dt)
-        g, gp = _lever(p, h)
-        mass_eff = m + jm * g * g
-        r_tot = p[P_RI] + re
-        a = dt * r_tot / p[P_L]
-        e = math.exp(-a)
-        phi = -math.expm1(-a) / a
-        # dead-zone part of the rectifier drop, from the speed at the start of the step
-        vd_term = 0.0
-        if vd > 0.0:
-            x = ke * g * v / vd
-            if x > 1.0:
-                x = 1.0
-            elif x < -1.0:
-                x = -1.0
-            vd_term = vd * x
-        # current with omega linear over the step, from w0 = g v to w1 = g v_new (exact):
-        # i_avg = phi i + c0 w0 + c1 w1 - (1 - phi) vd_term / R, c1 > 0 taken implicitly
-        kr = ke / r_tot
-        tdt = (1.0 - phi) / a  # (tau / dt) (1 - phi)
-        c1 = kr * (0.5 - tdt)
-        c0 = kr * (0.5 + tdt - phi)
-        w0 = g * v
-        c_gen = g * kt * c1 * g
-        f_gen0 = g * kt * (phi * i + c0 * w0 - (1.0 - phi) * vd_term / r_tot)
+        g, jm_g2, f_known, c_gen, kr, a, e, vd_r = _electromech_step(p, h, v, i, re)
+        mass_eff = m + jm_g2
         fstop = _stop_force(p, h, v)
         av_mid = 0.5 * (state[S_AV_PREV] + av[j])
-        f_free = -m * av_mid - ks * h - jm * g * gp * v * v - fstop - f_gen0
+        f_free = -m * av_mid - fstop - f_known
         v_new, fr = _stick_slip(mass_eff * v + dt * f_free, dt, f0, mass_eff, c_gen)
         omega = g * v_new
-        tau_wd = (omega - w0) / a  # tau * d(omega)/dt
-        i = kr * (omega - tau_wd) + (i - kr * (w0 - tau_wd)) * e - (1.0 - e) * vd_term / r_tot
+        i = _current_after(i, g * v, omega, kr, a, e, vd_r)
         a_rel = (v_new - v) / dt
         h = h + dt * v_new
         v = v_new
@@ -532,82 +581,83 @@ def simplified_damping(p: SimplifiedParams, re_ohm: float) -> float:
 
 
 @njit(cache=True)
-def _imposed_kernel(ri: float, ke: float, kt: float, ind: float, jm: float, rg: float,
-                    f0: float, l0: float, h0: float, ks: float, bias: float, re: float,
-                    amp: float, w: float, dt: float, n: int, out: np.ndarray) -> None:
-    r_tot = ri + re
-    a = dt * r_tot / ind
-    e = math.exp(-a)
+def _imposed_kernel(p: np.ndarray, re: float, amp: float, w: float, bias: float, n: int,
+                    out: np.ndarray) -> None:
+    """Step the integrated plant's physics (:func:`_electromech_step`, :func:`_current_after`)
+    along the imposed deflection h = amp sin(w t) instead of solving for the motion."""
+    dt = p[P_DT]
+    f0 = p[P_F0]
+    h = 0.0
+    v = amp * w
     i = 0.0
-    for k in range(n + 1):
-        t = k * dt
-        if k > 0:
-            tm = t - 0.5 * dt
-            big_hm = h0 + amp * math.sin(w * tm)
-            om_mid = 2.0 * rg / math.sqrt(l0 * l0 - big_hm * big_hm) * amp * w * math.cos(w * tm)
-            i_inf = ke * om_mid / r_tot
-            i = i_inf + (i - i_inf) * e
-        h = amp * math.sin(w * t)
-        hd = amp * w * math.cos(w * t)
-        hdd = -amp * w * w * math.sin(w * t)
-        big_h = h0 + h
-        s = math.sqrt(l0 * l0 - big_h * big_h)
-        g = 2.0 * rg / s
-        gp = g * big_h / (s * s)
-        omega = g * hd
-        omega_dot = g * hdd + gp * hd * hd
-        fr = 0.0
-        if omega > 0.0:
-            fr = f0
-        elif omega < 0.0:
-            fr = -f0
-        out[k, 0] = t
-        out[k, 1] = h
-        out[k, 2] = hd
-        out[k, 3] = omega
+    for k in range(n):
+        t1 = (k + 1) * dt
+        h1 = amp * math.sin(w * t1)
+        v1 = amp * w * math.cos(w * t1)
+        g, jm_g2, f_known, c_gen, kr, a, e, vd_r = _electromech_step(p, h, v, i, re)
+        fr = _slip_friction(h1 - h, f0)
+        force = f_known + c_gen * v1 + jm_g2 * (v1 - v) / dt + fr
+        i = _current_after(i, g * v, g * v1, kr, a, e, vd_r)
+        out[k, 0] = t1
+        out[k, 1] = h1
+        out[k, 2] = v1
+        out[k, 3] = g * v1
         out[k, 4] = i
-        out[k, 5] = g * (kt * i + jm * omega_dot) + fr + ks * h + bias
+        out[k, 5] = force + bias
         out[k, 6] = i * re
+        h = h1
+        v = v1
 
 
 def imposed_deflection(p: IntegratedParams, re_ohm: float, amplitude_m: float = 0.02,
-                       freq_hz: float = 2.0, cycles: int = 4, dt_s: float = 1e-4,
+                       freq_hz: float = 2.0, cycles: int = 4, dt_s: float = 1e-5,
                        with_bias: bool = False) -> dict[str, np.ndarray]:
     """The paper's Fig. 7 test: the test machine imposes h(t) = A sin(2 pi f t).
 
-    Returns time series ``t`` (s), ``h`` (m), ``h_dot`` (m/s), ``omega`` (rad/s), ``current`` (A,
-    signed, exact exponential update with omega held at the step midpoint), ``force`` (N: the
+    Each step runs the integrated plant's own step physics (the code :func:`advance_integrated`
+    uses) with the deflection prescribed instead of solved for. Returns one row per step, at the
+    step end t = dt .. n dt: ``t`` (s), ``h`` (m), ``h_dot`` (m/s), ``omega`` (rad/s),
+    ``current`` (A, signed, Eq. 5 solved exactly), ``force`` (N: the mean over the step of the
     resisting force -F_t of Eq. 8, plus the rig bias f_b when ``with_bias``, i.e. Eq. 9) and
-    ``voltage`` (V, Eq. 10). Starts with no current, so the first cycle holds the transient.
+    ``voltage`` (V, i Re, Eq. 10). Starts with no current, so the first cycle holds the
+    transient.
+
+    The spring and rotor terms are explicit in the step (as in the plant), which puts an
+    apparent damping of about -ks dt / 2 (-0.02 N s/m at the default 10 us) into
+    :func:`equivalent_damping`; keep ``dt_s`` small for Fig. 7 figures.
     """
     w = 2.0 * math.pi * freq_hz
     n = round(cycles / (freq_hz * dt_s))
     if n < 2:
         raise ValueError("imposed_deflection: fewer than 2 steps; lower dt_s or raise cycles")
-    out = np.empty((n + 1, 7))
+    packed = pack_params(SimSeatParams(plant="integrated", dt_s=float(dt_s), integrated=p))
+    out = np.empty((n, 7))
     bias = p.test_bias_force_n if with_bias else 0.0
-    _imposed_kernel(p.ri_ohm, p.ke_vspr, p.kt_nmpa, p.inductance_h, p.jm_kgm2, p.rg, p.f0_n,
-                    p.l0_m, p.h0_m, p.ks_npm, bias, float(re_ohm), float(amplitude_m), w,
-                    float(dt_s), n, out)
+    _imposed_kernel(packed, float(re_ohm), float(amplitude_m), w, bias, n, out)
     names = ("t", "h", "h_dot", "omega", "current", "force", "voltage")
     return {name: out[:, j].copy() for j, name in enumerate(names)}
 
 
-def equivalent_damping(t: np.ndarray, h_dot: np.ndarray, force: np.ndarray, freq_hz: float,
+def equivalent_damping(t: np.ndarray, h: np.ndarray, force: np.ndarray, freq_hz: float,
                        amplitude_m: float, skip_cycles: int = 1) -> float:
     """Equivalent viscous damping: energy dissipated per cycle / (pi A^2 omega), N s/m.
 
-    The energy is the integral of ``force * h_dot`` (trapezoid) over the whole cycles after the
-    first ``skip_cycles`` (the transient); a constant force offset (the rig bias) cancels.
+    Rows follow the kernels' convention: equal steps, ``t[k]`` the end of step ``k``, ``h[k]``
+    the deflection there (m) and ``force[k]`` the mean resisting force over the step (N), so a
+    step's work is ``force[k] * (h[k] - h[k-1])``. The energy is summed over the whole cycles
+    after the first ``skip_cycles`` (the transient; at least one), counted from the start of
+    the first step. A constant force offset (the rig bias) does no work over whole cycles.
     """
+    if skip_cycles < 1:
+        raise ValueError("equivalent_damping: skip_cycles must be at least 1")
+    dt = float(t[1] - t[0])
     period = 1.0 / freq_hz
-    t0 = t[0] + skip_cycles * period
-    whole = math.floor((t[-1] - t0) / period + 1e-9)
+    t0 = float(t[0]) - dt + skip_cycles * period
+    whole = math.floor((float(t[-1]) - t0) / period + 1e-9)
     if whole < 1:
         raise ValueError("equivalent_damping: no whole cycle after the skipped ones")
-    i0 = int(np.searchsorted(t, t0 - 1e-12))
-    i1 = int(np.searchsorted(t, t0 + whole * period - 1e-12))
-    power = force[i0:i1 + 1] * h_dot[i0:i1 + 1]
-    energy = float(np.trapezoid(power, t[i0:i1 + 1])) / whole
+    k0 = int(np.searchsorted(t, t0 + 0.5 * dt))
+    k1 = int(np.searchsorted(t, t0 + whole * period + 0.5 * dt))
+    work = float(np.sum(force[k0:k1] * (h[k0:k1] - h[k0 - 1:k1 - 1]))) / whole
     w = 2.0 * math.pi * freq_hz
-    return energy / (math.pi * amplitude_m**2 * w)
+    return work / (math.pi * amplitude_m**2 * w)

@@ -1,5 +1,9 @@
 """The integrated plant (Eq. 1-10, Table 1): Fig. 7 damping, stiff circuit, stability, end
-stops, stick-slip friction."""
+stops, stick-slip friction, parameter checks.
+
+The Fig. 7 figures come from :func:`imposed_deflection`, which steps the plant's own step
+physics (shared with :func:`advance_integrated`) along a prescribed deflection; the free-running
+kernel is cross-checked on its own by a regression of its suspension force on h'."""
 
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ RESISTANCES = (0.0, 3.0, 5.0, 10.0, 50.0)
 
 def fig7_damping(p: IntegratedParams, re_ohm: float) -> float:
     r = imposed_deflection(p, re_ohm, A_TEST, F_TEST, cycles=4)
-    return equivalent_damping(r["t"], r["h_dot"], r["force"], F_TEST, A_TEST)
+    return equivalent_damping(r["t"], r["h"], r["force"], F_TEST, A_TEST)
 
 
 def test_lever_and_generator_damping_match_the_hand_figures() -> None:
@@ -55,13 +59,49 @@ def test_generator_part_of_the_damping_is_3935_over_5_plus_re(re_ohm: float) -> 
     assert c_no_friction == pytest.approx(c_total - c_friction, rel=1e-3)
 
 
+def test_fig7_damping_follows_the_plant_generator_constants() -> None:
+    # the imposed-motion test runs the plant's generator physics: halving kT halves its part
+    p = IntegratedParams(f0_n=0.0)
+    half = dataclasses.replace(p, kt_nmpa=p.kt_nmpa / 2)
+    assert fig7_damping(half, 5.0) == pytest.approx(fig7_damping(p, 5.0) / 2, rel=2e-3)
+
+
+def regressed_damping(run_plant, re_ohm: float, amplitude_m: float = 0.015,
+                      freq_hz: float = 2.0) -> float:
+    """Damping of the free-running plant (no friction): least squares of the step-mean
+    resisting force on [h at the step start, mean h' over the step, 1] in the steady state of a
+    sine floor. The inertia part is in phase with h, the rotor's v^2 term at 2 f: neither leaks
+    into the h' coefficient.
+
+    The resisting force is m (h'' + zv'') - as the step had it: the step-mean h'' and the mean
+    of the floor accelerations at the step's two ends (``susp_force`` = m zs_acc takes the
+    floor at the step end, an O(dt) floor-jerk term that would bias c)."""
+    params = SimSeatParams(integrated=IntegratedParams(f0_n=0.0))
+    out, _ = run_plant(params, re_ohm, 6.0, amplitude_m, freq_hz, fade_s=1.0)
+    n0 = round(2.0 / params.dt_s)
+    h, v, av = out["h"], out["h_dot"], out["zv_acc"]
+    a_rel = (out["zs_acc"] - av)[n0:]
+    av_mean = 0.5 * (av[n0 - 1:-1] + av[n0:])
+    m = params.integrated.mass_kg
+    resisting = -(m * (a_rel + av_mean) + out["endstop_force"][n0:])
+    x = np.column_stack([h[n0 - 1:-1], 0.5 * (v[n0 - 1:-1] + v[n0:]), np.ones(len(resisting))])
+    coef, *_ = np.linalg.lstsq(x, resisting, rcond=None)
+    assert np.abs(h).max() < params.integrated.end_stops.hi_m  # no end-stop contact
+    return float(coef[1])
+
+
+@pytest.mark.parametrize("re_ohm", [0.0, 5.0, 50.0])
+def test_free_running_plant_damping_is_3935_over_5_plus_re(run_plant, re_ohm: float) -> None:
+    assert regressed_damping(run_plant, re_ohm) == pytest.approx(3935 / (5 + re_ohm), rel=0.005)
+
+
 def test_imposed_force_carries_the_rig_bias_and_no_net_work_from_it() -> None:
     p = IntegratedParams()
     plain = imposed_deflection(p, 5.0, A_TEST, F_TEST)
     biased = imposed_deflection(p, 5.0, A_TEST, F_TEST, with_bias=True)
     np.testing.assert_allclose(biased["force"] - plain["force"], p.test_bias_force_n)
-    c_plain = equivalent_damping(plain["t"], plain["h_dot"], plain["force"], F_TEST, A_TEST)
-    c_biased = equivalent_damping(biased["t"], biased["h_dot"], biased["force"], F_TEST, A_TEST)
+    c_plain = equivalent_damping(plain["t"], plain["h"], plain["force"], F_TEST, A_TEST)
+    c_biased = equivalent_damping(biased["t"], biased["h"], biased["force"], F_TEST, A_TEST)
     assert c_biased == pytest.approx(c_plain, rel=1e-6)
 
 
@@ -202,12 +242,41 @@ def test_rectifier_drop_blocks_small_emf_and_lowers_the_current(run_plant) -> No
     assert np.abs(base["i"]).max() - np.abs(lossy["i"]).max() == pytest.approx(0.2, abs=0.05)
 
 
-def test_lever_is_guarded_beyond_the_bar_length() -> None:
-    # a stroke wider than L0 (misconfigured) still never takes sqrt of a negative number
-    stops = EndStopParams(lo_m=-0.5, hi_m=0.5)
-    params = SimSeatParams(integrated=IntegratedParams(end_stops=stops, f0_n=0.0))
-    plant = Plant(params, h_m=0.35)  # H = 0.36 m > L0 = 0.287 m
+def test_lever_is_guarded_when_the_state_leaves_the_geometry() -> None:
+    # a state far outside the stroke (H = 0.36 m > L0 = 0.287 m) never takes sqrt of a
+    # negative number: the lever is clamped, and the bump stop throws the seat back
+    plant = Plant(SimSeatParams(integrated=IntegratedParams(f0_n=0.0)), h_m=0.35)
     z = np.zeros(2000)
     out = plant.run(z, z, z)
     for name in ("h", "h_dot", "omega", "i"):
         assert np.all(np.isfinite(out[name])), name
+    assert plant.end_stop_hits >= 1
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"l0_m": 0.05, "h0_m": 0.06}, "stroke reaches"),
+    ({"end_stops": EndStopParams(lo_m=-0.5, hi_m=0.5)}, "stroke reaches"),
+    ({"h0_m": 0.2}, "stroke reaches"),
+    ({"mass_kg": 0.0}, "mass_kg"),
+    ({"ri_ohm": -1.0}, "ri_ohm"),
+    ({"inductance_h": 0.0}, "inductance_h"),
+    ({"ke_vspr": math.nan}, "ke_vspr"),
+    ({"kt_nmpa": 0.0}, "kt_nmpa"),
+    ({"f0_n": -1.0}, "f0_n"),
+    ({"jm_kgm2": -1e-5}, "jm_kgm2"),
+])
+def test_integrated_params_reject_impossible_values(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        IntegratedParams(**kw)
+
+
+def test_integrated_params_accept_the_wide_stroke_of_the_fig15_config() -> None:
+    # config/wide-stroke.yaml: +-0.2 m, |H| up to 0.21 m = 0.73 L0
+    IntegratedParams(end_stops=EndStopParams(lo_m=-0.2, hi_m=0.2))
+
+
+@pytest.mark.parametrize(("lo", "hi"), [(0.0, 0.06), (-0.06, 0.0), (0.01, 0.06),
+                                        (-0.06, math.nan)])
+def test_end_stops_must_straddle_the_equilibrium(lo: float, hi: float) -> None:
+    with pytest.raises(ValueError, match="lo_m < 0 < hi_m"):
+        EndStopParams(lo_m=lo, hi_m=hi)
