@@ -24,14 +24,25 @@ may be no root in range; then the R in [r_min, r_max] whose force is closest to 
 the two ends and the stationary point of F (branch ``NEAREST``). That is the true minimiser of
 |F - u|, because F has at most one stationary point for R > -min(bk, bc).
 
-What holds for the two limit branches (the paper's rule is kept as it is):
+How close each branch's force is to u. The excess of a branch is its force error |F(Re) - u|
+minus the smallest error any R in [r_min, r_max] gives; ``test_mapping.py`` pins each line:
 
-- when h h' >= 0 F is monotonic and ``HARD_LIMIT`` (r_min) is also the closest resistance;
-  ``SOFT_LIMIT`` (r_max) is closest up to |F(r_max)|: the fitted curves give F(r_max) =
-  31.3 h + 5.2 h' (not the idealised u_lim1 = 0 of Eq. 21), so a small u of that sign could be
-  met exactly at some R < r_max; the rule's force error exceeds the best one by at most |F(r_max)|;
-- when h h' < 0 neither limit branch is guaranteed to be the closest (F may have an interior
-  extremum beyond u_lim2).
+- ``SOLVED``: F(Re) = u (to rounding), excess 0;
+- ``NEAREST``: excess 0 (the true minimiser, above);
+- ``DEGENERATE``: excess 0 (every R gives F = 0);
+- ``HARD_LIMIT`` (the paper's rule, kept): excess = min(|u|, M) - |u_lim2| exactly, M the
+  largest |F| of u_lim2's sign in range. When h h' >= 0 F is monotonic, M = |u_lim2| and the
+  excess is 0. When h h' < 0 F may peak inside the range beyond u_lim2: with Table 2 that
+  happens only for dk(0) / dc(0) = 2.08 < -h' / h < ak bc^2 / (ac bk^2) = 4.50 1/s, and the
+  excess is then at most 0.099 (dk(r_min) |h| + dc(r_min) |h'|). No bound relative to |u|
+  holds: where M >= |u| the best error is 0 (u is met exactly inside) and the rule's is not;
+- ``SOFT_LIMIT`` (the paper's rule, kept): excess <= max(|F(r_max)|, |F(r_max) - F_u|), F_u
+  the force in range farthest to u's side (the smallest u_lim2-signed force). When h h' >= 0,
+  F_u = F(r_max) and the bound is |F(r_max)|: the fitted curves give F(r_max) = 31.3 h +
+  5.2 h' (not the idealised u_lim1 = 0 of Eq. 21), so a small u of that sign could be met
+  exactly at some R < r_max. When h h' < 0 F may have an interior extremum of u's sign (e.g.
+  F(0) = -4.0 N, +0.9 N inside, F(r_max) = +0.24 N); with Table 2 the bound is then at most
+  0.092 (dk(r_min) |h| + dc(r_min) |h'|).
 
 Edge cases: h = h' = 0 makes the force zero for every R: branch ``DEGENERATE``, Re = r_max (the
 softest state, Eq. 21's u_lim1 = 0). u = 0 with a non-zero state falls in the Red case (u_lim2 u

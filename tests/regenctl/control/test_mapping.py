@@ -220,38 +220,103 @@ def test_each_eq_23_branch_is_taken_in_its_region(u: float, h: float, hd: float)
         assert res.branch in (Branch.SOLVED, Branch.NEAREST)
 
 
+# The excess of a branch: its force error minus the best error over [r_min, r_max], the best
+# taken on GRID (1 mOhm apart, ends included). The grid's best is at most half the largest
+# force step between neighbours above the true best, so the grid's excess is that much below
+# the true one at worst. The module docstring states what each branch guarantees;
+# check_branch_guarantee pins every line of it.
+DK0 = MODEL.dk(MODEL.r_min)
+DC0 = MODEL.dc(MODEL.r_min)
+HARD_WINDOW = (DK0 / DC0, MODEL.ak * MODEL.bc**2 / (MODEL.ac * MODEL.bk**2))  # -h'/h, 1/s
+HARD_BOUND = 0.099  # of dk(r_min) |h| + dc(r_min) |h'|
+SOFT_BOUND = 0.092
+
+
+def check_branch_guarantee(u: float, h: float, hd: float) -> tuple[Branch, float]:
+    """Assert the documented guarantee of the branch taken; return (branch, excess)."""
+    res = map_force(u, h, hd, MODEL)
+    f = force_at_resistance(GRID, h, hd, MODEL)
+    err = abs(res.force_at_re - u)
+    excess = err - float(np.abs(f - u).min())
+    t = tol(u, h, hd)
+    grid_t = 0.5 * float(np.abs(np.diff(f)).max())
+    scale = DK0 * abs(h) + DC0 * abs(hd)
+    if res.branch in (Branch.SOLVED, Branch.NEAREST, Branch.DEGENERATE):
+        assert excess <= t
+        if res.branch is Branch.SOLVED:
+            assert err <= t
+    elif res.branch is Branch.HARD_LIMIT:
+        s = math.copysign(1.0, res.u_lim2)
+        m = float(np.max(s * f))  # the largest |F| of u_lim2's sign
+        assert excess == pytest.approx(min(abs(u), m) - abs(res.u_lim2), abs=t + grid_t)
+        if excess > t:
+            assert h * hd < 0.0
+            assert HARD_WINDOW[0] - 1e-6 < -hd / h < HARD_WINDOW[1] + 1e-6
+        assert excess <= HARD_BOUND * scale + t
+    else:
+        assert res.branch is Branch.SOFT_LIMIT
+        s = math.copysign(1.0, res.u_lim2)
+        f_u = s * float(np.min(s * f))  # the force farthest to u's side
+        f_max = force_at_resistance(MODEL.r_max, h, hd, MODEL)
+        assert excess <= max(abs(f_max), abs(f_max - f_u)) + t
+        if h * hd >= 0.0:
+            assert excess <= abs(f_max) + t
+        assert excess <= SOFT_BOUND * scale + t
+    return res.branch, excess
+
+
 @settings(max_examples=400, deadline=None)
 @given(u=forces, h=deflections, hd=rates)
-def test_solved_and_nearest_give_the_closest_force_in_range(u: float, h: float, hd: float) -> None:
-    res = map_force(u, h, hd, MODEL)
-    if res.branch not in (Branch.SOLVED, Branch.NEAREST):
-        return
-    best = grid_errors(u, h, hd).min()
-    assert abs(res.force_at_re - u) <= best + tol(u, h, hd)
-    if res.branch is Branch.SOLVED:
-        assert res.force_at_re == pytest.approx(u, abs=tol(u, h, hd))
+def test_each_branch_keeps_its_documented_distance_from_the_closest_force(
+    u: float, h: float, hd: float
+) -> None:
+    check_branch_guarantee(u, h, hd)
 
 
 @settings(max_examples=400, deadline=None)
 @given(
-    u=forces,
-    h=st.floats(0.0, 0.05, allow_subnormal=False),
-    hd=st.floats(0.0, 1.0, allow_subnormal=False),
-    sign=st.sampled_from([1, -1]),
+    h=st.floats(1e-4, 0.05),
+    rho=st.floats(0.5, 8.0),
+    k=st.floats(-3.0, 3.0),
+    sign=st.sampled_from([1.0, -1.0]),
 )
-def test_limit_branches_are_near_closest_when_force_is_monotonic(
-    u: float, h: float, hd: float, sign: int
+def test_branch_distances_hold_where_the_force_is_not_monotonic(
+    h: float, rho: float, k: float, sign: float
 ) -> None:
-    # h h' >= 0: HARD_LIMIT is the closest; SOFT_LIMIT is closest up to |F(r_max)|.
-    h, hd = sign * h, sign * hd
-    res = map_force(u, h, hd, MODEL)
-    best = grid_errors(u, h, hd).min()
-    err = abs(res.force_at_re - u)
-    if res.branch is Branch.HARD_LIMIT:
-        assert err <= best + tol(u, h, hd)
-    elif res.branch is Branch.SOFT_LIMIT:
-        f_max = abs(force_at_resistance(MODEL.r_max, h, hd, MODEL))
-        assert err <= best + f_max + tol(u, h, hd)
+    # h h' < 0 with -h'/h around HARD_WINDOW, and u a multiple of u_lim2: both limit branches
+    # are taken often, also where the paper's rule is not the closest.
+    h, hd = sign * h, -sign * rho * h
+    u = k * force_at_resistance(MODEL.r_min, h, hd, MODEL)
+    check_branch_guarantee(u, h, hd)
+
+
+def test_hard_limit_can_miss_a_force_that_is_met_exactly_inside_the_range() -> None:
+    # -h'/h = 3 1/s: F(0) = u_lim2 = 0.636 N, peak 0.729 N near 1.15 Ohm. u = 0.7 N is more
+    # than u_lim2, so Eq. 23 says r_min, though u is met exactly at some R inside.
+    h, hd = 0.001, -0.003
+    u_lim2 = force_at_resistance(MODEL.r_min, h, hd, MODEL)
+    peak = force_at_resistance(GRID, h, hd, MODEL).max()
+    assert 0.0 < u_lim2 < 0.7 < peak
+    branch, excess = check_branch_guarantee(0.7, h, hd)
+    assert branch is Branch.HARD_LIMIT
+    assert excess == pytest.approx(0.7 - u_lim2, abs=1e-4)  # grid resolution
+
+
+def test_documented_limit_bounds_are_tight_for_table_2() -> None:
+    # The worst excess over all states (it depends only on -h'/h): the documented factors are
+    # the suprema rounded up, so a change of the rule or the model shows here.
+    grid = np.linspace(MODEL.r_min, MODEL.r_max, 10001)
+    hard = soft = 0.0
+    for r in np.geomspace(1e-2, 1e2, 4001):
+        f = force_at_resistance(grid, 1.0, -r, MODEL)
+        s = math.copysign(1.0, f[0])
+        g = s * f
+        scale = DK0 + DC0 * r
+        hard = max(hard, (g.max() - g[0]) / scale)
+        soft = max(soft, max(abs(g[-1]), g[-1] - g.min()) / scale)
+    assert HARD_BOUND - 0.001 < hard <= HARD_BOUND
+    assert SOFT_BOUND - 0.001 < soft <= SOFT_BOUND
+    assert pytest.approx((2.0769, 4.5002), abs=1e-4) == HARD_WINDOW
 
 
 @settings(max_examples=200, deadline=None)
