@@ -3,8 +3,10 @@
 Inputs are plain arrays keyed by controller name, e.g. ``{"0 Ohm": (t, acc), "H-infinity":
 (t, acc)}``; every function writes one PNG of :data:`FIGSIZE_IN` x :data:`DPI` (1000 x 600
 pixels), creates the parent directory if needed and returns the file's path. A controller keeps
-the same colour in every plot (:func:`controller_color`). The caller's ``title`` should name the
-scenario (excitation, load); it becomes the figure's title.
+the same colour and line style in every plot (:func:`controller_style`); the best fixed
+resistance (``best 48.9 Ohm``, ``best-fixed``) is drawn dashed in its own colour on top, so a run
+identical to it (best-fixed = 50 Ohm) still shows in the gaps. The caller's ``title`` should
+name the scenario (excitation, load); it becomes the figure's title.
 
 matplotlib is imported only when a plot is drawn, and only its object-oriented API is used
 (``Figure`` with an Agg canvas): no display, no pyplot global state, nothing left open, so the
@@ -29,7 +31,8 @@ FIGSIZE_IN = (10.0, 6.0)
 DPI = 100
 
 # Fixed colours for the controllers the paper compares (names normalised: lower case, letters
-# and digits only), so that e.g. "0 Ohm", "fixed_0" and "Re0" share one colour.
+# and digits only), so that e.g. "0 Ohm", "fixed_0" and "Re0" share one colour. Every colour
+# here and among the spares is far from every other one (no second red beside H-infinity's).
 _KNOWN_COLORS = {
     "#d62728": ("hinf", "hinfinity", "semiactive", "controller", "hinfinitycontroller"),
     "#1f77b4": ("0ohm", "fixed0", "fixed0ohm", "re0", "re0ohm", "shortcircuit"),
@@ -39,18 +42,10 @@ _KNOWN_COLORS = {
     "#7f7f7f": ("floor", "base", "excitation", "input"),
 }
 _NAME_TO_COLOR = {alias: color for color, aliases in _KNOWN_COLORS.items() for alias in aliases}
-_SPARE_COLORS = (
-    "#8c564b",
-    "#e377c2",
-    "#17becf",
-    "#bcbd22",
-    "#393b79",
-    "#637939",
-    "#8c6d31",
-    "#843c39",
-    "#7b4173",
-    "#3182bd",
-)
+#: Colour of the best fixed resistance (any name starting "best": "best 48.9 Ohm", "best-fixed").
+BEST_FIXED_COLOR = "#000000"
+_BEST_FIXED = re.compile(r"^best(fixed|\d)")
+_SPARE_COLORS = ("#8c564b", "#e377c2", "#bcbd22", "#17becf")
 _assigned: dict[str, str] = {}
 
 
@@ -62,14 +57,30 @@ def controller_color(name: str) -> str:
     """Colour (hex) for a controller name, the same in every plot of the process.
 
     Known names (H-infinity/semi-active red, 0 Ohm blue, 50 Ohm green, passive orange, skyhook
-    purple, floor grey) have fixed colours; other names take spare colours in first-seen order.
+    purple, floor grey, best fixed resistance black) have fixed colours; other names take spare
+    colours in first-seen order (cycling after four).
     """
     key = _normalise(name)
     if key in _NAME_TO_COLOR:
         return _NAME_TO_COLOR[key]
+    if _BEST_FIXED.match(key):
+        return BEST_FIXED_COLOR
     if key not in _assigned:
         _assigned[key] = _SPARE_COLORS[len(_assigned) % len(_SPARE_COLORS)]
     return _assigned[key]
+
+
+def controller_style(name: str) -> dict[str, Any]:
+    """matplotlib line keywords for a controller: ``color``, ``linestyle`` and ``zorder``.
+
+    The best fixed resistance is dashed and drawn above the solid lines of the others.
+    """
+    best = _BEST_FIXED.match(_normalise(name)) is not None
+    return {
+        "color": controller_color(name),
+        "linestyle": "--" if best else "-",
+        "zorder": 2.5 if best else 2.0,
+    }
 
 
 def _new_figure() -> Figure:
@@ -164,16 +175,16 @@ def plot_acceleration(
     fig = _new_figure()
     full, detail = fig.subplots(2, 1)
     for name, (t, a) in data.items():
-        color = controller_color(name)
+        style = controller_style(name)
         full.plot(
             t,
             a,
-            color=color,
+            **style,
             lw=0.8,
             label=f"{name} (RMS {_rms(a):.3f}, peak {np.max(np.abs(a)):.3f} m/s²)",
         )
         inside = (t >= z0) & (t <= z1)
-        detail.plot(t[inside], a[inside], color=color, lw=1.2, label=name)
+        detail.plot(t[inside], a[inside], **style, lw=1.2, label=name)
     full.axvspan(z0, z1, color="0.85", zorder=0, label="zoomed window")
     full.set(xlabel="Time (s)", ylabel="Seat acceleration (m/s²)", title="Whole record")
     detail.set(
@@ -211,12 +222,12 @@ def plot_transmissibility(
         ax.semilogx(
             f,
             tr,
-            color=controller_color(name),
+            **controller_style(name),
             lw=1.5,
             marker="." if f.size < 60 else "",
             label=f"{name} (peak {tr[ipk]:.2f} at {f[ipk]:.2f} Hz)",
         )
-    ax.axhline(1.0, color="k", ls="--", lw=1.0, label="1 (no isolation)")
+    ax.axhline(1.0, color="0.35", ls=":", lw=1.2, label="1 (no isolation)")
     ax.set(
         xlabel="Frequency (Hz)", ylabel="Transmissibility |a_seat / a_floor| (-)", ylim=(0.0, None)
     )
@@ -245,14 +256,14 @@ def plot_resistance(
     fig = _new_figure()
     series, hist = fig.subplots(1, 2, sharey=True, width_ratios=(3, 1))
     for name, (t, r) in data.items():
-        color = controller_color(name)
-        series.plot(t, r, color=color, lw=0.8, label=f"{name} (mean {r.mean():.1f} Ω)")
+        style = controller_style(name)
+        series.plot(t, r, **style, lw=0.8, label=f"{name} (mean {r.mean():.1f} Ω)")
         hist.hist(
             r,
             bins=bins,
             orientation="horizontal",
             histtype="step",
-            color=color,
+            **style,
             lw=1.5,
             weights=np.full(r.size, 100.0 / r.size),
             label=name,
@@ -288,17 +299,17 @@ def plot_power(
     cur_ax, pow_ax = fig.subplots(2, 1, sharex=True)
     for name, (t, i_a, p_w) in runs.items():
         t, i_a, p_w = _arrays(t, i_a, p_w)
-        color = controller_color(name)
+        style = controller_style(name)
         energy_j = float(np.sum(0.5 * (p_w[1:] + p_w[:-1]) * np.diff(t)))
         cur_ax.plot(
             t,
             i_a,
-            color=color,
+            **style,
             lw=0.8,
             label=f"{name}: I rms {_rms(i_a):.3f}, max {np.max(np.abs(i_a)):.3f} A;"
             f" P rms {_rms(p_w):.2f}, max {p_w.max():.2f} W; E {energy_j:.1f} J",
         )
-        pow_ax.plot(t, p_w, color=color, lw=0.8)
+        pow_ax.plot(t, p_w, **style, lw=0.8)
     cur_ax.set(ylabel="Load current (A)", title="Current")
     pow_ax.set(xlabel="Time (s)", ylabel="Harvested power (W)", title="Power")
     for ax in (cur_ax, pow_ax):
@@ -326,7 +337,7 @@ def plot_force_displacement(
         ax.plot(
             1000.0 * h_m,
             f_n,
-            color=controller_color(name),
+            **controller_style(name),
             lw=1.0,
             alpha=0.85,
             label=f"{name} (force {f_n.min():.0f} to {f_n.max():.0f} N)",

@@ -76,6 +76,61 @@ def test_a_controller_keeps_its_colour_across_spellings_and_plots() -> None:
     assert plots.controller_color("My New Law") == first
 
 
+def test_every_two_controller_colours_are_clearly_apart() -> None:
+    from matplotlib.colors import to_rgb
+
+    colours = [*plots._KNOWN_COLORS, plots.BEST_FIXED_COLOR, *plots._SPARE_COLORS]
+    assert len(set(colours)) == len(colours)
+    for i, a in enumerate(colours):
+        for b in colours[i + 1 :]:
+            assert np.linalg.norm(np.subtract(to_rgb(a), to_rgb(b))) > 0.25, (a, b)
+
+
+@pytest.mark.parametrize("name", ["best 48.9 Ohm", "best 50.0 Ohm", "best-fixed", "Best fixed"])
+def test_best_fixed_has_its_own_colour_and_a_dashed_line(name: str) -> None:
+    style = plots.controller_style(name)
+    assert style["color"] == plots.BEST_FIXED_COLOR == plots.controller_color(name)
+    assert style["linestyle"] == "--"
+    others = ("H-infinity", "0 Ohm", "50 Ohm", "skyhook", "passive", "floor", "my law")
+    for other in others:
+        assert plots.controller_color(other) != plots.BEST_FIXED_COLOR
+        assert plots.controller_style(other)["linestyle"] == "-"
+        assert plots.controller_style(other)["zorder"] < style["zorder"]
+
+
+def test_every_plot_draws_each_controller_in_its_style(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # best-fixed = 50 Ohm gives identical traces: the dashed best-fixed line lies on top.
+    runs = _runs()
+    for kind in runs.values():
+        kind["best 50.0 Ohm"] = kind["50 Ohm"]
+    figures = []
+    real_save = plots._save
+    monkeypatch.setattr(
+        plots, "_save", lambda fig, path: figures.append(fig) or real_save(fig, path)
+    )
+    plots.plot_acceleration(runs["acc"], tmp_path / "acc.png", "t")
+    plots.plot_transmissibility(runs["tr"], tmp_path / "tr.png", "t")
+    plots.plot_resistance(runs["re"], tmp_path / "re.png", "t")
+    plots.plot_power(runs["pw"], tmp_path / "pw.png", "t")
+    plots.plot_force_displacement(runs["fd"], tmp_path / "fd.png", "t")
+    assert len(figures) == 5
+    for fig in figures:
+        ax = fig.axes[0]
+        seen = set()
+        for line in ax.get_lines():
+            name = next((n for n in runs["acc"] if line.get_label().startswith(n)), None)
+            if name is None:
+                continue
+            seen.add(name)
+            style = plots.controller_style(name)
+            assert line.get_color() == style["color"]
+            assert line.get_linestyle() == style["linestyle"]
+            assert line.get_zorder() == style["zorder"]
+        assert seen == set(runs["acc"])
+
+
 def test_empty_input_and_bad_zoom_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no transmissibility"):
         plots.plot_transmissibility({}, tmp_path / "x.png", "nothing")
