@@ -45,7 +45,7 @@ _NAME_TO_COLOR = {alias: color for color, aliases in _KNOWN_COLORS.items() for a
 #: Colour of the best fixed resistance (any name starting "best": "best 48.9 Ohm", "best-fixed").
 BEST_FIXED_COLOR = "#000000"
 _BEST_FIXED = re.compile(r"^best(fixed|\d)")
-_SPARE_COLORS = ("#8c564b", "#e377c2", "#bcbd22", "#17becf")
+_SPARE_COLORS = ("#17becf", "#e377c2", "#bcbd22", "#8c564b")  # brown last: the reddest
 _assigned: dict[str, str] = {}
 
 
