@@ -19,16 +19,16 @@ reports the floor sample at its end. ``zs_acc`` is the step-mean h'' plus the fl
 zv'' at the step end (so a seat locked by friction reads exactly the floor) and ``susp_force``
 is m * zs_acc: it differs from the step-mean force that acted, m (h'' + mean zv''), by
 m (zv''_end - mean zv'') = O(dt) (a floor-jerk term; with a 1 ms step it biases a regression
-of the force on h' at 3 Hz by about 15 N s/m). The velocity update is semi-implicit: viscous terms
-(generator, Eq. 12 damping) are implicit in the new velocity, Coulomb friction is an implicit
-stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is exactly 0;
-otherwise it slides with f0 opposing), position follows with the new velocity (symplectic
-Euler). The bump stops are explicit (their frequency is far below 2 / dt).
+of the force on h' at 3 Hz by about 15 N s/m). The velocity update is semi-implicit: viscous
+terms (generator, Eq. 12 damping) are implicit in the new velocity, Coulomb friction is an
+implicit stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is
+exactly 0; otherwise it slides with f0 opposing), position follows with the new velocity
+(symplectic Euler). The bump stops are explicit (their frequency is far below 2 / dt).
 
 Integrated plant, per step with the lever g = 2 rg / sqrt(L0^2 - H^2), H = h0 + h (Eq. 1, 3),
-written once in :func:`_electromech_step` and :func:`_current_after`, which both the
-free-running :func:`advance_integrated` and the imposed-motion :func:`imposed_deflection` (the
-paper's Fig. 7 test) step with:
+written once in :func:`_circuit_terms`, :func:`_electromech_step` and :func:`_current_after`,
+which both the free-running :func:`advance_integrated` and the imposed-motion
+:func:`imposed_deflection` (the paper's Fig. 7 test) step with:
 
 * Circuit (Eq. 4-5): L di/dt = ke omega - (Ri + Re) i is solved exactly over the step for
   omega = g h' varying linearly from its old to its new value (tau = L / (Ri + Re), the pole
@@ -242,19 +242,25 @@ def _rheostat_step(state: np.ndarray, p: np.ndarray, t: float) -> float:
     return re
 
 
-@njit(cache=True)
-def _lever(p: np.ndarray, h: float) -> tuple[float, float]:
-    """Lever g = 2 rg / sqrt(L0^2 - H^2) (rad/m, Eq. 1 and 3) and dg/dh (rad/m^2)."""
-    l0 = p[P_L0]
-    big_h = p[P_H0] + h
+@njit(cache=True, inline="always")
+def _lever_of(l0: float, h0: float, rg: float, h: float) -> tuple[float, float]:
+    """Lever g = 2 rg / sqrt(L0^2 - H^2) (rad/m, Eq. 1 and 3) and dg/dh (rad/m^2), H = h0 + h
+    clamped to H_CLAMP_FRACTION * L0."""
+    big_h = h0 + h
     lim = H_CLAMP_FRACTION * l0
     if big_h > lim:
         big_h = lim
     elif big_h < -lim:
         big_h = -lim
     s = math.sqrt(l0 * l0 - big_h * big_h)
-    g = 2.0 * p[P_RG] / s
+    g = 2.0 * rg / s
     return g, g * big_h / (s * s)
+
+
+@njit(cache=True)
+def _lever(p: np.ndarray, h: float) -> tuple[float, float]:
+    """:func:`_lever_of` with the geometry of the parameter vector ``p``."""
+    return _lever_of(p[P_L0], p[P_H0], p[P_RG], h)
 
 
 @njit(cache=True)
@@ -294,10 +300,36 @@ def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
 
 
 @njit(cache=True)
-def _electromech_step(p: np.ndarray, h: float, v: float, i: float,
-                      re: float) -> tuple[float, float, float, float, float, float, float, float]:
+def _electromech_consts(p: np.ndarray) -> tuple[float, float, float, float, float, float,
+                                                 float, float, float, float, float]:
+    """The integrated plant's constants, read once per kernel call (values, not array loads,
+    inside the step loop): (dt, Ri, ke, kT, L, Jm, ks, Vd, rg, L0, h0)."""
+    return (p[P_DT], p[P_RI], p[P_KE], p[P_KT], p[P_L], p[P_JM], p[P_KS], p[P_VD], p[P_RG],
+            p[P_L0], p[P_H0])
+
+
+@njit(cache=True, inline="always")
+def _circuit_terms(c: tuple, re: float) -> tuple[float, float, float, float, float, float,
+                                                 float]:
+    """Step constants of the generator circuit (Eq. 5) at load ``re`` (Ohm), ``c`` from
+    :func:`_electromech_consts`: (R = Ri + Re, a = dt / tau, e^-a, phi = (1 - e^-a) / a,
+    kr = ke / R, c0, c1), with the step-average current for a shaft speed going linearly from
+    w0 to w1 being i_avg = phi i0 + c0 w0 + c1 w1 (exact). They change only with Re."""
+    r_tot = c[1] + re
+    a = c[0] * r_tot / c[4]
+    e = math.exp(-a)
+    phi = -math.expm1(-a) / a
+    kr = c[2] / r_tot
+    tdt = (1.0 - phi) / a  # (tau / dt) (1 - phi)
+    return r_tot, a, e, phi, kr, kr * (0.5 + tdt - phi), kr * (0.5 - tdt)
+
+
+@njit(cache=True, inline="always")
+def _electromech_step(c: tuple, ct: tuple, h: float, v: float,
+                      i: float) -> tuple[float, float, float, float, float]:
     """The integrated plant's physics over one step (Eq. 1-8), from the step-start deflection
-    ``h`` (m), rate ``v`` (m/s), current ``i`` (A) and load ``re`` (Ohm).
+    ``h`` (m), rate ``v`` (m/s) and current ``i`` (A); ``c`` from :func:`_electromech_consts`,
+    ``ct`` from :func:`_circuit_terms` at the load of the step.
 
     The one place the lever, the rotor, the spring and the generator force are written: the
     free-running kernel :func:`advance_integrated` and the imposed-motion kernel behind
@@ -310,45 +342,36 @@ def _electromech_step(p: np.ndarray, h: float, v: float, i: float,
     exact step-average current (its part linear in v1 is the implicit damping ``c_gen``, N s/m),
     plus the rotor inertia Jm g^2 h'' (``jm_g2``, kg).
 
-    Returns (g, jm_g2, f_known, c_gen, kr, a, e, vd_r): the lever g (rad/m) and the circuit
-    terms :func:`_current_after` needs (ke / R in A s/rad, dt / tau, exp(-dt / tau), and the
-    rectifier dead-zone current Vd sat(ke omega / Vd) / R taken at the step start, A).
+    Returns (g, jm_g2, f_known, c_gen, vd_r): the lever g (rad/m) and the rectifier dead-zone
+    current Vd sat(ke omega / Vd) / R taken at the step start (A, for :func:`_current_after`).
     """
-    g, gp = _lever(p, h)
-    r_tot = p[P_RI] + re
-    a = p[P_DT] * r_tot / p[P_L]
-    e = math.exp(-a)
-    phi = -math.expm1(-a) / a
-    vd = p[P_VD]
+    g, gp = _lever_of(c[9], c[10], c[8], h)
+    r_tot, _, _, phi, _, c0, c1 = ct
+    vd = c[7]
     vd_r = 0.0
     if vd > 0.0:
-        x = p[P_KE] * g * v / vd
+        x = c[2] * g * v / vd
         if x > 1.0:
             x = 1.0
         elif x < -1.0:
             x = -1.0
         vd_r = vd * x / r_tot
-    # current with omega linear over the step, from w0 = g v to w1 = g v1 (exact):
-    # i_avg = phi i + c0 w0 + c1 w1 - (1 - phi) vd_r, the c1 part taken implicitly
-    kr = p[P_KE] / r_tot
-    tdt = (1.0 - phi) / a  # (tau / dt) (1 - phi)
-    c1 = kr * (0.5 - tdt)
-    c0 = kr * (0.5 + tdt - phi)
-    gk = g * p[P_KT]
-    jm = p[P_JM]
+    gk = g * c[3]
+    jm = c[5]
     f_gen0 = gk * (phi * i + c0 * g * v - (1.0 - phi) * vd_r)
-    f_known = p[P_KS] * h + jm * g * gp * v * v + f_gen0
-    return g, jm * g * g, f_known, gk * c1 * g, kr, a, e, vd_r
+    f_known = c[6] * h + jm * g * gp * v * v + f_gen0
+    return g, jm * g * g, f_known, gk * c1 * g, vd_r
 
 
-@njit(cache=True)
-def _current_after(i: float, w0: float, w1: float, kr: float, a: float, e: float,
-                   vd_r: float) -> float:
+@njit(cache=True, inline="always")
+def _current_after(ct: tuple, i: float, w0: float, w1: float, vd_r: float) -> float:
     """Generator current at the step end (Eq. 5 solved exactly), A, for a shaft speed going
-    linearly from ``w0`` to ``w1`` (rad/s); the other arguments from :func:`_electromech_step`.
+    linearly from ``w0`` to ``w1`` (rad/s); ``ct`` from :func:`_circuit_terms`, ``vd_r`` from
+    :func:`_electromech_step`.
 
     i(t) = i_p(t) + (i0 - i_p(0)) e^(-t / tau), i_p = ke (omega - tau omega') / R - vd_r.
     """
+    _, a, e, _, kr, _, _ = ct
     tau_wd = (w1 - w0) / a  # tau * d(omega)/dt
     return kr * (w1 - tau_wd) + (i - kr * (w0 - tau_wd)) * e - (1.0 - e) * vd_r
 
@@ -418,17 +441,23 @@ def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
     v = state[S_V]
     i = state[S_I]
     steps = state[S_STEPS]
+    c = _electromech_consts(p)
+    re_ct = 0.0
+    ct = _circuit_terms(c, re_ct)
     for k in range(n):
         j = ex_pos + k
         re = _rheostat_step(state, p, steps * dt)
-        g, jm_g2, f_known, c_gen, kr, a, e, vd_r = _electromech_step(p, h, v, i, re)
+        if re != re_ct:
+            re_ct = re
+            ct = _circuit_terms(c, re)
+        g, jm_g2, f_known, c_gen, vd_r = _electromech_step(c, ct, h, v, i)
         mass_eff = m + jm_g2
         fstop = _stop_force(p, h, v)
         av_mid = 0.5 * (state[S_AV_PREV] + av[j])
         f_free = -m * av_mid - fstop - f_known
         v_new, fr = _stick_slip(mass_eff * v + dt * f_free, dt, f0, mass_eff, c_gen)
         omega = g * v_new
-        i = _current_after(i, g * v, omega, kr, a, e, vd_r)
+        i = _current_after(ct, i, g * v, omega, vd_r)
         a_rel = (v_new - v) / dt
         h = h + dt * v_new
         v = v_new
@@ -587,6 +616,8 @@ def _imposed_kernel(p: np.ndarray, re: float, amp: float, w: float, bias: float,
     along the imposed deflection h = amp sin(w t) instead of solving for the motion."""
     dt = p[P_DT]
     f0 = p[P_F0]
+    c = _electromech_consts(p)
+    ct = _circuit_terms(c, re)
     h = 0.0
     v = amp * w
     i = 0.0
@@ -594,10 +625,10 @@ def _imposed_kernel(p: np.ndarray, re: float, amp: float, w: float, bias: float,
         t1 = (k + 1) * dt
         h1 = amp * math.sin(w * t1)
         v1 = amp * w * math.cos(w * t1)
-        g, jm_g2, f_known, c_gen, kr, a, e, vd_r = _electromech_step(p, h, v, i, re)
+        g, jm_g2, f_known, c_gen, vd_r = _electromech_step(c, ct, h, v, i)
         fr = _slip_friction(h1 - h, f0)
         force = f_known + c_gen * v1 + jm_g2 * (v1 - v) / dt + fr
-        i = _current_after(i, g * v, g * v1, kr, a, e, vd_r)
+        i = _current_after(ct, i, g * v, g * v1, vd_r)
         out[k, 0] = t1
         out[k, 1] = h1
         out[k, 2] = v1
