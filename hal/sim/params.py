@@ -27,20 +27,42 @@ H_CLAMP_FRACTION = 0.95
 STOP_PENETRATION_MARGIN_M = 0.02
 
 
-def _require(ok: bool, where: str, message: str) -> None:
-    """Raise ValueError("<where>: <message>") unless ``ok`` (a NaN comparison is not ok)."""
+def _require(ok: bool, message: str) -> None:
+    """Raise ValueError(message) unless ``ok`` (a comparison with NaN is not ok). Messages name
+    the fields; the config loader prefixes the file and the section."""
     if not ok:
-        raise ValueError(f"{where}: {message}")
+        raise ValueError(message)
 
 
-def _positive(where: str, **values: float) -> None:
+def _positive(**values: float) -> None:
     for name, value in values.items():
-        _require(value > 0.0, where, f"{name} must be a positive number, got {value!r}")
+        _require(0.0 < value < math.inf, f"{name} must be a positive number, got {value!r}")
 
 
-def _non_negative(where: str, **values: float) -> None:
+def _non_negative(**values: float) -> None:
     for name, value in values.items():
-        _require(value >= 0.0, where, f"{name} must be zero or more, got {value!r}")
+        _require(0.0 <= value < math.inf, f"{name} must be a finite number >= 0, got {value!r}")
+
+
+def _check_stroke(l0_m: float, h0_m: float, stops: EndStopParams, which: str) -> None:
+    """The scissor geometry of Eq. 1 must hold over the stroke ``stops`` plus the margin."""
+    reach = max(abs(h0_m + stops.lo_m), abs(h0_m + stops.hi_m))
+    limit = H_CLAMP_FRACTION * l0_m
+    _require(reach + STOP_PENETRATION_MARGIN_M <= limit,
+             f"the stroke ({which} lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}) reaches "
+             f"|H| = |h0_m + h| = {reach:.4g} m with h0_m {h0_m:g}; with "
+             f"{STOP_PENETRATION_MARGIN_M:g} m for bump-stop penetration it must stay within "
+             f"{H_CLAMP_FRACTION:g} * l0_m = {limit:.4g} m, or sqrt(L0^2 - H^2) of Eq. 1 leaves "
+             f"the scissor's geometry: shorten the stroke or check l0_m, h0_m")
+
+
+def _check_stop_step(stops: EndStopParams, mass_kg: float, dt_s: float, which: str) -> None:
+    """The explicit bump stop must be well inside its stability limit (omega dt < 2)."""
+    w = math.sqrt(stops.stiffness_npm / mass_kg)
+    _require(w * dt_s <= 1.0 and stops.damping_nspm / mass_kg * dt_s <= 1.0,
+             f"{which} stiffness {stops.stiffness_npm:g} N/m / damping "
+             f"{stops.damping_nspm:g} N s/m on {mass_kg:g} kg are too stiff for the "
+             f"{dt_s:g} s step (need sqrt(k / m) dt <= 1 and c dt / m <= 1)")
 
 
 @dataclass(frozen=True)
@@ -62,11 +84,10 @@ class EndStopParams:
                                 lo=0.0, hi=2.0e4)
 
     def __post_init__(self) -> None:
-        _require(self.lo_m < 0.0 < self.hi_m, "end stops",
+        _require(self.lo_m < 0.0 < self.hi_m,
                  f"need lo_m < 0 < hi_m (the equilibrium h = 0 inside the stroke), got lo_m "
                  f"{self.lo_m!r}, hi_m {self.hi_m!r}")
-        _non_negative("end stops", stiffness_npm=self.stiffness_npm,
-                      damping_nspm=self.damping_nspm)
+        _non_negative(stiffness_npm=self.stiffness_npm, damping_nspm=self.damping_nspm)
 
 
 @dataclass(frozen=True)
@@ -99,24 +120,14 @@ class IntegratedParams:
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
 
     def __post_init__(self) -> None:
-        where = "integrated"
-        _positive(where, ri_ohm=self.ri_ohm, ke_vspr=self.ke_vspr, kt_nmpa=self.kt_nmpa,
+        _positive(ri_ohm=self.ri_ohm, ke_vspr=self.ke_vspr, kt_nmpa=self.kt_nmpa,
                   inductance_h=self.inductance_h, rg=self.rg, l0_m=self.l0_m,
                   mass_kg=self.mass_kg)
-        _non_negative(where, jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm,
+        _non_negative(jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm,
                       diode_drop_v=self.diode_drop_v)
-        _require(math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n), where,
+        _require(math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n),
                  "h0_m and test_bias_force_n must be finite")
-        stops = self.end_stops
-        reach = max(abs(self.h0_m + stops.lo_m), abs(self.h0_m + stops.hi_m))
-        limit = H_CLAMP_FRACTION * self.l0_m
-        _require(reach + STOP_PENETRATION_MARGIN_M <= limit, where,
-                 f"the stroke reaches |H| = |h0_m + h| = {reach:.4g} m (h0_m {self.h0_m:g}, "
-                 f"end_stops lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}); with "
-                 f"{STOP_PENETRATION_MARGIN_M:g} m for bump-stop penetration it must stay "
-                 f"within {H_CLAMP_FRACTION:g} * l0_m = {limit:.4g} m, or sqrt(L0^2 - H^2) of "
-                 f"Eq. 1 leaves the scissor's geometry: shorten the stroke or check l0_m, h0_m")
-
+        _check_stroke(self.l0_m, self.h0_m, self.end_stops, "end_stops")
 
 @dataclass(frozen=True)
 class SimplifiedParams:
@@ -139,19 +150,18 @@ class SimplifiedParams:
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
 
     def __post_init__(self) -> None:
-        where = "simplified"
-        _positive(where, mass_kg=self.mass_kg, bk_ohm=self.bk_ohm, bc_ohm=self.bc_ohm)
-        _non_negative(where, f0_n=self.f0_n)
+        _positive(mass_kg=self.mass_kg, bk_ohm=self.bk_ohm, bc_ohm=self.bc_ohm)
+        _non_negative(f0_n=self.f0_n)
         for name in ("k0_npm", "c0_nspm", "ak", "ck_npm", "ac", "cc_nspm"):
             value = getattr(self, name)
-            _require(math.isfinite(value), where, f"{name} must be finite, got {value!r}")
+            _require(math.isfinite(value), f"{name} must be finite, got {value!r}")
         # k(Re) and c(Re) are monotonic in Re >= 0: their extremes are at Re = 0 and Re -> inf
         k_ends = (self.k0_npm + self.ak / self.bk_ohm + self.ck_npm, self.k0_npm + self.ck_npm)
         c_ends = (self.c0_nspm + self.ac / self.bc_ohm + self.cc_nspm, self.c0_nspm + self.cc_nspm)
-        _require(min(k_ends) > 0.0, where,
+        _require(min(k_ends) > 0.0,
                  f"the stiffness k(Re) of Eq. 11 must stay positive for Re >= 0; it runs from "
                  f"{k_ends[0]:.6g} (0 Ohm) to {k_ends[1]:.6g} N/m (Re -> inf)")
-        _require(min(c_ends) >= 0.0, where,
+        _require(min(c_ends) >= 0.0,
                  f"the damping c(Re) of Eq. 12 must not go negative for Re >= 0; it runs from "
                  f"{c_ends[0]:.6g} (0 Ohm) to {c_ends[1]:.6g} N s/m (Re -> inf)")
 
@@ -176,20 +186,19 @@ class RheostatParams:
                                      lo=0.0, hi=360.0)
 
     def __post_init__(self) -> None:
-        where = "rheostat"
-        _require(0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf, where,
+        _require(0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf,
                  f"need 0 <= r_min_ohm < r_max_ohm (finite), got {self.r_min_ohm!r} and "
                  f"{self.r_max_ohm!r}")
-        _positive(where, deg_per_ohm=self.deg_per_ohm, angle_max_deg=self.angle_max_deg,
+        _positive(deg_per_ohm=self.deg_per_ohm, angle_max_deg=self.angle_max_deg,
                   rate_limit_deg_s=self.rate_limit_deg_s)
-        _require(math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg), where,
+        _require(math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg),
                  "deg_per_ohm and angle_max_deg must be finite")
         full = self.deg_per_ohm * self.r_max_ohm
-        _require(full <= self.angle_max_deg * (1.0 + 1e-9), where,
+        _require(full <= self.angle_max_deg * (1.0 + 1e-9),
                  f"r_max_ohm {self.r_max_ohm:g} Ohm sits at {full:g} deg (deg_per_ohm "
                  f"{self.deg_per_ohm:g}), beyond the travel angle_max_deg "
                  f"{self.angle_max_deg:g} deg: the top of the range could never be reached")
-        _require(0.0 <= self.initial_angle_deg <= self.angle_max_deg, where,
+        _require(0.0 <= self.initial_angle_deg <= self.angle_max_deg,
                  f"initial_angle_deg {self.initial_angle_deg!r} is outside the travel "
                  f"0 .. {self.angle_max_deg:g} deg")
 
@@ -212,13 +221,10 @@ class ChannelSensorParams:
     range_hi: float = param(math.inf, doc="upper end of the measuring range, channel unit")
 
     def __post_init__(self) -> None:
-        if not self.range_lo < self.range_hi:
-            raise ValueError("sensor: range_lo must be below range_hi")
-        _non_negative("sensor", noise_std=self.noise_std, quantum=self.quantum,
-                      delay_s=self.delay_s)
-        _require(math.isfinite(self.bias) and math.isfinite(self.noise_std)
-                 and math.isfinite(self.quantum) and math.isfinite(self.delay_s), "sensor",
-                 "bias, noise_std, quantum and delay_s must be finite")
+        _require(self.range_lo < self.range_hi,
+                 f"range_lo ({self.range_lo!r}) must be below range_hi ({self.range_hi!r})")
+        _non_negative(noise_std=self.noise_std, quantum=self.quantum, delay_s=self.delay_s)
+        _require(math.isfinite(self.bias), f"bias must be finite, got {self.bias!r}")
 
 
 def _laser() -> ChannelSensorParams:
@@ -281,8 +287,9 @@ class ChannelFaultParams:
     def __post_init__(self) -> None:
         if self.mode not in FAULT_MODES:
             raise ValueError(f"fault mode must be one of {FAULT_MODES}, got {self.mode!r}")
-        _non_negative("fault", start_s=self.start_s, duration_s=self.duration_s)
-        _require(0.0 <= self.dropout_rate <= 1.0, "fault",
+        _non_negative(start_s=self.start_s)
+        _require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
+        _require(0.0 <= self.dropout_rate <= 1.0,
                  f"dropout_rate must be in [0, 1], got {self.dropout_rate!r}")
 
 
@@ -295,7 +302,8 @@ class RheostatStuckParams:
     duration_s: float = param(math.inf, unit="s", doc="fault length (inf = forever)", lo=0.0)
 
     def __post_init__(self) -> None:
-        _non_negative("rheostat fault", start_s=self.start_s, duration_s=self.duration_s)
+        _non_negative(start_s=self.start_s)
+        _require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
 
 
 @dataclass(frozen=True)
@@ -327,5 +335,9 @@ class SimSeatParams:
     def __post_init__(self) -> None:
         if self.plant not in PLANTS:
             raise ValueError(f"plant must be one of {PLANTS}, got {self.plant!r}")
-        _require(0.0 < self.dt_s < math.inf, "sim",
-                 f"dt_s must be a positive number of seconds, got {self.dt_s!r}")
+        _positive(dt_s=self.dt_s)
+        ip, sp = self.integrated, self.simplified
+        # the simplified plant reports its quasi-static current through the integrated lever
+        _check_stroke(ip.l0_m, ip.h0_m, sp.end_stops, "simplified.end_stops")
+        _check_stop_step(ip.end_stops, ip.mass_kg, self.dt_s, "integrated.end_stops")
+        _check_stop_step(sp.end_stops, sp.mass_kg, self.dt_s, "simplified.end_stops")

@@ -144,7 +144,13 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._zv = np.ascontiguousarray(zv, dtype=np.float64)
         self._vv = np.ascontiguousarray(vv, dtype=np.float64)
         self._av = np.ascontiguousarray(av, dtype=np.float64)
-        self._ex_n = len(self._zv)
+        n = len(self._zv)
+        if n == 0 or len(self._vv) != n or len(self._av) != n:
+            # an empty block would make sync() spin forever; unequal ones would misread
+            raise HalIOError(f"excitation {type(self._excitation).__name__} gave a block of "
+                             f"{len(self._zv)}/{len(self._vv)}/{len(self._av)} samples "
+                             f"for {EXCITATION_BLOCK} asked")
+        self._ex_n = n
         self._ex_pos = 0
 
     def _grow(self, rows_needed: int) -> None:

@@ -254,9 +254,9 @@ def test_lever_is_guarded_when_the_state_leaves_the_geometry() -> None:
 
 
 @pytest.mark.parametrize(("kw", "match"), [
-    ({"l0_m": 0.05, "h0_m": 0.06}, "stroke reaches"),
-    ({"end_stops": EndStopParams(lo_m=-0.5, hi_m=0.5)}, "stroke reaches"),
-    ({"h0_m": 0.2}, "stroke reaches"),
+    ({"l0_m": 0.05, "h0_m": 0.06}, "reaches [|]H[|]"),
+    ({"end_stops": EndStopParams(lo_m=-0.5, hi_m=0.5)}, "reaches [|]H[|]"),
+    ({"h0_m": 0.2}, "reaches [|]H[|]"),
     ({"mass_kg": 0.0}, "mass_kg"),
     ({"ri_ohm": -1.0}, "ri_ohm"),
     ({"inductance_h": 0.0}, "inductance_h"),

@@ -104,3 +104,26 @@ def test_friction_releases_above_its_threshold(run_plant) -> None:
     f = 1.5
     out, _ = run_plant(params, 50.0, 10.0, 1.5 / (2 * math.pi * f) ** 2, f)
     assert np.ptp(out["h"]) > 5e-3
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"mass_kg": 0.0}, "mass_kg"),
+    ({"mass_kg": math.nan}, "mass_kg"),
+    ({"bk_ohm": 0.0}, "bk_ohm"),
+    ({"bc_ohm": -1.0}, "bc_ohm"),
+    ({"f0_n": -1.0}, "f0_n"),
+    ({"ak": math.inf}, "ak"),
+    ({"ak": -20000.0}, "stiffness k"),  # k(0) = 4500 - 8529 - 100 < 0
+    ({"ck_npm": -5000.0}, "stiffness k"),  # k(inf) = k0 + ck < 0
+    ({"cc_nspm": -200.0}, "damping c"),  # c(inf) = c0 + cc < 0
+    ({"ac": -5000.0}, "damping c"),  # c(0) < 0
+])
+def test_simplified_params_reject_impossible_values(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        SimplifiedParams(**kw)
+
+
+def test_simplified_params_accept_table2() -> None:
+    p = SimplifiedParams()
+    assert simplified_damping(p, 1e9) > 0.0
+    assert simplified_stiffness(p, 1e9) > 0.0

@@ -135,3 +135,32 @@ def test_initial_angle_sets_the_starting_resistance() -> None:
     z = np.zeros(5)
     out = Plant(params).run(z, z, z)
     assert np.all(out["re_ohm"] == 10.0)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"r_min_ohm": 50.0}, "r_min_ohm < r_max_ohm"),
+    ({"r_min_ohm": -1.0}, "r_min_ohm"),
+    ({"r_max_ohm": math.inf}, "r_max_ohm"),
+    ({"deg_per_ohm": 3.0}, "never be reached"),  # 50 Ohm at 150 deg > 100 deg of travel
+    ({"angle_max_deg": 80.0, "initial_angle_deg": 0.0}, "never be reached"),
+    ({"deg_per_ohm": 0.0}, "deg_per_ohm"),
+    ({"initial_angle_deg": 120.0}, "initial_angle_deg"),
+    ({"initial_angle_deg": -1.0}, "initial_angle_deg"),
+    ({"rate_limit_deg_s": 0.0}, "rate_limit_deg_s"),
+    ({"rate_limit_deg_s": math.nan}, "rate_limit_deg_s"),
+])
+def test_rheostat_params_reject_inconsistent_values(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        RheostatParams(**kw)
+
+
+def test_rheostat_travel_beyond_r_max_is_allowed() -> None:
+    # extra travel is a dead band at r_max: 120 deg of travel for 0..50 Ohm at 2 deg/Ohm
+    rh = RheostatParams(angle_max_deg=120.0)
+    params = SimSeatParams(rheostat=rh)
+    plant = Plant(params)
+    plant.command(120.0)
+    z = np.zeros(100)
+    out = plant.run(z, z, z)
+    assert out["angle_deg"][-1] == 120.0
+    assert out["re_ohm"][-1] == 50.0

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hal.base import HalIOError, RheostatDrive, Sample, SensorSource, VirtualClock
-from hal.sim.params import SimSeatParams
+from hal.sim.params import EndStopParams, IntegratedParams, SimplifiedParams, SimSeatParams
 from hal.sim.plant import OUT_COLUMNS
 from hal.sim.seat import SeatTruth, SimulatedSeat
 
@@ -166,3 +166,44 @@ def test_both_plants_at_both_steps_run_a_closed_loop(sine_floor, plant: str, dt_
     assert s.healthy
     assert math.isfinite(seat.truth.h)
     assert seat.end_stop_hits == 0
+
+
+class _EmptyFloor:
+    """An excitation that runs dry: it returns empty blocks."""
+
+    dt_s = 1e-3
+    duration_s = None
+
+    def next_block(self, n: int):
+        z = np.zeros(0)
+        return z, z, z
+
+    def reset(self) -> None:
+        pass
+
+
+def test_an_excitation_that_runs_dry_raises_instead_of_hanging() -> None:
+    seat = SimulatedSeat(SimSeatParams(), _EmptyFloor(), VirtualClock())
+    with pytest.raises(HalIOError, match="block of 0/0/0"):
+        seat.open()
+
+
+@pytest.mark.parametrize("dt_s", [0.0, -1e-3, math.nan, math.inf])
+def test_seat_params_reject_a_step_that_is_not_positive(dt_s: float) -> None:
+    with pytest.raises(ValueError, match="dt_s"):
+        SimSeatParams(dt_s=dt_s)
+
+
+def test_seat_params_reject_end_stops_too_stiff_for_the_step() -> None:
+    # sqrt(5e6 / 1) = 2236 rad/s: the explicit contact would blow up at a 1 ms step
+    stiff = IntegratedParams(mass_kg=1.0, end_stops=EndStopParams(stiffness_npm=5e6))
+    with pytest.raises(ValueError, match="too stiff"):
+        SimSeatParams(integrated=stiff)
+    SimSeatParams(integrated=stiff, dt_s=1e-4)  # fine at a 0.1 ms step
+
+
+def test_simplified_stroke_must_fit_the_integrated_geometry() -> None:
+    # the simplified plant reports its current through the integrated model's lever
+    wide = SimplifiedParams(end_stops=EndStopParams(lo_m=-0.3, hi_m=0.3))
+    with pytest.raises(ValueError, match=r"simplified\.end_stops"):
+        SimSeatParams(plant="simplified", simplified=wide)

@@ -214,3 +214,28 @@ def test_default_sensors_are_small_but_on(sine_floor) -> None:
     assert 0.005 < acc.std() < 0.03
     assert np.abs(column(samples, "deflection")).max() < 1e-4
     assert seat.truth.h == 0.0
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"noise_std": -0.1}, "noise_std"),
+    ({"quantum": -1e-3}, "quantum"),
+    ({"delay_s": -1e-3}, "delay_s"),
+    ({"delay_s": math.nan}, "delay_s"),
+    ({"bias": math.inf}, "bias"),
+    ({"range_lo": 1.0, "range_hi": -1.0}, "range_lo"),
+])
+def test_sensor_params_reject_impossible_values(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        ChannelSensorParams(**kw)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"mode": "freeze", "start_s": -1.0}, "start_s"),
+    ({"mode": "freeze", "duration_s": -1.0}, "duration_s"),
+    ({"mode": "dropout", "dropout_rate": 1.5}, "dropout_rate"),
+    ({"mode": "dropout", "dropout_rate": math.nan}, "dropout_rate"),
+    ({"mode": "melt"}, "fault mode"),
+])
+def test_fault_params_reject_impossible_values(kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        ChannelFaultParams(**kw)
