@@ -46,11 +46,17 @@ def virtual_speed(cfg: Config, plant: str, seconds: float) -> None:
         f"{r.real_time_factor:.0f}x real time; cycles {r.cycles}, rows {r.telemetry_rows}"
     )
     print(f"  {'':<10} per cycle (us):")
-    for key, what in (("read", "read (plant + sensors)"), ("compute", "estimate + law + map"),
-                      ("write", "rheostat command"), ("record", "telemetry record")):
+    for key, what in (
+        ("read", "read (plant + sensors)"),
+        ("compute", "estimate + law + map"),
+        ("write", "rheostat command"),
+        ("record", "telemetry record"),
+    ):
         d = t[key]
-        print(f"  {'':<12}{what:<24} p50 {d['p50_us']:7.1f}  p99 {d['p99_us']:7.1f}  "
-              f"max {d['max_us']:8.1f}")
+        print(
+            f"  {'':<12}{what:<24} p50 {d['p50_us']:7.1f}  p99 {d['p99_us']:7.1f}  "
+            f"max {d['max_us']:8.1f}"
+        )
 
 
 class NaiveWriter(TelemetryWriter):
@@ -69,8 +75,16 @@ def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
     if mode != "off":
         tcfg = TelemetryConfig(path=os.path.join(tmp, f"{mode}.csv"))
         telemetry = (NaiveWriter if mode == "naive" else TelemetryWriter)(tcfg)
-    loop = ControlLoop(seat, seat, controller, clock, cfg.period_s, telemetry=telemetry,
-                       phase_offset_s=cfg.loop.phase_offset_s, stats_interval_s=0.0)
+    loop = ControlLoop(
+        seat,
+        seat,
+        controller,
+        clock,
+        cfg.period_s,
+        telemetry=telemetry,
+        phase_offset_s=cfg.loop.phase_offset_s,
+        stats_interval_s=0.0,
+    )
     seat.open()
     if telemetry:
         telemetry.open()
@@ -81,8 +95,13 @@ def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
             telemetry.close()
         seat.close()
     lat = res.timing["lateness"]
-    return {"mode": mode, "cycles": res.cycles, "missed": res.missed_deadlines,
-            "rows": telemetry.rows_written if telemetry else None, **lat}
+    return {
+        "mode": mode,
+        "cycles": res.cycles,
+        "missed": res.missed_deadlines,
+        "rows": telemetry.rows_written if telemetry else None,
+        **lat,
+    }
 
 
 def cyclictest(seconds: float) -> subprocess.Popen | None:
@@ -92,7 +111,9 @@ def cyclictest(seconds: float) -> subprocess.Popen | None:
     loops = int(seconds * 100)
     return subprocess.Popen(
         [exe, "-q", "-i", "10000", "-l", str(loops), "-m", "-h", "200000"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
 
 
@@ -120,8 +141,10 @@ def _cyclictest_report(p: subprocess.Popen) -> str:
                 return us
         return hist[-1][0]
 
-    return (f"cyclictest (C, clock_nanosleep, same run): p50 {pct(0.5)} us, p99 {pct(0.99)} us, "
-            f"p99.9 {pct(0.999)} us, max {maxv} us over {total} wake-ups")
+    return (
+        f"cyclictest (C, clock_nanosleep, same run): p50 {pct(0.5)} us, p99 {pct(0.99)} us, "
+        f"p99.9 {pct(0.999)} us, max {maxv} us over {total} wake-ups"
+    )
 
 
 def main() -> None:
@@ -141,9 +164,11 @@ def main() -> None:
         ct = cyclictest(3 * args.seconds)
         for mode in ("off", "batched", "naive"):
             r = wall_run(cfg, args.seconds, mode, tmp)
-            print(f"  telemetry {r['mode']:<8} cycles {r['cycles']:>5} missed {r['missed']:>3} "
-                  f"rows {r['rows']!s:>5} | p50 {r['p50_us']:>8.1f} p99 {r['p99_us']:>8.1f} "
-                  f"p99.9 {r['p999_us']:>8.1f} max {r['max_us']:>9.1f}")
+            print(
+                f"  telemetry {r['mode']:<8} cycles {r['cycles']:>5} missed {r['missed']:>3} "
+                f"rows {r['rows']!s:>5} | p50 {r['p50_us']:>8.1f} p99 {r['p99_us']:>8.1f} "
+                f"p99.9 {r['p999_us']:>8.1f} max {r['max_us']:>9.1f}"
+            )
         if ct is not None:
             print("  " + _cyclictest_report(ct))
         else:

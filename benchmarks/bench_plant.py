@@ -47,8 +47,7 @@ def bench_kernel(params: SimSeatParams, sim_seconds: float, block: int) -> float
 def bench_seat(params: SimSeatParams, sim_seconds: float, command: bool) -> tuple[float, float]:
     """(us per cycle, real-time factor) of read() [+ command_angle()] at 100 Hz."""
     clock = VirtualClock()
-    seat = SimulatedSeat(params, SineExcitation(SineParams(amplitude_m=0.02), params.dt_s),
-                         clock)
+    seat = SimulatedSeat(params, SineExcitation(SineParams(amplitude_m=0.02), params.dt_s), clock)
     seat.open()
     cycles = round(sim_seconds / 0.01)
     for _ in range(200):  # warm the caches
@@ -93,8 +92,9 @@ def cold_compile_s() -> tuple[float, float]:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-        res = subprocess.run([sys.executable, "-c", _COLD], env=env, capture_output=True,
-                             text=True, check=True)
+        res = subprocess.run(
+            [sys.executable, "-c", _COLD], env=env, capture_output=True, text=True, check=True
+        )
     imp, comp = res.stdout.split()
     return float(imp), float(comp)
 
@@ -106,8 +106,10 @@ def main() -> None:
     args = ap.parse_args()
 
     imp, comp = cold_compile_s()
-    print(f"cold start (empty numba cache): import {imp:.2f} s, compile both plants and the "
-          f"sensor kernel {comp:.2f} s (excluded from the figures below)")
+    print(
+        f"cold start (empty numba cache): import {imp:.2f} s, compile both plants and the "
+        f"sensor kernel {comp:.2f} s (excluded from the figures below)"
+    )
 
     for plant in ("integrated", "simplified"):
         params = dataclasses.replace(SimSeatParams(), plant=plant)
@@ -123,14 +125,18 @@ def main() -> None:
 
         for block in (10, 1000, 100_000):
             rt = max(bench_kernel(params, 4 * args.seconds, block) for _ in range(args.repeat))
-            print(f"[{plant}] bare kernel, {block:>6} steps/call: {rt:10.0f} x real time "
-                  f"({1e9 / (rt * 1000):.0f} ns/step)")
+            print(
+                f"[{plant}] bare kernel, {block:>6} steps/call: {rt:10.0f} x real time "
+                f"({1e9 / (rt * 1000):.0f} ns/step)"
+            )
         for command in (False, True):
             runs = [bench_seat(params, args.seconds, command) for _ in range(args.repeat)]
             us, rt = min(runs)[0], max(r[1] for r in runs)
             what = "read()+command_angle()" if command else "read()               "
-            print(f"[{plant}] SimulatedSeat {what} at 100 Hz, 10 steps/read: "
-                  f"{us:6.2f} us/cycle, {rt:7.0f} x real time")
+            print(
+                f"[{plant}] SimulatedSeat {what} at 100 Hz, 10 steps/read: "
+                f"{us:6.2f} us/cycle, {rt:7.0f} x real time"
+            )
 
 
 if __name__ == "__main__":

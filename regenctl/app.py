@@ -137,7 +137,9 @@ def build_loop(
 
 
 def _execute(
-    loop: ControlLoop, seat: SimulatedSeat, telemetry: TelemetryWriter | None,
+    loop: ControlLoop,
+    seat: SimulatedSeat,
+    telemetry: TelemetryWriter | None,
     duration_s: float | None,
 ) -> LoopResult:
     """Open the HAL and telemetry, run the loop, close both (also on error); count rows."""
@@ -253,8 +255,9 @@ def simulate(
     telemetry = None
     if telemetry_path:
         telemetry = TelemetryWriter(replace_path(cfg.telemetry, telemetry_path))
-    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=False,
-                      progress=progress)
+    loop = build_loop(
+        cfg, seat, controller, clock, telemetry, log, realtime=False, progress=progress
+    )
     result = _execute(loop, seat, telemetry, duration_s)
     return SimulationResult(
         loop=result,

@@ -88,48 +88,92 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--config", metavar="FILE", default=None,
-                        help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)")
-        sp.add_argument("--controller", metavar="SPEC", default=None,
-                        help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> "
-                             "(default: control.law of the config)")
-        sp.add_argument("--duration", metavar="S", type=_positive_seconds, default=None,
-                        help="run time, s")
-        sp.add_argument("--telemetry", metavar="PATH", default=None,
-                        help="telemetry CSV path ('' disables it)")
+        sp.add_argument(
+            "--config",
+            metavar="FILE",
+            default=None,
+            help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)",
+        )
+        sp.add_argument(
+            "--controller",
+            metavar="SPEC",
+            default=None,
+            help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> "
+            "(default: control.law of the config)",
+        )
+        sp.add_argument(
+            "--duration", metavar="S", type=_positive_seconds, default=None, help="run time, s"
+        )
+        sp.add_argument(
+            "--telemetry", metavar="PATH", default=None, help="telemetry CSV path ('' disables it)"
+        )
         sp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     r = sub.add_parser("run", help="run the daemon in real time")
     common(r)
     s = sub.add_parser("simulate", help="run the loop in virtual time on the simulated seat")
     common(s)
-    s.add_argument("--scenario", metavar="S", default=None,
-                   help="sine | sweep | bump | random | replay:<csv>, with optional "
-                        "key=value overrides, e.g. sine:freq_hz=2 (default: the config's)")
-    s.add_argument("--plant", choices=("integrated", "simplified"), default=None,
-                   help="simulated plant model (default: the config's)")
+    s.add_argument(
+        "--scenario",
+        metavar="S",
+        default=None,
+        help="sine | sweep | bump | random | replay:<csv>, with optional "
+        "key=value overrides, e.g. sine:freq_hz=2 (default: the config's)",
+    )
+    s.add_argument(
+        "--plant",
+        choices=("integrated", "simplified"),
+        default=None,
+        help="simulated plant model (default: the config's)",
+    )
     s.add_argument("--seed", type=_seed, default=None, help="seed for road and sensor noise")
     e = sub.add_parser("evaluate", help="compare controllers on one seeded excitation")
-    e.add_argument("--config", metavar="FILE", default=None,
-                   help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)")
-    e.add_argument("--scenario", metavar="S", default=None,
-                   help="as for simulate (default: the config's excitation)")
-    e.add_argument("--controllers", metavar="LIST", default=None,
-                   help="comma-separated, first is compared with the others "
-                        "(default: hinf,fixed:0,fixed:50,best-fixed,skyhook)")
-    e.add_argument("--duration", metavar="S", type=_positive_seconds, default=None,
-                   help="evaluated length, s (default: the excitation's, or 60 s)")
+    e.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)",
+    )
+    e.add_argument(
+        "--scenario",
+        metavar="S",
+        default=None,
+        help="as for simulate (default: the config's excitation)",
+    )
+    e.add_argument(
+        "--controllers",
+        metavar="LIST",
+        default=None,
+        help="comma-separated, first is compared with the others "
+        "(default: hinf,fixed:0,fixed:50,best-fixed,skyhook)",
+    )
+    e.add_argument(
+        "--duration",
+        metavar="S",
+        type=_positive_seconds,
+        default=None,
+        help="evaluated length, s (default: the excitation's, or 60 s)",
+    )
     e.add_argument("--plant", choices=("integrated", "simplified"), default=None)
     e.add_argument("--seed", type=_seed, default=None, help="seed for road and sensor noise")
-    e.add_argument("--dwells", metavar="HZ,...", default=None,
-                   help="sine-dwell frequencies for the transmissibility curves (Fig. 18); "
-                        "default: H1 estimate from a random run")
+    e.add_argument(
+        "--dwells",
+        metavar="HZ,...",
+        default=None,
+        help="sine-dwell frequencies for the transmissibility curves (Fig. 18); "
+        "default: H1 estimate from a random run",
+    )
     e.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     a = sub.add_parser("analyze", help="ISO 2631-1 figures of a recorded telemetry CSV")
     a.add_argument("telemetry", metavar="TELEMETRY.csv")
-    a.add_argument("--settle", metavar="S", type=_nonnegative_seconds, default=0.0,
-                   help="seconds skipped at the start of the record")
+    a.add_argument(
+        "--settle",
+        metavar="S",
+        type=_nonnegative_seconds,
+        default=0.0,
+        help="seconds skipped at the start of the record",
+    )
     a.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
@@ -267,8 +311,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         os.makedirs(args.plots, exist_ok=True)  # fail now, not after the simulations
     result = _parsed(
         "--controllers",
-        lambda c: compare.evaluate(cfg, exc, c, args.duration, progress=_progress(),
-                                   dwells_hz=dwells),
+        lambda c: compare.evaluate(
+            cfg, exc, c, args.duration, progress=_progress(), dwells_hz=dwells
+        ),
         controllers,
     )
     if args.plots:

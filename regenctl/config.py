@@ -50,15 +50,24 @@ class LoopConfig:
     """The fixed-rate cycle."""
 
     rate_hz: float = param(
-        100.0, unit="Hz", lo=1.0, hi=1000.0,
+        100.0,
+        unit="Hz",
+        lo=1.0,
+        hi=1000.0,
         doc="control rate; the rheostat motor's rotation rate is why the paper uses 100 Hz",
     )
     phase_offset_s: float = param(
-        0.0007, unit="s", lo=0.0, hi=1.0,
+        0.0007,
+        unit="s",
+        lo=0.0,
+        hi=1.0,
         doc="offset of the deadline grid from whole periods (keeps off the 4 ms scheduler tick)",
     )
     spin_s: float = param(
-        300e-6, unit="s", lo=0.0, hi=0.005,
+        300e-6,
+        unit="s",
+        lo=0.0,
+        hi=0.005,
         doc="sleep to deadline minus this, then spin (cuts wake-up lateness to ~1 us)",
     )
     realtime_priority: int = param(
@@ -78,7 +87,10 @@ class RheostatConfig:
 
     deg_per_ohm: float = param(2.0, unit="deg/Ohm", lo=0.01, hi=100.0, doc="rotation per Ohm")
     rate_limit_deg_s: float = param(
-        600.0, unit="deg/s", lo=1.0, hi=1e5,
+        600.0,
+        unit="deg/s",
+        lo=1.0,
+        hi=1e5,
         doc="rotation-rate limit of the rheostat motor; commands are rate-limited to it",
     )
 
@@ -88,11 +100,17 @@ class ControlConfig:
     """What decides: the law, its gains, the fail-safe, and the model behind the mapping."""
 
     law: str = param(
-        "hinf", choices=("hinf", "skyhook", "fixed"), live=True,
+        "hinf",
+        choices=("hinf", "skyhook", "fixed"),
+        live=True,
         doc="hinf: u = K X (Eq. 18); skyhook: u = -c zs'; fixed: constant resistance",
     )
     gains: tuple[float, float] = param(
-        (4600.0, -600.0), unit="N/m, N s/m", lo=-1e6, hi=1e6, live=True,
+        (4600.0, -600.0),
+        unit="N/m, N s/m",
+        lo=-1e6,
+        hi=1e6,
+        live=True,
         doc="K = [k1, k2] of u = k1 (zs - zv) + k2 zs' (Eq. 18); the paper's design",
     )
     skyhook_c_ns_m: float = param(
@@ -102,7 +120,11 @@ class ControlConfig:
         50.0, unit="Ohm", lo=0.0, hi=50.0, live=True, doc="resistance of the fixed law"
     )
     fail_safe_ohm: float = param(
-        5.0, unit="Ohm", lo=0.0, hi=50.0, live=True,
+        5.0,
+        unit="Ohm",
+        lo=0.0,
+        hi=50.0,
+        live=True,
         doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
     )
     rheostat: RheostatConfig = section(RheostatConfig, doc="rheostat limits")
@@ -165,21 +187,42 @@ class Config:
             return out
         sim, ctl = self.hal.sim, self.control
         pairs = [
-            ("control.rheostat.deg_per_ohm", ctl.rheostat.deg_per_ohm,
-             "hal.sim.rheostat.deg_per_ohm", sim.rheostat.deg_per_ohm),
-            ("control.rheostat.rate_limit_deg_s", ctl.rheostat.rate_limit_deg_s,
-             "hal.sim.rheostat.rate_limit_deg_s", sim.rheostat.rate_limit_deg_s),
-            ("control.model.r_min", ctl.model.r_min, "hal.sim.rheostat.r_min_ohm",
-             sim.rheostat.r_min_ohm),
-            ("control.model.r_max", ctl.model.r_max, "hal.sim.rheostat.r_max_ohm",
-             sim.rheostat.r_max_ohm),
-            ("control.model.mass_kg", ctl.model.mass_kg, f"hal.sim.{sim.plant}.mass_kg",
-             getattr(sim, sim.plant).mass_kg),
+            (
+                "control.rheostat.deg_per_ohm",
+                ctl.rheostat.deg_per_ohm,
+                "hal.sim.rheostat.deg_per_ohm",
+                sim.rheostat.deg_per_ohm,
+            ),
+            (
+                "control.rheostat.rate_limit_deg_s",
+                ctl.rheostat.rate_limit_deg_s,
+                "hal.sim.rheostat.rate_limit_deg_s",
+                sim.rheostat.rate_limit_deg_s,
+            ),
+            (
+                "control.model.r_min",
+                ctl.model.r_min,
+                "hal.sim.rheostat.r_min_ohm",
+                sim.rheostat.r_min_ohm,
+            ),
+            (
+                "control.model.r_max",
+                ctl.model.r_max,
+                "hal.sim.rheostat.r_max_ohm",
+                sim.rheostat.r_max_ohm,
+            ),
+            (
+                "control.model.mass_kg",
+                ctl.model.mass_kg,
+                f"hal.sim.{sim.plant}.mass_kg",
+                getattr(sim, sim.plant).mass_kg,
+            ),
         ]
         for a_key, a, b_key, b in pairs:
             if abs(a - b) > 1e-9 * max(1.0, abs(a), abs(b)):
-                out.append(f"{a_key} = {a:g} but {b_key} = {b:g} (controller and simulated "
-                           "seat disagree)")
+                out.append(
+                    f"{a_key} = {a:g} but {b_key} = {b:g} (controller and simulated seat disagree)"
+                )
         return out
 
 
@@ -193,7 +236,9 @@ def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode)
         key = loader.construct_object(key_node)
         if key in seen:
             raise yaml.constructor.ConstructorError(
-                None, None, f"key {key!r} appears twice (first on line {seen[key]})",
+                None,
+                None,
+                f"key {key!r} appears twice (first on line {seen[key]})",
                 key_node.start_mark,
             )
         seen[key] = key_node.start_mark.line + 1

@@ -12,12 +12,17 @@ from typing import Any, TextIO
 
 import structlog
 
-_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
-           "error": logging.ERROR}
+_LEVELS = {
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "error": logging.ERROR,
+}
 
 
-def configure(level: str = "info", fmt: str = "json", path: str = "",
-              stream: TextIO | None = None) -> Any:
+def configure(
+    level: str = "info", fmt: str = "json", path: str = "", stream: TextIO | None = None
+) -> Any:
     """Configure structlog and return a bound logger named ``regenctl``.
 
     Args:
@@ -25,9 +30,10 @@ def configure(level: str = "info", fmt: str = "json", path: str = "",
         fmt: ``json`` (JSON lines) or ``console`` (human-readable).
         path: log file to append to; empty means ``stream`` (default standard error).
     """
-    out: TextIO = open(path, "a", buffering=1, encoding="utf-8") if path else (  # noqa: SIM115
-        stream or sys.stderr
-    )
+    if path:
+        out: TextIO = open(path, "a", buffering=1, encoding="utf-8")  # noqa: SIM115 - lives on
+    else:
+        out = stream or sys.stderr
     renderer: Any = (
         structlog.processors.JSONRenderer()
         if fmt == "json"

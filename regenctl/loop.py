@@ -112,8 +112,13 @@ class FaultLog:
             st = self.active[kind] = {"since": now, "n": 1, "logged": False}
             if self._may_log(kind, now):
                 st["logged"] = True
-                self.log.warning("fault", fault=kind, t_s=round(now, 4),
-                                 episodes_not_logged=self._not_logged.pop(kind, 0), **details)
+                self.log.warning(
+                    "fault",
+                    fault=kind,
+                    t_s=round(now, 4),
+                    episodes_not_logged=self._not_logged.pop(kind, 0),
+                    **details,
+                )
             else:
                 self._not_logged[kind] = self._not_logged.get(kind, 0) + 1
             return
@@ -311,8 +316,9 @@ class ControlLoop:
                     try:
                         cmd = controller.step(sample)
                     except Exception as exc:  # a controller bug must not stop it
-                        faults.raise_("controller_error", deadline,
-                                      error=f"{type(exc).__name__}: {exc}")
+                        faults.raise_(
+                            "controller_error", deadline, error=f"{type(exc).__name__}: {exc}"
+                        )
                         cmd = controller.fail_safe(sample)
                     if mask & _CONTROL_MASK:
                         fault = FAULT_SAMPLE

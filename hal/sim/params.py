@@ -48,21 +48,25 @@ def _check_stroke(l0_m: float, h0_m: float, stops: EndStopParams, which: str) ->
     """The scissor geometry of Eq. 1 must hold over the stroke ``stops`` plus the margin."""
     reach = max(abs(h0_m + stops.lo_m), abs(h0_m + stops.hi_m))
     limit = H_CLAMP_FRACTION * l0_m
-    _require(reach + STOP_PENETRATION_MARGIN_M <= limit,
-             f"the stroke ({which} lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}) reaches "
-             f"|H| = |h0_m + h| = {reach:.4g} m with h0_m {h0_m:g}; with "
-             f"{STOP_PENETRATION_MARGIN_M:g} m for bump-stop penetration it must stay within "
-             f"{H_CLAMP_FRACTION:g} * l0_m = {limit:.4g} m, or sqrt(L0^2 - H^2) of Eq. 1 leaves "
-             f"the scissor's geometry: shorten the stroke or check l0_m, h0_m")
+    _require(
+        reach + STOP_PENETRATION_MARGIN_M <= limit,
+        f"the stroke ({which} lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}) reaches "
+        f"|H| = |h0_m + h| = {reach:.4g} m with h0_m {h0_m:g}; with "
+        f"{STOP_PENETRATION_MARGIN_M:g} m for bump-stop penetration it must stay within "
+        f"{H_CLAMP_FRACTION:g} * l0_m = {limit:.4g} m, or sqrt(L0^2 - H^2) of Eq. 1 leaves "
+        f"the scissor's geometry: shorten the stroke or check l0_m, h0_m",
+    )
 
 
 def _check_stop_step(stops: EndStopParams, mass_kg: float, dt_s: float, which: str) -> None:
     """The explicit bump stop must be well inside its stability limit (omega dt < 2)."""
     w = math.sqrt(stops.stiffness_npm / mass_kg)
-    _require(w * dt_s <= 1.0 and stops.damping_nspm / mass_kg * dt_s <= 1.0,
-             f"{which} stiffness {stops.stiffness_npm:g} N/m / damping "
-             f"{stops.damping_nspm:g} N s/m on {mass_kg:g} kg are too stiff for the "
-             f"{dt_s:g} s step (need sqrt(k / m) dt <= 1 and c dt / m <= 1)")
+    _require(
+        w * dt_s <= 1.0 and stops.damping_nspm / mass_kg * dt_s <= 1.0,
+        f"{which} stiffness {stops.stiffness_npm:g} N/m / damping "
+        f"{stops.damping_nspm:g} N s/m on {mass_kg:g} kg are too stiff for the "
+        f"{dt_s:g} s step (need sqrt(k / m) dt <= 1 and c dt / m <= 1)",
+    )
 
 
 @dataclass(frozen=True)
@@ -75,18 +79,23 @@ class EndStopParams:
     The damping gives a contact damping ratio of about 0.12 (restitution about 0.7, rubber-like).
     """
 
-    lo_m: float = param(-0.06, unit="m", doc="deflection h where the lower stop engages",
-                        lo=-0.2, hi=0.0)
-    hi_m: float = param(0.06, unit="m", doc="deflection h where the upper stop engages",
-                        lo=0.0, hi=0.2)
+    lo_m: float = param(
+        -0.06, unit="m", doc="deflection h where the lower stop engages", lo=-0.2, hi=0.0
+    )
+    hi_m: float = param(
+        0.06, unit="m", doc="deflection h where the upper stop engages", lo=0.0, hi=0.2
+    )
     stiffness_npm: float = param(2.0e6, unit="N/m", doc="bump-stop stiffness", lo=0.0, hi=5.0e6)
-    damping_nspm: float = param(3000.0, unit="N s/m", doc="bump-stop damping while engaged",
-                                lo=0.0, hi=2.0e4)
+    damping_nspm: float = param(
+        3000.0, unit="N s/m", doc="bump-stop damping while engaged", lo=0.0, hi=2.0e4
+    )
 
     def __post_init__(self) -> None:
-        _require(self.lo_m < 0.0 < self.hi_m,
-                 f"need lo_m < 0 < hi_m (the equilibrium h = 0 inside the stroke), got lo_m "
-                 f"{self.lo_m!r}, hi_m {self.hi_m!r}")
+        _require(
+            self.lo_m < 0.0 < self.hi_m,
+            f"need lo_m < 0 < hi_m (the equilibrium h = 0 inside the stroke), got lo_m "
+            f"{self.lo_m!r}, hi_m {self.hi_m!r}",
+        )
         _non_negative(stiffness_npm=self.stiffness_npm, damping_nspm=self.damping_nspm)
 
 
@@ -94,40 +103,56 @@ class EndStopParams:
 class IntegratedParams:
     """Integrated electromechanical model, Eq. 1-10 and Table 1."""
 
-    ri_ohm: float = param(5.0, unit="Ohm", doc="generator internal resistance Ri (Eq. 5)",
-                          lo=0.01, hi=1000.0)
-    ke_vspr: float = param(0.45, unit="V s/rad", doc="back-EMF constant ke (Eq. 4)",
-                           lo=0.0, hi=10.0)
+    ri_ohm: float = param(
+        5.0, unit="Ohm", doc="generator internal resistance Ri (Eq. 5)", lo=0.01, hi=1000.0
+    )
+    ke_vspr: float = param(
+        0.45, unit="V s/rad", doc="back-EMF constant ke (Eq. 4)", lo=0.0, hi=10.0
+    )
     kt_nmpa: float = param(0.45, unit="N m/A", doc="torque constant kT (Eq. 6)", lo=0.0, hi=10.0)
-    inductance_h: float = param(0.01, unit="H", doc="internal inductance L (Eq. 5)",
-                                lo=1e-6, hi=1.0)
-    jm_kgm2: float = param(0.26e-4, unit="kg m^2", doc="rotor inertia Jm (Eq. 7)",
-                           lo=0.0, hi=1e-2)
+    inductance_h: float = param(
+        0.01, unit="H", doc="internal inductance L (Eq. 5)", lo=1e-6, hi=1.0
+    )
+    jm_kgm2: float = param(0.26e-4, unit="kg m^2", doc="rotor inertia Jm (Eq. 7)", lo=0.0, hi=1e-2)
     rg: float = param(20.0, doc="gear reducer ratio rg (Eq. 3)", lo=1.0, hi=200.0)
     f0_n: float = param(60.0, unit="N", doc="Coulomb friction f0 (Eq. 8)", lo=0.0, hi=1000.0)
     l0_m: float = param(0.287, unit="m", doc="scissor bar length L0 (Eq. 1)", lo=0.05, hi=2.0)
-    h0_m: float = param(0.01, unit="m", doc="initial suspension height term h0 (Eq. 1)",
-                        lo=-0.5, hi=0.5)
-    ks_npm: float = param(4600.0, unit="N/m", doc="spring stiffness ks (Eq. 8)",
-                          lo=0.0, hi=1.0e6)
+    h0_m: float = param(
+        0.01, unit="m", doc="initial suspension height term h0 (Eq. 1)", lo=-0.5, hi=0.5
+    )
+    ks_npm: float = param(4600.0, unit="N/m", doc="spring stiffness ks (Eq. 8)", lo=0.0, hi=1.0e6)
     mass_kg: float = param(80.0, unit="kg", doc="seat load mass m", lo=1.0, hi=500.0)
-    diode_drop_v: float = param(0.0, unit="V",
-                                doc="rectifier drop on the generator circuit (paper: none)",
-                                lo=0.0, hi=5.0)
-    test_bias_force_n: float = param(-952.87, unit="N",
-                                     doc="test rig bias force f_b (Eq. 9), imposed-motion test",
-                                     lo=-1e4, hi=1e4)
+    diode_drop_v: float = param(
+        0.0, unit="V", doc="rectifier drop on the generator circuit (paper: none)", lo=0.0, hi=5.0
+    )
+    test_bias_force_n: float = param(
+        -952.87,
+        unit="N",
+        doc="test rig bias force f_b (Eq. 9), imposed-motion test",
+        lo=-1e4,
+        hi=1e4,
+    )
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
 
     def __post_init__(self) -> None:
-        _positive(ri_ohm=self.ri_ohm, ke_vspr=self.ke_vspr, kt_nmpa=self.kt_nmpa,
-                  inductance_h=self.inductance_h, rg=self.rg, l0_m=self.l0_m,
-                  mass_kg=self.mass_kg)
-        _non_negative(jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm,
-                      diode_drop_v=self.diode_drop_v)
-        _require(math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n),
-                 "h0_m and test_bias_force_n must be finite")
+        _positive(
+            ri_ohm=self.ri_ohm,
+            ke_vspr=self.ke_vspr,
+            kt_nmpa=self.kt_nmpa,
+            inductance_h=self.inductance_h,
+            rg=self.rg,
+            l0_m=self.l0_m,
+            mass_kg=self.mass_kg,
+        )
+        _non_negative(
+            jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm, diode_drop_v=self.diode_drop_v
+        )
+        _require(
+            math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n),
+            "h0_m and test_bias_force_n must be finite",
+        )
         _check_stroke(self.l0_m, self.h0_m, self.end_stops, "end_stops")
+
 
 @dataclass(frozen=True)
 class SimplifiedParams:
@@ -145,8 +170,9 @@ class SimplifiedParams:
     bc_ohm: float = param(5.292, unit="Ohm", doc="bc of Eq. 12", lo=1e-3, hi=1e3)
     cc_nspm: float = param(-78.73, unit="N s/m", doc="cc of Eq. 12", lo=-1e6, hi=1e6)
     mass_kg: float = param(80.0, unit="kg", doc="seat load mass m (Eq. 13)", lo=1.0, hi=500.0)
-    f0_n: float = param(60.0, unit="N", doc="Coulomb friction, the disturbance Fd of Eq. 14",
-                        lo=0.0, hi=1000.0)
+    f0_n: float = param(
+        60.0, unit="N", doc="Coulomb friction, the disturbance Fd of Eq. 14", lo=0.0, hi=1000.0
+    )
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
 
     def __post_init__(self) -> None:
@@ -158,12 +184,16 @@ class SimplifiedParams:
         # k(Re) and c(Re) are monotonic in Re >= 0: their extremes are at Re = 0 and Re -> inf
         k_ends = (self.k0_npm + self.ak / self.bk_ohm + self.ck_npm, self.k0_npm + self.ck_npm)
         c_ends = (self.c0_nspm + self.ac / self.bc_ohm + self.cc_nspm, self.c0_nspm + self.cc_nspm)
-        _require(min(k_ends) > 0.0,
-                 f"the stiffness k(Re) of Eq. 11 must stay positive for Re >= 0; it runs from "
-                 f"{k_ends[0]:.6g} (0 Ohm) to {k_ends[1]:.6g} N/m (Re -> inf)")
-        _require(min(c_ends) >= 0.0,
-                 f"the damping c(Re) of Eq. 12 must not go negative for Re >= 0; it runs from "
-                 f"{c_ends[0]:.6g} (0 Ohm) to {c_ends[1]:.6g} N s/m (Re -> inf)")
+        _require(
+            min(k_ends) > 0.0,
+            f"the stiffness k(Re) of Eq. 11 must stay positive for Re >= 0; it runs from "
+            f"{k_ends[0]:.6g} (0 Ohm) to {k_ends[1]:.6g} N/m (Re -> inf)",
+        )
+        _require(
+            min(c_ends) >= 0.0,
+            f"the damping c(Re) of Eq. 12 must not go negative for Re >= 0; it runs from "
+            f"{c_ends[0]:.6g} (0 Ohm) to {c_ends[1]:.6g} N s/m (Re -> inf)",
+        )
 
 
 @dataclass(frozen=True)
@@ -178,29 +208,43 @@ class RheostatParams:
     r_min_ohm: float = param(0.0, unit="Ohm", doc="lowest resistance", lo=0.0, hi=1000.0)
     r_max_ohm: float = param(50.0, unit="Ohm", doc="highest resistance", lo=0.0, hi=1000.0)
     deg_per_ohm: float = param(2.0, unit="deg/Ohm", doc="rotation per Ohm", lo=0.01, hi=100.0)
-    angle_max_deg: float = param(100.0, unit="deg", doc="mechanical travel (0 to this)",
-                                 lo=1.0, hi=360.0)
-    rate_limit_deg_s: float = param(600.0, unit="deg/s", doc="motor rotation-rate limit",
-                                    lo=1.0, hi=1e5)
-    initial_angle_deg: float = param(100.0, unit="deg", doc="angle at open (100 = 50 Ohm)",
-                                     lo=0.0, hi=360.0)
+    angle_max_deg: float = param(
+        100.0, unit="deg", doc="mechanical travel (0 to this)", lo=1.0, hi=360.0
+    )
+    rate_limit_deg_s: float = param(
+        600.0, unit="deg/s", doc="motor rotation-rate limit", lo=1.0, hi=1e5
+    )
+    initial_angle_deg: float = param(
+        100.0, unit="deg", doc="angle at open (100 = 50 Ohm)", lo=0.0, hi=360.0
+    )
 
     def __post_init__(self) -> None:
-        _require(0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf,
-                 f"need 0 <= r_min_ohm < r_max_ohm (finite), got {self.r_min_ohm!r} and "
-                 f"{self.r_max_ohm!r}")
-        _positive(deg_per_ohm=self.deg_per_ohm, angle_max_deg=self.angle_max_deg,
-                  rate_limit_deg_s=self.rate_limit_deg_s)
-        _require(math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg),
-                 "deg_per_ohm and angle_max_deg must be finite")
+        _require(
+            0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf,
+            f"need 0 <= r_min_ohm < r_max_ohm (finite), got {self.r_min_ohm!r} and "
+            f"{self.r_max_ohm!r}",
+        )
+        _positive(
+            deg_per_ohm=self.deg_per_ohm,
+            angle_max_deg=self.angle_max_deg,
+            rate_limit_deg_s=self.rate_limit_deg_s,
+        )
+        _require(
+            math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg),
+            "deg_per_ohm and angle_max_deg must be finite",
+        )
         full = self.deg_per_ohm * self.r_max_ohm
-        _require(full <= self.angle_max_deg * (1.0 + 1e-9),
-                 f"r_max_ohm {self.r_max_ohm:g} Ohm sits at {full:g} deg (deg_per_ohm "
-                 f"{self.deg_per_ohm:g}), beyond the travel angle_max_deg "
-                 f"{self.angle_max_deg:g} deg: the top of the range could never be reached")
-        _require(0.0 <= self.initial_angle_deg <= self.angle_max_deg,
-                 f"initial_angle_deg {self.initial_angle_deg!r} is outside the travel "
-                 f"0 .. {self.angle_max_deg:g} deg")
+        _require(
+            full <= self.angle_max_deg * (1.0 + 1e-9),
+            f"r_max_ohm {self.r_max_ohm:g} Ohm sits at {full:g} deg (deg_per_ohm "
+            f"{self.deg_per_ohm:g}), beyond the travel angle_max_deg "
+            f"{self.angle_max_deg:g} deg: the top of the range could never be reached",
+        )
+        _require(
+            0.0 <= self.initial_angle_deg <= self.angle_max_deg,
+            f"initial_angle_deg {self.initial_angle_deg!r} is outside the travel "
+            f"0 .. {self.angle_max_deg:g} deg",
+        )
 
 
 @dataclass(frozen=True)
@@ -211,18 +255,22 @@ class ChannelSensorParams:
     the value saturates at the range end and the channel reports Health.OUT_OF_RANGE.
     """
 
-    noise_std: float = param(0.0, doc="standard deviation of white noise, channel unit",
-                             lo=0.0, hi=1e3)
+    noise_std: float = param(
+        0.0, doc="standard deviation of white noise, channel unit", lo=0.0, hi=1e3
+    )
     bias: float = param(0.0, doc="constant offset, channel unit", lo=-1e3, hi=1e3)
     quantum: float = param(0.0, doc="quantisation step, channel unit (0 = none)", lo=0.0, hi=1e3)
-    delay_s: float = param(0.0, unit="s", doc="transport delay (rounded to internal steps)",
-                           lo=0.0, hi=0.5)
+    delay_s: float = param(
+        0.0, unit="s", doc="transport delay (rounded to internal steps)", lo=0.0, hi=0.5
+    )
     range_lo: float = param(-math.inf, doc="lower end of the measuring range, channel unit")
     range_hi: float = param(math.inf, doc="upper end of the measuring range, channel unit")
 
     def __post_init__(self) -> None:
-        _require(self.range_lo < self.range_hi,
-                 f"range_lo ({self.range_lo!r}) must be below range_hi ({self.range_hi!r})")
+        _require(
+            self.range_lo < self.range_hi,
+            f"range_lo ({self.range_lo!r}) must be below range_hi ({self.range_hi!r})",
+        )
         _non_negative(noise_std=self.noise_std, quantum=self.quantum, delay_s=self.delay_s)
         _require(math.isfinite(self.bias), f"bias must be finite, got {self.bias!r}")
 
@@ -231,14 +279,16 @@ def _laser() -> ChannelSensorParams:
     # Laser triangulation (ILD1302 class): ~20 um noise and resolution, ~1 ms latency (750 Hz).
     # The span (+-70 mm) covers the stroke (+-60 mm) plus the end-stop penetration, so a healthy
     # seat stays in range; an ILD1302-100 centred on the equilibrium would cover +-50 mm.
-    return ChannelSensorParams(noise_std=20e-6, quantum=20e-6, delay_s=1e-3,
-                               range_lo=-0.07, range_hi=0.07)
+    return ChannelSensorParams(
+        noise_std=20e-6, quantum=20e-6, delay_s=1e-3, range_lo=-0.07, range_hi=0.07
+    )
 
 
 def _accelerometer() -> ChannelSensorParams:
     # ACXL203EB class: +-2 g span, ~0.015 m/s^2 noise, a 16-bit ADC over +-2 g (0.6 mm/s^2).
-    return ChannelSensorParams(noise_std=0.015, quantum=6e-4, delay_s=0.0,
-                               range_lo=-19.6133, range_hi=19.6133)
+    return ChannelSensorParams(
+        noise_std=0.015, quantum=6e-4, delay_s=0.0, range_lo=-19.6133, range_hi=19.6133
+    )
 
 
 def _current() -> ChannelSensorParams:
@@ -253,8 +303,9 @@ def _voltage() -> ChannelSensorParams:
 
 def _angle() -> ChannelSensorParams:
     # Rheostat shaft potentiometer: 0.05 deg noise, 0.1 deg resolution.
-    return ChannelSensorParams(noise_std=0.05, quantum=0.1, delay_s=0.0,
-                               range_lo=-5.0, range_hi=105.0)
+    return ChannelSensorParams(
+        noise_std=0.05, quantum=0.1, delay_s=0.0, range_lo=-5.0, range_hi=105.0
+    )
 
 
 @dataclass(frozen=True)
@@ -289,8 +340,10 @@ class ChannelFaultParams:
             raise ValueError(f"fault mode must be one of {FAULT_MODES}, got {self.mode!r}")
         _non_negative(start_s=self.start_s)
         _require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
-        _require(0.0 <= self.dropout_rate <= 1.0,
-                 f"dropout_rate must be in [0, 1], got {self.dropout_rate!r}")
+        _require(
+            0.0 <= self.dropout_rate <= 1.0,
+            f"dropout_rate must be in [0, 1], got {self.dropout_rate!r}",
+        )
 
 
 @dataclass(frozen=True)

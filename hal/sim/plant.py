@@ -178,8 +178,9 @@ def pack_params(seat: SimSeatParams) -> np.ndarray:
     return p
 
 
-def new_state(seat: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0,
-              zv_acc0: float = 0.0) -> np.ndarray:
+def new_state(
+    seat: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0, zv_acc0: float = 0.0
+) -> np.ndarray:
     """A fresh state vector: deflection ``h_m`` (default the static equilibrium) and rate
     ``h_dot_mps``, rheostat at its initial angle, no current; ``zv_acc0`` is the floor
     acceleration at plant time 0, m/s^2."""
@@ -198,8 +199,9 @@ def resistance_of_angle(angle_deg: float, rheostat: RheostatParams) -> float:
     return min(max(angle_deg / rheostat.deg_per_ohm, rheostat.r_min_ohm), rheostat.r_max_ohm)
 
 
-def initial_row(seat: SimSeatParams, state: np.ndarray, zv: float, zv_dot: float,
-                zv_acc: float) -> np.ndarray:
+def initial_row(
+    seat: SimSeatParams, state: np.ndarray, zv: float, zv_dot: float, zv_acc: float
+) -> np.ndarray:
     """The output row describing ``state`` at plant time 0 (before any step)."""
     row = np.zeros(N_OUT)
     h, v = state[S_H], state[S_V]
@@ -286,8 +288,9 @@ def _slip_friction(direction: float, f0: float) -> float:
 
 
 @njit(cache=True)
-def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
-                c_impl: float) -> tuple[float, float]:
+def _stick_slip(
+    mom_free: float, dt: float, f0: float, mass_eff: float, c_impl: float
+) -> tuple[float, float]:
     """Implicit Coulomb friction: new velocity and the friction force that acted.
 
     ``mom_free`` is M v + dt F (momentum after the step without friction and without the
@@ -300,17 +303,28 @@ def _stick_slip(mom_free: float, dt: float, f0: float, mass_eff: float,
 
 
 @njit(cache=True)
-def _electromech_consts(p: np.ndarray) -> tuple[float, float, float, float, float, float,
-                                                 float, float, float, float, float]:
+def _electromech_consts(
+    p: np.ndarray,
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
     """The integrated plant's constants, read once per kernel call (values, not array loads,
     inside the step loop): (dt, Ri, ke, kT, L, Jm, ks, Vd, rg, L0, h0)."""
-    return (p[P_DT], p[P_RI], p[P_KE], p[P_KT], p[P_L], p[P_JM], p[P_KS], p[P_VD], p[P_RG],
-            p[P_L0], p[P_H0])
+    return (
+        p[P_DT],
+        p[P_RI],
+        p[P_KE],
+        p[P_KT],
+        p[P_L],
+        p[P_JM],
+        p[P_KS],
+        p[P_VD],
+        p[P_RG],
+        p[P_L0],
+        p[P_H0],
+    )
 
 
 @njit(cache=True, inline="always")
-def _circuit_terms(c: tuple, re: float) -> tuple[float, float, float, float, float, float,
-                                                 float]:
+def _circuit_terms(c: tuple, re: float) -> tuple[float, float, float, float, float, float, float]:
     """Step constants of the generator circuit (Eq. 5) at load ``re`` (Ohm), ``c`` from
     :func:`_electromech_consts`: (R = Ri + Re, a = dt / tau, e^-a, phi = (1 - e^-a) / a,
     kr = ke / R, c0, c1), with the step-average current for a shaft speed going linearly from
@@ -325,8 +339,9 @@ def _circuit_terms(c: tuple, re: float) -> tuple[float, float, float, float, flo
 
 
 @njit(cache=True, inline="always")
-def _electromech_step(c: tuple, ct: tuple, h: float, v: float,
-                      i: float) -> tuple[float, float, float, float, float]:
+def _electromech_step(
+    c: tuple, ct: tuple, h: float, v: float, i: float
+) -> tuple[float, float, float, float, float]:
     """The integrated plant's physics over one step (Eq. 1-8), from the step-start deflection
     ``h`` (m), rate ``v`` (m/s) and current ``i`` (A); ``c`` from :func:`_electromech_consts`,
     ``ct`` from :func:`_circuit_terms` at the load of the step.
@@ -377,9 +392,24 @@ def _current_after(ct: tuple, i: float, w0: float, w1: float, vd_r: float) -> fl
 
 
 @njit(cache=True)
-def _write_row(out: np.ndarray, r: int, t: float, h: float, v: float, a_rel: float,
-               zv: float, vv: float, av: float, omega: float, i: float, re: float,
-               angle: float, fstop: float, mass: float, fr: float) -> None:
+def _write_row(
+    out: np.ndarray,
+    r: int,
+    t: float,
+    h: float,
+    v: float,
+    a_rel: float,
+    zv: float,
+    vv: float,
+    av: float,
+    omega: float,
+    i: float,
+    re: float,
+    angle: float,
+    fstop: float,
+    mass: float,
+    fr: float,
+) -> None:
     """Write one step's outputs (``OUT_COLUMNS``) to row ``r``; ``a_rel`` is the step-mean
     relative acceleration, ``av`` the floor acceleration at the step end."""
     zs_acc = a_rel + av
@@ -417,9 +447,17 @@ def _count_stop(state: np.ndarray, p: np.ndarray, h: float) -> None:
 
 
 @njit(cache=True)
-def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
-                       vv: np.ndarray, av: np.ndarray, ex_pos: int, out: np.ndarray,
-                       row0: int) -> int:
+def advance_integrated(
+    n: int,
+    state: np.ndarray,
+    p: np.ndarray,
+    zv: np.ndarray,
+    vv: np.ndarray,
+    av: np.ndarray,
+    ex_pos: int,
+    out: np.ndarray,
+    row0: int,
+) -> int:
     """Advance the integrated plant (Eq. 1-10) by ``n`` steps; return ``n``.
 
     Args:
@@ -468,8 +506,24 @@ def advance_integrated(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
         state[S_STEPS] = steps
         state[S_AV_PREV] = av[j]
         _count_stop(state, p, h)
-        _write_row(out, (row0 + k) % rows, steps * dt, h, v, a_rel, zv[j], vv[j], av[j],
-                   omega, i, re, state[S_ANGLE], fstop, m, fr)
+        _write_row(
+            out,
+            (row0 + k) % rows,
+            steps * dt,
+            h,
+            v,
+            a_rel,
+            zv[j],
+            vv[j],
+            av[j],
+            omega,
+            i,
+            re,
+            state[S_ANGLE],
+            fstop,
+            m,
+            fr,
+        )
     return n
 
 
@@ -486,9 +540,17 @@ def simplified_c(p: np.ndarray, re: float) -> float:
 
 
 @njit(cache=True)
-def advance_simplified(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
-                       vv: np.ndarray, av: np.ndarray, ex_pos: int, out: np.ndarray,
-                       row0: int) -> int:
+def advance_simplified(
+    n: int,
+    state: np.ndarray,
+    p: np.ndarray,
+    zv: np.ndarray,
+    vv: np.ndarray,
+    av: np.ndarray,
+    ex_pos: int,
+    out: np.ndarray,
+    row0: int,
+) -> int:
     """Advance the simplified plant by ``n`` steps; return ``n``. Arguments as
     :func:`advance_integrated`.
 
@@ -526,8 +588,24 @@ def advance_simplified(n: int, state: np.ndarray, p: np.ndarray, zv: np.ndarray,
         state[S_STEPS] = steps
         state[S_AV_PREV] = av[j]
         _count_stop(state, p, h)
-        _write_row(out, (row0 + k) % rows, steps * dt, h, v, a_rel, zv[j], vv[j], av[j],
-                   omega, i, re, state[S_ANGLE], fstop, m, fr)
+        _write_row(
+            out,
+            (row0 + k) % rows,
+            steps * dt,
+            h,
+            v,
+            a_rel,
+            zv[j],
+            vv[j],
+            av[j],
+            omega,
+            i,
+            re,
+            state[S_ANGLE],
+            fstop,
+            m,
+            fr,
+        )
     return n
 
 
@@ -547,8 +625,9 @@ class Plant:
             at the end of the first step).
     """
 
-    def __init__(self, params: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0,
-                 zv_acc0: float = 0.0) -> None:
+    def __init__(
+        self, params: SimSeatParams, h_m: float = 0.0, h_dot_mps: float = 0.0, zv_acc0: float = 0.0
+    ) -> None:
         self.params = params
         self.dt_s = params.dt_s
         self._p = pack_params(params)
@@ -610,8 +689,9 @@ def simplified_damping(p: SimplifiedParams, re_ohm: float) -> float:
 
 
 @njit(cache=True)
-def _imposed_kernel(p: np.ndarray, re: float, amp: float, w: float, bias: float, n: int,
-                    out: np.ndarray) -> None:
+def _imposed_kernel(
+    p: np.ndarray, re: float, amp: float, w: float, bias: float, n: int, out: np.ndarray
+) -> None:
     """Step the integrated plant's physics (:func:`_electromech_step`, :func:`_current_after`)
     along the imposed deflection h = amp sin(w t) instead of solving for the motion."""
     dt = p[P_DT]
@@ -640,9 +720,15 @@ def _imposed_kernel(p: np.ndarray, re: float, amp: float, w: float, bias: float,
         v = v1
 
 
-def imposed_deflection(p: IntegratedParams, re_ohm: float, amplitude_m: float = 0.02,
-                       freq_hz: float = 2.0, cycles: int = 4, dt_s: float = 1e-5,
-                       with_bias: bool = False) -> dict[str, np.ndarray]:
+def imposed_deflection(
+    p: IntegratedParams,
+    re_ohm: float,
+    amplitude_m: float = 0.02,
+    freq_hz: float = 2.0,
+    cycles: int = 4,
+    dt_s: float = 1e-5,
+    with_bias: bool = False,
+) -> dict[str, np.ndarray]:
     """The paper's Fig. 7 test: the test machine imposes h(t) = A sin(2 pi f t).
 
     Each step runs the integrated plant's own step physics (the code :func:`advance_integrated`
@@ -669,8 +755,14 @@ def imposed_deflection(p: IntegratedParams, re_ohm: float, amplitude_m: float = 
     return {name: out[:, j].copy() for j, name in enumerate(names)}
 
 
-def equivalent_damping(t: np.ndarray, h: np.ndarray, force: np.ndarray, freq_hz: float,
-                       amplitude_m: float, skip_cycles: int = 1) -> float:
+def equivalent_damping(
+    t: np.ndarray,
+    h: np.ndarray,
+    force: np.ndarray,
+    freq_hz: float,
+    amplitude_m: float,
+    skip_cycles: int = 1,
+) -> float:
     """Equivalent viscous damping: energy dissipated per cycle / (pi A^2 omega), N s/m.
 
     Rows follow the kernels' convention: equal steps, ``t[k]`` the end of step ``k``, ``h[k]``
@@ -689,6 +781,6 @@ def equivalent_damping(t: np.ndarray, h: np.ndarray, force: np.ndarray, freq_hz:
         raise ValueError("equivalent_damping: no whole cycle after the skipped ones")
     k0 = int(np.searchsorted(t, t0 + 0.5 * dt))
     k1 = int(np.searchsorted(t, t0 + whole * period + 0.5 * dt))
-    work = float(np.sum(force[k0:k1] * (h[k0:k1] - h[k0 - 1:k1 - 1]))) / whole
+    work = float(np.sum(force[k0:k1] * (h[k0:k1] - h[k0 - 1 : k1 - 1]))) / whole
     w = 2.0 * math.pi * freq_hz
     return work / (math.pi * amplitude_m**2 * w)

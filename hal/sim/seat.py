@@ -84,11 +84,17 @@ class SimulatedSeat(SensorSource, RheostatDrive):
             (1 kHz data for ISO 2631 evaluation; about 150 kB per simulated second).
     """
 
-    def __init__(self, params: SimSeatParams, excitation: Excitation, clock: Clock,
-                 record_truth: bool = False) -> None:
+    def __init__(
+        self,
+        params: SimSeatParams,
+        excitation: Excitation,
+        clock: Clock,
+        record_truth: bool = False,
+    ) -> None:
         if not math.isclose(excitation.dt_s, params.dt_s, rel_tol=1e-9, abs_tol=0.0):
-            raise ValueError(f"excitation step {excitation.dt_s} s differs from the plant "
-                             f"step {params.dt_s} s")
+            raise ValueError(
+                f"excitation step {excitation.dt_s} s differs from the plant step {params.dt_s} s"
+            )
         self.params = params
         self._excitation = excitation
         self._clock = clock
@@ -147,9 +153,11 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         n = len(self._zv)
         if n == 0 or len(self._vv) != n or len(self._av) != n:
             # an empty block would make sync() spin forever; unequal ones would misread
-            raise HalIOError(f"excitation {type(self._excitation).__name__} gave a block of "
-                             f"{len(self._zv)}/{len(self._vv)}/{len(self._av)} samples "
-                             f"for {EXCITATION_BLOCK} asked")
+            raise HalIOError(
+                f"excitation {type(self._excitation).__name__} gave a block of "
+                f"{len(self._zv)}/{len(self._vv)}/{len(self._av)} samples "
+                f"for {EXCITATION_BLOCK} asked"
+            )
         self._ex_n = n
         self._ex_pos = 0
 
@@ -173,8 +181,17 @@ class SimulatedSeat(SensorSource, RheostatDrive):
             m = n if n < avail else avail
             if self._record and self._steps + m + 1 > self._out.shape[0]:
                 self._grow(self._steps + m + 1)
-            self._kernel(m, self._state, self._p, self._zv, self._vv, self._av, self._ex_pos,
-                         self._out, self._steps + 1)
+            self._kernel(
+                m,
+                self._state,
+                self._p,
+                self._zv,
+                self._vv,
+                self._av,
+                self._ex_pos,
+                self._out,
+                self._steps + 1,
+            )
             self._ex_pos += m
             self._steps += m
             n -= m

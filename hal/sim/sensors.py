@@ -71,9 +71,18 @@ HEALTH_BASE = 8
 
 
 @njit(cache=True)
-def sense(out: np.ndarray, last_row: int, cp: np.ndarray, cols: np.ndarray,
-          noise: np.ndarray, uni: np.ndarray, ctr: np.ndarray, held: np.ndarray, t: float,
-          vals: np.ndarray) -> None:
+def sense(
+    out: np.ndarray,
+    last_row: int,
+    cp: np.ndarray,
+    cols: np.ndarray,
+    noise: np.ndarray,
+    uni: np.ndarray,
+    ctr: np.ndarray,
+    held: np.ndarray,
+    t: float,
+    vals: np.ndarray,
+) -> None:
     """Read every channel once at plant time ``t`` (row ``last_row`` holds the newest step).
 
     Writes the readings to ``vals[:n]`` and the health key sum(code_c * 8**c) to ``vals[n]``.
@@ -156,10 +165,12 @@ class SensorModel:
         seed: seed of the noise and dropout streams.
     """
 
-    def __init__(self, sensors: SensorsParams, faults: FaultsParams, dt_s: float,
-                 seed: int) -> None:
-        self.cp = np.array([_channel_row(getattr(sensors, ch), getattr(faults, ch), dt_s)
-                            for ch in CHANNELS])
+    def __init__(
+        self, sensors: SensorsParams, faults: FaultsParams, dt_s: float, seed: int
+    ) -> None:
+        self.cp = np.array(
+            [_channel_row(getattr(sensors, ch), getattr(faults, ch), dt_s) for ch in CHANNELS]
+        )
         self.cols = np.array([COL[name] for name in CHANNEL_COLUMNS], dtype=np.int64)
         self.max_delay_steps = int(self.cp[:, C_DELAY].max())
         self._seed = seed
@@ -194,12 +205,23 @@ class SensorModel:
             self._health_cache[key] = health
         return health
 
-    def read(self, out: np.ndarray, last_row: int, t_plant_s: float) -> tuple[list[float],
-                                                                               tuple[Health, ...]]:
+    def read(
+        self, out: np.ndarray, last_row: int, t_plant_s: float
+    ) -> tuple[list[float], tuple[Health, ...]]:
         """Readings (``CHANNELS`` order, plain floats) and their health at plant time ``t``."""
         if self.ctr[0] >= NOISE_BLOCK:
             self._refill()
-        sense(out, last_row, self.cp, self.cols, self.noise, self.uni, self.ctr, self.held,
-              t_plant_s, self.vals)
+        sense(
+            out,
+            last_row,
+            self.cp,
+            self.cols,
+            self.noise,
+            self.uni,
+            self.ctr,
+            self.held,
+            t_plant_s,
+            self.vals,
+        )
         v = self.vals.tolist()
         return v, self.health_of(v[self._n])

@@ -23,9 +23,23 @@ def _run(argv, capsys):
 
 
 def test_evaluate_prints_table3_and_table4_for_every_controller(capsys):
-    code, out, _ = _run(["evaluate", "--config", SIM_YAML, "--scenario", "sine",
-                         "--controllers", "hinf,fixed:0,fixed:50", "--duration", "8",
-                         "--plant", "simplified", "--json"], capsys)
+    code, out, _ = _run(
+        [
+            "evaluate",
+            "--config",
+            SIM_YAML,
+            "--scenario",
+            "sine",
+            "--controllers",
+            "hinf,fixed:0,fixed:50",
+            "--duration",
+            "8",
+            "--plant",
+            "simplified",
+            "--json",
+        ],
+        capsys,
+    )
     assert code == 0
     d = json.loads(out)
     assert d["controllers"] == ["hinf", "fixed:0", "fixed:50"]
@@ -34,13 +48,27 @@ def test_evaluate_prints_table3_and_table4_for_every_controller(capsys):
         assert set(d["table4"][row]) == {"fixed:0", "fixed:50"}
     fw = d["table3"]["fw_rms"]
     assert d["table4"]["fw_rms"]["fixed:0"] == pytest.approx(
-        100 * (fw["hinf"] - fw["fixed:0"]) / fw["fixed:0"], rel=1e-3)
+        100 * (fw["hinf"] - fw["fixed:0"]) / fw["fixed:0"], rel=1e-3
+    )
 
 
 def test_evaluate_text_and_plots(tmp_path, capsys):
-    code, out, _ = _run(["evaluate", "--config", SIM_YAML, "--scenario", "bump",
-                         "--controllers", "hinf,fixed:50", "--plant", "simplified",
-                         "--plots", str(tmp_path)], capsys)
+    code, out, _ = _run(
+        [
+            "evaluate",
+            "--config",
+            SIM_YAML,
+            "--scenario",
+            "bump",
+            "--controllers",
+            "hinf,fixed:50",
+            "--plant",
+            "simplified",
+            "--plots",
+            str(tmp_path),
+        ],
+        capsys,
+    )
     assert code == 0
     assert "Table 3" in out and "Table 4" in out
     pngs = sorted(tmp_path.glob("*.png"))
@@ -50,8 +78,10 @@ def test_evaluate_text_and_plots(tmp_path, capsys):
 
 def test_analyze_reads_back_a_recorded_run(tmp_path, capsys):
     tele = tmp_path / "run.csv"
-    code, out, _ = _run(["simulate", "--config", SIM_YAML, "--duration", "20", "--json",
-                         "--telemetry", str(tele)], capsys)
+    code, out, _ = _run(
+        ["simulate", "--config", SIM_YAML, "--duration", "20", "--json", "--telemetry", str(tele)],
+        capsys,
+    )
     assert code == 0
     sim = json.loads(out)
     code, out, _ = _run(["analyze", str(tele), "--json"], capsys)

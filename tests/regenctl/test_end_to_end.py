@@ -55,8 +55,9 @@ def test_fig15_sweep_hinf_keeps_the_peak_down_with_the_lowest_acceleration(fig15
 
 def test_run_10_s_real_time_counts_every_period_and_every_row(tmp_path, capsys):
     tele = tmp_path / "run.csv"
-    rc = main(["run", "--config", str(SIM_YAML), "--duration", "10", "--json",
-               "--telemetry", str(tele)])
+    rc = main(
+        ["run", "--config", str(SIM_YAML), "--duration", "10", "--json", "--telemetry", str(tele)]
+    )
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert abs(summary["cycles"] + summary["missed_deadlines"] - 1000) <= 1
@@ -69,13 +70,33 @@ def test_run_10_s_real_time_counts_every_period_and_every_row(tmp_path, capsys):
 
 
 def test_simulate_json_has_the_promised_fields(capsys):
-    rc = main(["simulate", "--config", str(SIM_YAML), "--scenario", "sine", "--controller",
-               "hinf", "--duration", "5", "--json"])
+    rc = main(
+        [
+            "simulate",
+            "--config",
+            str(SIM_YAML),
+            "--scenario",
+            "sine",
+            "--controller",
+            "hinf",
+            "--duration",
+            "5",
+            "--json",
+        ]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("cycles", "missed_deadlines", "rms_seat_acc", "max_deflection_m",
-                "max_seat_displacement_m", "power_rms_w", "power_max_w", "energy_j",
-                "real_time_factor"):
+    for key in (
+        "cycles",
+        "missed_deadlines",
+        "rms_seat_acc",
+        "max_deflection_m",
+        "max_seat_displacement_m",
+        "power_rms_w",
+        "power_max_w",
+        "energy_j",
+        "real_time_factor",
+    ):
         assert key in out, key
     assert out["cycles"] == 500 and out["missed_deadlines"] == 0
     assert out["energy_j"] > 0
@@ -83,8 +104,9 @@ def test_simulate_json_has_the_promised_fields(capsys):
 
 def _fault_cfg(mode: str, channel: str = "seat_acc"):
     cfg = load_config(SIM_YAML)
-    data = {"hal": {"sim": {"faults": {channel: {"mode": mode, "start_s": 2.0,
-                                                   "duration_s": 1.0}}}}}
+    data = {
+        "hal": {"sim": {"faults": {channel: {"mode": mode, "start_s": 2.0, "duration_s": 1.0}}}}
+    }
     faulty = parse_config(data)
     return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=faulty.hal.sim))
 

@@ -121,8 +121,17 @@ def make_loop(clock=None, plan=None, fail_on=(), log=None, **kw):
     rheo = FakeRheostat(fail_on)
     ctl = FakeController()
     rec = Recorder()
-    loop = ControlLoop(sensors, rheo, ctl, clock, 0.01, telemetry=rec, log=log,
-                       stats_interval_s=kw.pop("stats_interval_s", 0.0), **kw)
+    loop = ControlLoop(
+        sensors,
+        rheo,
+        ctl,
+        clock,
+        0.01,
+        telemetry=rec,
+        log=log,
+        stats_interval_s=kw.pop("stats_interval_s", 0.0),
+        **kw,
+    )
     return loop, sensors, rheo, ctl, rec
 
 
@@ -319,7 +328,8 @@ def test_controller_exception_fails_safe_and_the_loop_goes_on():
 
 def test_progress_is_reported_every_interval_of_loop_time():
     calls = []
-    loop, *_ = make_loop(progress=lambda d, t: calls.append((round(d, 6), t)),
-                         progress_interval_s=1.0)
+    loop, *_ = make_loop(
+        progress=lambda d, t: calls.append((round(d, 6), t)), progress_interval_s=1.0
+    )
     loop.run(3.5)
     assert calls == [(1.0, 3.5), (2.0, 3.5), (3.0, 3.5)]

@@ -8,8 +8,10 @@ from regenctl.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter, read_t
 
 
 def _row(i):
-    return tuple(float(i) if c not in ("cycle", "branch", "health", "fault", "missed") else i
-                 for c in COLUMNS)
+    return tuple(
+        float(i) if c not in ("cycle", "branch", "health", "fault", "missed") else i
+        for c in COLUMNS
+    )
 
 
 def test_rows_written_equal_rows_recorded(tmp_path):

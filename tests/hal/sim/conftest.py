@@ -25,8 +25,9 @@ class SineFloor:
 
     duration_s = None
 
-    def __init__(self, dt_s: float, amplitude_m: float = 0.0, freq_hz: float = 1.0,
-                 fade_s: float = 0.0) -> None:
+    def __init__(
+        self, dt_s: float, amplitude_m: float = 0.0, freq_hz: float = 1.0, fade_s: float = 0.0
+    ) -> None:
         self.dt_s = dt_s
         self.amplitude_m = amplitude_m
         self.freq_hz = freq_hz
@@ -47,8 +48,11 @@ class SineFloor:
         else:
             e0, e1, e2 = np.ones_like(t), np.zeros_like(t), np.zeros_like(t)
         a = self.amplitude_m
-        return (a * e0 * s, a * (e1 * s + e0 * w * c),
-                a * (e2 * s + 2.0 * e1 * w * c - e0 * w * w * s))
+        return (
+            a * e0 * s,
+            a * (e1 * s + e0 * w * c),
+            a * (e2 * s + 2.0 * e1 * w * c - e0 * w * w * s),
+        )
 
     def next_block(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         block = self.samples(self._k, n)
@@ -62,16 +66,23 @@ class SineFloor:
 def quiet_sensors() -> SensorsParams:
     """Sensors with no noise, bias, quantisation, delay or range limits (exact readings)."""
     ch = ChannelSensorParams()
-    return SensorsParams(deflection=ch, seat_acc=ch, base_acc=ch, current=ch, voltage=ch,
-                         rheostat_angle=ch)
+    return SensorsParams(
+        deflection=ch, seat_acc=ch, base_acc=ch, current=ch, voltage=ch, rheostat_angle=ch
+    )
 
 
 RunPlant = Callable[..., tuple[dict[str, np.ndarray], Plant]]
 
 
-def _run_plant(params: SimSeatParams, re_ohm: float, duration_s: float, amplitude_m: float,
-               freq_hz: float, fade_s: float = 0.0, h_m: float = 0.0,
-               ) -> tuple[dict[str, np.ndarray], Plant]:
+def _run_plant(
+    params: SimSeatParams,
+    re_ohm: float,
+    duration_s: float,
+    amplitude_m: float,
+    freq_hz: float,
+    fade_s: float = 0.0,
+    h_m: float = 0.0,
+) -> tuple[dict[str, np.ndarray], Plant]:
     """Run ``params``' plant at a fixed Re against a sine floor; outputs at t = dt .. duration."""
     floor = SineFloor(params.dt_s, amplitude_m, freq_hz, fade_s)
     n = round(duration_s / params.dt_s)

@@ -66,8 +66,9 @@ def test_fig7_damping_follows_the_plant_generator_constants() -> None:
     assert fig7_damping(half, 5.0) == pytest.approx(fig7_damping(p, 5.0) / 2, rel=2e-3)
 
 
-def regressed_damping(run_plant, re_ohm: float, amplitude_m: float = 0.015,
-                      freq_hz: float = 2.0) -> float:
+def regressed_damping(
+    run_plant, re_ohm: float, amplitude_m: float = 0.015, freq_hz: float = 2.0
+) -> float:
     """Damping of the free-running plant (no friction): least squares of the step-mean
     resisting force on [h at the step start, mean h' over the step, 1] in the steady state of a
     sine floor. The inertia part is in phase with h, the rotor's v^2 term at 2 f: neither leaks
@@ -81,10 +82,10 @@ def regressed_damping(run_plant, re_ohm: float, amplitude_m: float = 0.015,
     n0 = round(2.0 / params.dt_s)
     h, v, av = out["h"], out["h_dot"], out["zv_acc"]
     a_rel = (out["zs_acc"] - av)[n0:]
-    av_mean = 0.5 * (av[n0 - 1:-1] + av[n0:])
+    av_mean = 0.5 * (av[n0 - 1 : -1] + av[n0:])
     m = params.integrated.mass_kg
     resisting = -(m * (a_rel + av_mean) + out["endstop_force"][n0:])
-    x = np.column_stack([h[n0 - 1:-1], 0.5 * (v[n0 - 1:-1] + v[n0:]), np.ones(len(resisting))])
+    x = np.column_stack([h[n0 - 1 : -1], 0.5 * (v[n0 - 1 : -1] + v[n0:]), np.ones(len(resisting))])
     coef, *_ = np.linalg.lstsq(x, resisting, rcond=None)
     assert np.abs(h).max() < params.integrated.end_stops.hi_m  # no end-stop contact
     return float(coef[1])
@@ -123,7 +124,7 @@ def test_long_run_is_stable(run_plant, re_ohm: float) -> None:
     # bounded and not drifting: the last minute looks like the one before it
     h = out["h"]
     n = len(h) // 10
-    assert np.abs(h[-n:]).max() == pytest.approx(np.abs(h[-2 * n: -n]).max(), rel=0.05)
+    assert np.abs(h[-n:]).max() == pytest.approx(np.abs(h[-2 * n : -n]).max(), rel=0.05)
 
 
 @pytest.mark.parametrize("re_ohm", [0.0, 5.0, 50.0])
@@ -227,8 +228,9 @@ def test_rectifier_drop_blocks_small_emf_and_lowers_the_current(run_plant) -> No
     # released at 10 mm/s (EMF ~0.6 V): a 2 V rectifier drop keeps the current near zero
     ip = IntegratedParams(f0_n=0.0)
     plain = Plant(SimSeatParams(integrated=ip), h_dot_mps=0.01)
-    drop = Plant(SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)),
-                 h_dot_mps=0.01)
+    drop = Plant(
+        SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)), h_dot_mps=0.01
+    )
     z = np.zeros(20)
     for plant in (plain, drop):
         plant.set_resistance(0.0)
@@ -237,8 +239,14 @@ def test_rectifier_drop_blocks_small_emf_and_lowers_the_current(run_plant) -> No
     assert np.abs(i_drop).max() < 0.01 * np.abs(i_plain).max()
     # at speed the drop takes ~Vd / R off the current
     base, _ = run_plant(SimSeatParams(integrated=ip), 5.0, 3.0, 0.02, 3.0, fade_s=1.0)
-    lossy, _ = run_plant(SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)),
-                         5.0, 3.0, 0.02, 3.0, fade_s=1.0)
+    lossy, _ = run_plant(
+        SimSeatParams(integrated=dataclasses.replace(ip, diode_drop_v=2.0)),
+        5.0,
+        3.0,
+        0.02,
+        3.0,
+        fade_s=1.0,
+    )
     assert np.abs(base["i"]).max() - np.abs(lossy["i"]).max() == pytest.approx(0.2, abs=0.05)
 
 
@@ -253,18 +261,21 @@ def test_lever_is_guarded_when_the_state_leaves_the_geometry() -> None:
     assert plant.end_stop_hits >= 1
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"l0_m": 0.05, "h0_m": 0.06}, "reaches [|]H[|]"),
-    ({"end_stops": EndStopParams(lo_m=-0.5, hi_m=0.5)}, "reaches [|]H[|]"),
-    ({"h0_m": 0.2}, "reaches [|]H[|]"),
-    ({"mass_kg": 0.0}, "mass_kg"),
-    ({"ri_ohm": -1.0}, "ri_ohm"),
-    ({"inductance_h": 0.0}, "inductance_h"),
-    ({"ke_vspr": math.nan}, "ke_vspr"),
-    ({"kt_nmpa": 0.0}, "kt_nmpa"),
-    ({"f0_n": -1.0}, "f0_n"),
-    ({"jm_kgm2": -1e-5}, "jm_kgm2"),
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"l0_m": 0.05, "h0_m": 0.06}, "reaches [|]H[|]"),
+        ({"end_stops": EndStopParams(lo_m=-0.5, hi_m=0.5)}, "reaches [|]H[|]"),
+        ({"h0_m": 0.2}, "reaches [|]H[|]"),
+        ({"mass_kg": 0.0}, "mass_kg"),
+        ({"ri_ohm": -1.0}, "ri_ohm"),
+        ({"inductance_h": 0.0}, "inductance_h"),
+        ({"ke_vspr": math.nan}, "ke_vspr"),
+        ({"kt_nmpa": 0.0}, "kt_nmpa"),
+        ({"f0_n": -1.0}, "f0_n"),
+        ({"jm_kgm2": -1e-5}, "jm_kgm2"),
+    ],
+)
 def test_integrated_params_reject_impossible_values(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         IntegratedParams(**kw)
@@ -275,8 +286,7 @@ def test_integrated_params_accept_the_wide_stroke_of_the_fig15_config() -> None:
     IntegratedParams(end_stops=EndStopParams(lo_m=-0.2, hi_m=0.2))
 
 
-@pytest.mark.parametrize(("lo", "hi"), [(0.0, 0.06), (-0.06, 0.0), (0.01, 0.06),
-                                        (-0.06, math.nan)])
+@pytest.mark.parametrize(("lo", "hi"), [(0.0, 0.06), (-0.06, 0.0), (0.01, 0.06), (-0.06, math.nan)])
 def test_end_stops_must_straddle_the_equilibrium(lo: float, hi: float) -> None:
     with pytest.raises(ValueError, match="lo_m < 0 < hi_m"):
         EndStopParams(lo_m=lo, hi_m=hi)

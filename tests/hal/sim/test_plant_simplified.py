@@ -59,10 +59,11 @@ def test_stiffness_and_damping_fall_as_resistance_rises() -> None:
 
 def measured_free_decay(re_ohm: float, dt_s: float = 1e-3) -> tuple[float, float]:
     """Release from 20 mm with a still floor and no friction; return measured (wn, zeta)."""
-    params = SimSeatParams(plant="simplified", dt_s=dt_s,
-                           simplified=SimplifiedParams(f0_n=0.0,
-                                                       end_stops=EndStopParams(lo_m=-0.2,
-                                                                               hi_m=0.2)))
+    params = SimSeatParams(
+        plant="simplified",
+        dt_s=dt_s,
+        simplified=SimplifiedParams(f0_n=0.0, end_stops=EndStopParams(lo_m=-0.2, hi_m=0.2)),
+    )
     plant = Plant(params, h_m=0.02)
     plant.set_resistance(re_ohm)
     n = round(3.0 / dt_s)
@@ -75,7 +76,7 @@ def measured_free_decay(re_ohm: float, dt_s: float = 1e-3) -> tuple[float, float
     tz = t[idx] - h[idx] * (t[idx + 1] - t[idx]) / (h[idx + 1] - h[idx])
     wd = math.pi / float(np.mean(np.diff(tz[:4])))
     # successive extrema shrink by exp(-sigma pi / wd)
-    ext = [float(np.max(np.abs(h[idx[k] + 1: idx[k + 1] + 1]))) for k in range(2)]
+    ext = [float(np.max(np.abs(h[idx[k] + 1 : idx[k + 1] + 1]))) for k in range(2)]
     sigma = math.log(ext[0] / ext[1]) * wd / math.pi
     wn = math.hypot(wd, sigma)
     return wn, sigma / wn
@@ -106,18 +107,21 @@ def test_friction_releases_above_its_threshold(run_plant) -> None:
     assert np.ptp(out["h"]) > 5e-3
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"mass_kg": 0.0}, "mass_kg"),
-    ({"mass_kg": math.nan}, "mass_kg"),
-    ({"bk_ohm": 0.0}, "bk_ohm"),
-    ({"bc_ohm": -1.0}, "bc_ohm"),
-    ({"f0_n": -1.0}, "f0_n"),
-    ({"ak": math.inf}, "ak"),
-    ({"ak": -20000.0}, "stiffness k"),  # k(0) = 4500 - 8529 - 100 < 0
-    ({"ck_npm": -5000.0}, "stiffness k"),  # k(inf) = k0 + ck < 0
-    ({"cc_nspm": -200.0}, "damping c"),  # c(inf) = c0 + cc < 0
-    ({"ac": -5000.0}, "damping c"),  # c(0) < 0
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"mass_kg": 0.0}, "mass_kg"),
+        ({"mass_kg": math.nan}, "mass_kg"),
+        ({"bk_ohm": 0.0}, "bk_ohm"),
+        ({"bc_ohm": -1.0}, "bc_ohm"),
+        ({"f0_n": -1.0}, "f0_n"),
+        ({"ak": math.inf}, "ak"),
+        ({"ak": -20000.0}, "stiffness k"),  # k(0) = 4500 - 8529 - 100 < 0
+        ({"ck_npm": -5000.0}, "stiffness k"),  # k(inf) = k0 + ck < 0
+        ({"cc_nspm": -200.0}, "damping c"),  # c(inf) = c0 + cc < 0
+        ({"ac": -5000.0}, "damping c"),  # c(0) < 0
+    ],
+)
 def test_simplified_params_reject_impossible_values(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         SimplifiedParams(**kw)

@@ -18,7 +18,8 @@ from hal.sim.seat import SimulatedSeat
 
 commands = st.lists(
     st.tuples(st.floats(-30.0, 130.0, allow_nan=False), st.integers(1, 120)),
-    min_size=1, max_size=25,
+    min_size=1,
+    max_size=25,
 )
 
 
@@ -40,8 +41,11 @@ def run_commands(params: SimSeatParams, seq, floor=None) -> dict[str, np.ndarray
 
 
 @settings(max_examples=60, deadline=None)
-@given(seq=commands, rate=st.sampled_from([50.0, 600.0, 5000.0]),
-       plant=st.sampled_from(["integrated", "simplified"]))
+@given(
+    seq=commands,
+    rate=st.sampled_from([50.0, 600.0, 5000.0]),
+    plant=st.sampled_from(["integrated", "simplified"]),
+)
 def test_rheostat_never_exceeds_its_rate_limit(seq, rate: float, plant: str) -> None:
     rh = RheostatParams(rate_limit_deg_s=rate)
     params = SimSeatParams(plant=plant, rheostat=rh)
@@ -137,18 +141,21 @@ def test_initial_angle_sets_the_starting_resistance() -> None:
     assert np.all(out["re_ohm"] == 10.0)
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"r_min_ohm": 50.0}, "r_min_ohm < r_max_ohm"),
-    ({"r_min_ohm": -1.0}, "r_min_ohm"),
-    ({"r_max_ohm": math.inf}, "r_max_ohm"),
-    ({"deg_per_ohm": 3.0}, "never be reached"),  # 50 Ohm at 150 deg > 100 deg of travel
-    ({"angle_max_deg": 80.0, "initial_angle_deg": 0.0}, "never be reached"),
-    ({"deg_per_ohm": 0.0}, "deg_per_ohm"),
-    ({"initial_angle_deg": 120.0}, "initial_angle_deg"),
-    ({"initial_angle_deg": -1.0}, "initial_angle_deg"),
-    ({"rate_limit_deg_s": 0.0}, "rate_limit_deg_s"),
-    ({"rate_limit_deg_s": math.nan}, "rate_limit_deg_s"),
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"r_min_ohm": 50.0}, "r_min_ohm < r_max_ohm"),
+        ({"r_min_ohm": -1.0}, "r_min_ohm"),
+        ({"r_max_ohm": math.inf}, "r_max_ohm"),
+        ({"deg_per_ohm": 3.0}, "never be reached"),  # 50 Ohm at 150 deg > 100 deg of travel
+        ({"angle_max_deg": 80.0, "initial_angle_deg": 0.0}, "never be reached"),
+        ({"deg_per_ohm": 0.0}, "deg_per_ohm"),
+        ({"initial_angle_deg": 120.0}, "initial_angle_deg"),
+        ({"initial_angle_deg": -1.0}, "initial_angle_deg"),
+        ({"rate_limit_deg_s": 0.0}, "rate_limit_deg_s"),
+        ({"rate_limit_deg_s": math.nan}, "rate_limit_deg_s"),
+    ],
+)
 def test_rheostat_params_reject_inconsistent_values(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         RheostatParams(**kw)

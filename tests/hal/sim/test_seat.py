@@ -13,12 +13,19 @@ from hal.sim.plant import OUT_COLUMNS
 from hal.sim.seat import SeatTruth, SimulatedSeat
 
 
-def make_seat(sine_floor, params: SimSeatParams | None = None, start_s: float = 0.0,
-              record: bool = False, amplitude_m: float = 0.02, freq_hz: float = 2.0):
+def make_seat(
+    sine_floor,
+    params: SimSeatParams | None = None,
+    start_s: float = 0.0,
+    record: bool = False,
+    amplitude_m: float = 0.02,
+    freq_hz: float = 2.0,
+):
     params = params or SimSeatParams()
     clock = VirtualClock(start_s)
-    seat = SimulatedSeat(params, sine_floor(params.dt_s, amplitude_m, freq_hz), clock,
-                         record_truth=record)
+    seat = SimulatedSeat(
+        params, sine_floor(params.dt_s, amplitude_m, freq_hz), clock, record_truth=record
+    )
     return seat, clock
 
 
@@ -38,9 +45,18 @@ def test_plant_time_zero_is_the_clock_at_open_and_reads_follow_the_clock(sine_fl
         assert seat.steps == 10 * k
         assert s.t_s == pytest.approx(1234.5 + 0.01 * k, abs=1e-9)
     assert isinstance(s, Sample)
-    assert all(type(getattr(s, f)) is float for f in ("t_s", "deflection_m", "seat_acc_mps2",
-                                                      "base_acc_mps2", "current_a", "voltage_v",
-                                                      "rheostat_angle_deg"))
+    assert all(
+        type(getattr(s, f)) is float
+        for f in (
+            "t_s",
+            "deflection_m",
+            "seat_acc_mps2",
+            "base_acc_mps2",
+            "current_a",
+            "voltage_v",
+            "rheostat_angle_deg",
+        )
+    )
 
 
 def test_partial_steps_are_carried_to_the_next_read(sine_floor) -> None:
@@ -93,9 +109,24 @@ def test_truth_and_truth_record(sine_floor) -> None:
     clock.advance(100.0)  # beyond the first record chunk
     seat.read()
     rec = seat.truth_record()
-    assert set(rec) >= {"t", "zs", "zs_dot", "zs_acc", "zv", "zv_dot", "zv_acc", "h", "h_dot",
-                        "i", "load_current", "load_voltage", "power", "re_ohm", "angle_deg",
-                        "endstop_force"}
+    assert set(rec) >= {
+        "t",
+        "zs",
+        "zs_dot",
+        "zs_acc",
+        "zv",
+        "zv_dot",
+        "zv_acc",
+        "h",
+        "h_dot",
+        "i",
+        "load_current",
+        "load_voltage",
+        "power",
+        "re_ohm",
+        "angle_deg",
+        "endstop_force",
+    }
     assert all(v.dtype == np.float64 and len(v) == 100001 for v in rec.values())
     np.testing.assert_allclose(rec["t"], np.arange(100001) * 1e-3, atol=1e-9)
     np.testing.assert_allclose(rec["h"], rec["zs"] - rec["zv"], atol=1e-12)

@@ -19,8 +19,14 @@ from hal.sim.plant import COL
 from hal.sim.seat import SimulatedSeat
 from hal.sim.sensors import CHANNEL_COLUMNS
 
-FIELDS = ("deflection_m", "seat_acc_mps2", "base_acc_mps2", "current_a", "voltage_v",
-          "rheostat_angle_deg")
+FIELDS = (
+    "deflection_m",
+    "seat_acc_mps2",
+    "base_acc_mps2",
+    "current_a",
+    "voltage_v",
+    "rheostat_angle_deg",
+)
 
 
 def with_sensor(params: SimSeatParams, channel: str, **kw) -> SimSeatParams:
@@ -33,8 +39,7 @@ def with_fault(params: SimSeatParams, channel: str, **kw) -> SimSeatParams:
     return dataclasses.replace(params, faults=faults)
 
 
-def read_many(params: SimSeatParams, floor, n: int, period_s: float = 0.01,
-              record: bool = False):
+def read_many(params: SimSeatParams, floor, n: int, period_s: float = 0.01, record: bool = False):
     clock = VirtualClock()
     seat = SimulatedSeat(params, floor, clock, record_truth=record)
     seat.open()
@@ -100,18 +105,17 @@ def test_same_seed_same_run_and_another_seed_another_run(sine_floor) -> None:
     params = SimSeatParams(seed=7)
     a, _ = read_many(params, sine_floor(params.dt_s, 0.02, 2.0), 300)
     b, _ = read_many(params, sine_floor(params.dt_s, 0.02, 2.0), 300)
-    c, _ = read_many(dataclasses.replace(params, seed=8), sine_floor(params.dt_s, 0.02, 2.0),
-                     300)
+    c, _ = read_many(dataclasses.replace(params, seed=8), sine_floor(params.dt_s, 0.02, 2.0), 300)
     assert a == b
     assert column(a, "seat_acc").tolist() != column(c, "seat_acc").tolist()
 
 
-def test_reading_outside_the_range_saturates_and_reports_out_of_range(exact_params,
-                                                                      sine_floor) -> None:
+def test_reading_outside_the_range_saturates_and_reports_out_of_range(
+    exact_params, sine_floor
+) -> None:
     params = with_sensor(exact_params(), "base_acc", range_lo=-0.5, range_hi=0.5)
     f = 2.0
-    samples, _ = read_many(params, sine_floor(params.dt_s, 1.0 / (2 * math.pi * f) ** 2, f),
-                           200)
+    samples, _ = read_many(params, sine_floor(params.dt_s, 1.0 / (2 * math.pi * f) ** 2, f), 200)
     x = column(samples, "base_acc")
     hl = np.array(health(samples, "base_acc"))
     outside = hl == Health.OUT_OF_RANGE
@@ -185,8 +189,7 @@ def test_nan_fault_gives_nan_and_invalid(exact_params, sine_floor) -> None:
 
 def test_out_of_range_fault_gives_a_value_beyond_the_range(exact_params, sine_floor) -> None:
     params = with_sensor(exact_params(), "rheostat_angle", range_lo=-5.0, range_hi=105.0)
-    params = with_fault(params, "rheostat_angle", mode="out_of_range", start_s=0.5,
-                        duration_s=0.5)
+    params = with_fault(params, "rheostat_angle", mode="out_of_range", start_s=0.5, duration_s=0.5)
     samples, _ = read_many(params, sine_floor(params.dt_s), 150)
     t = np.array([s.t_s for s in samples])
     inside = (t >= 0.5 - 1e-9) & (t < 1.0 - 1e-9)
@@ -216,26 +219,32 @@ def test_default_sensors_are_small_but_on(sine_floor) -> None:
     assert seat.truth.h == 0.0
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"noise_std": -0.1}, "noise_std"),
-    ({"quantum": -1e-3}, "quantum"),
-    ({"delay_s": -1e-3}, "delay_s"),
-    ({"delay_s": math.nan}, "delay_s"),
-    ({"bias": math.inf}, "bias"),
-    ({"range_lo": 1.0, "range_hi": -1.0}, "range_lo"),
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"noise_std": -0.1}, "noise_std"),
+        ({"quantum": -1e-3}, "quantum"),
+        ({"delay_s": -1e-3}, "delay_s"),
+        ({"delay_s": math.nan}, "delay_s"),
+        ({"bias": math.inf}, "bias"),
+        ({"range_lo": 1.0, "range_hi": -1.0}, "range_lo"),
+    ],
+)
 def test_sensor_params_reject_impossible_values(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ChannelSensorParams(**kw)
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"mode": "freeze", "start_s": -1.0}, "start_s"),
-    ({"mode": "freeze", "duration_s": -1.0}, "duration_s"),
-    ({"mode": "dropout", "dropout_rate": 1.5}, "dropout_rate"),
-    ({"mode": "dropout", "dropout_rate": math.nan}, "dropout_rate"),
-    ({"mode": "melt"}, "fault mode"),
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"mode": "freeze", "start_s": -1.0}, "start_s"),
+        ({"mode": "freeze", "duration_s": -1.0}, "duration_s"),
+        ({"mode": "dropout", "dropout_rate": 1.5}, "dropout_rate"),
+        ({"mode": "dropout", "dropout_rate": math.nan}, "dropout_rate"),
+        ({"mode": "melt"}, "fault mode"),
+    ],
+)
 def test_fault_params_reject_impossible_values(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ChannelFaultParams(**kw)
