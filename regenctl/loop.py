@@ -10,11 +10,19 @@ and in the row's ``missed`` column) and runs once, late; it never bursts to catc
 ros2_control's controller manager does. ``cycles + missed_deadlines`` equals the number of grid
 periods in the run.
 
-Faults: a HAL exception on read, a sample whose control channels (deflection, seat and base
-acceleration) are unhealthy, or a failed write never stops the loop. The controller's fail-safe
-command (the configured fail-safe resistance, rate-limited) goes out in the same cycle, the
-fault is logged once when it starts, then at most every ``fault_log_interval_s`` while it lasts,
-and once when it clears. Telemetry still gets its row.
+Faults never stop the loop:
+
+* any exception from ``read()`` (or a read that returns no Sample): the controller's fail-safe
+  command (the configured fail-safe resistance, rate-limited) goes out in the same cycle;
+* a sample whose control channels (deflection, seat and base acceleration) are unhealthy or not
+  finite: the controller decides, in the same cycle (a force law fails safe at once, or coasts
+  for ``control.estimator.max_coast_s``; a fixed law keeps its resistance);
+* any exception from ``command_angle()``: recorded and logged; the rheostat stays where it was,
+  and the next cycle commands again;
+* an exception inside the controller: fail-safe command.
+
+Each kind is logged when it starts, while it lasts and when it clears, at most once every
+``fault_log_interval_s`` (see :class:`FaultLog`). Telemetry still gets its row.
 """
 
 from __future__ import annotations
@@ -44,10 +52,13 @@ from regenctl.timing import DurationStats, window_summary_us
 CONTROL_CHANNELS: tuple[str, ...] = ("deflection", "seat_acc", "base_acc")
 _CONTROL_MASK = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
 _ALL_MASK = (1 << len(CHANNELS)) - 1
-_CONTROL_FIELDS = (
+_VALUE_FIELDS = (
     ("deflection", "deflection_m"),
     ("seat_acc", "seat_acc_mps2"),
     ("base_acc", "base_acc_mps2"),
+    ("current", "current_a"),
+    ("voltage", "voltage_v"),
+    ("rheostat_angle", "rheostat_angle_deg"),
 )
 
 FAULT_NONE = 0
@@ -67,9 +78,9 @@ def health_mask(sample: Sample) -> int:
 
 
 def _nonfinite_mask(sample: Sample) -> int:
-    """Bits of the control channels whose value is NaN or infinite (whatever their health)."""
+    """Bits of the channels whose value is NaN or infinite (whatever their health says)."""
     mask = 0
-    for channel, attr in _CONTROL_FIELDS:
+    for channel, attr in _VALUE_FIELDS:
         if not isfinite(getattr(sample, attr)):
             mask |= 1 << CHANNEL_INDEX[channel]
     return mask
@@ -311,20 +322,24 @@ class ControlLoop:
                         isfinite(sample.deflection_m)
                         and isfinite(sample.seat_acc_mps2)
                         and isfinite(sample.base_acc_mps2)
+                        and isfinite(sample.current_a)
+                        and isfinite(sample.voltage_v)
+                        and isfinite(sample.rheostat_angle_deg)
                     ):
                         mask |= _nonfinite_mask(sample)
                     try:
+                        # The controller decides what an unhealthy channel means (fail safe
+                        # at once, or coast for control.estimator.max_coast_s): one estimator
+                        # update per cycle, never two.
                         cmd = controller.step(sample)
                     except Exception as exc:  # a controller bug must not stop it
                         faults.raise_(
                             "controller_error", deadline, error=f"{type(exc).__name__}: {exc}"
                         )
-                        cmd = controller.fail_safe(sample)
+                        cmd = controller.fail_safe(None)
                     if mask & _CONTROL_MASK:
                         fault = FAULT_SAMPLE
                         faults.raise_("unhealthy_sample", deadline, channels=_names(mask))
-                        if cmd.branch != Branch.FAIL_SAFE and cmd.branch != Branch.FIXED:
-                            cmd = controller.fail_safe(sample)  # defence in depth
                     elif "unhealthy_sample" in faults.active:
                         faults.clear("unhealthy_sample", deadline)
                 else:

@@ -28,14 +28,14 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from hal.base import Health, Sample
+from hal.base import CHANNEL_INDEX, Health, Sample
 from regenctl.control.estimator import EstimatorParams, StateEstimator
 from regenctl.control.laws import HInfinityLaw, Law
 from regenctl.control.mapping import AngleRateLimiter, Branch, force_at_resistance, map_force
 from regenctl.control.model import SeatModel
 
 _NAN = math.nan
-_ANGLE = 5  # index of "rheostat_angle" in hal.base.CHANNELS
+_ANGLE = CHANNEL_INDEX["rheostat_angle"]
 # Module constants: an enum member lookup on its class costs ~70 ns, every cycle.
 _OK = Health.OK
 _FIXED = int(Branch.FIXED)
@@ -152,10 +152,16 @@ class Controller:
             self._pending = None
 
     def _seed(self, sample: Sample | None) -> float | None:
+        """The measured angle, when it is healthy, finite and inside the rheostat's travel
+        (a reading outside it is a sensor fault, not a position to start rate limiting from)."""
         if sample is None or sample.health[_ANGLE] != _OK:
             return None
         angle = sample.rheostat_angle_deg
-        return angle if math.isfinite(angle) else None
+        lim = self.limiter
+        slack = lim.max_step_deg
+        if not (math.isfinite(angle) and lim.lo_deg - slack <= angle <= lim.hi_deg + slack):
+            return None
+        return angle
 
     def _finish(
         self,

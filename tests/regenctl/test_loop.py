@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import pytest
@@ -47,7 +49,14 @@ class FakeController:
         self.fail_safes = 0
 
     def step(self, sample):
+        """Like regenctl's Controller with max_coast_s = 0: fail safe on a bad control channel."""
         self.steps += 1
+        if any(sample.health[CHANNEL_INDEX[c]] for c in ("deflection", "seat_acc", "base_acc")):
+            return Cmd(branch=Branch.FAIL_SAFE, re_cmd_ohm=5.0, angle_cmd_deg=10.0)
+        if not all(
+            map(math.isfinite, (sample.deflection_m, sample.seat_acc_mps2, sample.base_acc_mps2))
+        ):
+            return Cmd(branch=Branch.FAIL_SAFE, re_cmd_ohm=5.0, angle_cmd_deg=10.0)
         return Cmd(x1_m=sample.deflection_m)
 
     def fail_safe(self, sample):
@@ -195,7 +204,7 @@ def test_unhealthy_control_channel_goes_fail_safe_other_channel_does_not():
     assert rec.rows[6][17] == 0 and rec.rows[6][9] == 0  # current is logged, control goes on
     assert rec.rows[5][16] == 1 << CHANNEL_INDEX["seat_acc"]
     assert rec.rows[6][16] == 1 << CHANNEL_INDEX["current"]
-    assert ctl.fail_safes == 1
+    assert ctl.fail_safes == 0  # the controller decided; the loop did not call it twice
 
 
 def test_write_error_is_recorded_and_does_not_stop_the_loop():
@@ -333,3 +342,50 @@ def test_progress_is_reported_every_interval_of_loop_time():
     )
     loop.run(3.5)
     assert calls == [(1.0, 3.5), (2.0, 3.5), (3.0, 3.5)]
+
+
+def test_non_finite_value_on_any_channel_sets_its_health_bit():
+    loop, sensors, _r, _c, rec = make_loop()
+    orig = sensors.read
+
+    def read():
+        s = orig()
+        if sensors.n == 3:
+            return Sample(s.t_s, s.deflection_m, 0.0, 0.0, float("inf"), float("nan"), 20.0)
+        return s
+
+    sensors.read = read
+    loop.run(0.1)
+    row = rec.rows[2]
+    assert row[16] == (1 << CHANNEL_INDEX["current"]) | (1 << CHANNEL_INDEX["voltage"])
+    assert row[17] == 0  # not a control channel: control goes on, the row says what was bad
+
+
+def test_real_controller_gets_one_estimator_update_per_cycle_through_faults(monkeypatch):
+    from regenctl import app
+    from regenctl.config import Config
+
+    cfg = Config()
+    # let the estimator coast over short gaps: the loop must not override it (and update twice)
+    est = dataclasses.replace(cfg.control.estimator, max_coast_s=0.05)
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, estimator=est))
+    ctl = app.build_controller(cfg, app.build_law(cfg, "hinf"))
+    from regenctl.control.estimator import StateEstimator
+
+    calls = []
+    orig = StateEstimator.update_sample
+
+    def counted(self, sample):
+        calls.append(sample.t_s)
+        return orig(self, sample)
+
+    monkeypatch.setattr(StateEstimator, "update_sample", counted)
+    clock = VirtualClock()
+    sensors = FakeSensors(clock, {n: "seat_acc" for n in range(10, 20)})
+    loop = ControlLoop(
+        sensors, FakeRheostat(), ctl, clock, 0.01, telemetry=Recorder(), stats_interval_s=0.0
+    )
+    res = loop.run(0.5)
+    assert res.cycles == 50
+    assert len(calls) == len(set(calls)) == 50
+    assert 0 < res.fail_safe_cycles < 10  # coasted first, then failed safe

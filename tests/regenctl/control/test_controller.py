@@ -130,6 +130,14 @@ def test_without_a_measured_angle_the_last_command_seeds_the_rate_limit() -> Non
     assert out[-1] == 100.0
 
 
+def test_a_healthy_looking_angle_outside_the_travel_does_not_seed_the_rate_limit() -> None:
+    c = make(FixedResistanceLaw(50.0))
+    c.step(sample(0, angle=0.0))  # measured 0 deg: first command 6 deg
+    out = [c.step(sample(k, angle=1e9)).angle_cmd_deg for k in range(1, 4)]
+    # 1e9 deg is a sensor fault, not a position: the last command seeds the limit instead
+    assert out == pytest.approx([12.0, 18.0, 24.0])
+
+
 def test_fixed_law_bypasses_mapping_and_ignores_sensor_health() -> None:
     c = make(FixedResistanceLaw(12.0))
     cmd = c.step(sample(0, h=0.01, angle=24.0))
