@@ -18,6 +18,7 @@ and what is wrong, e.g. ``config/sim.yaml: control.gains: expected 2 numbers, go
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 
 import yaml
@@ -248,6 +249,12 @@ def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode)
 _StrictLoader.add_constructor(
     yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates
 )
+# YAML 1.1 (PyYAML) reads 1e-3 or 5E+2 as strings; YAML 1.2 and every engineer read numbers.
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 
 def parse_config(data: object, source: str = "") -> Config:
@@ -274,6 +281,8 @@ def load_config(path: str | os.PathLike[str] | None) -> Config:
         raise ConfigError("", "no such file", source) from None
     except OSError as exc:
         raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"not UTF-8 text (byte {exc.start})", source) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""

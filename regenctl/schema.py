@@ -72,13 +72,7 @@ def _check_bounds(key: str, x: float, meta: Mapping[str, Any]) -> None:
 
 def _number(key: str, value: Any, kind: type, meta: Mapping[str, Any]) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        if isinstance(value, str):
-            try:
-                value = float(value)  # YAML 1.1 reads "1e-3" as a string
-            except ValueError:
-                raise ConfigError(key, f"expected a number, got {_describe(value)}") from None
-        else:
-            raise ConfigError(key, f"expected a number, got {_describe(value)}")
+        raise ConfigError(key, f"expected a number, got {_describe(value)}")
     if kind is int:
         if isinstance(value, float) and not value.is_integer():
             raise ConfigError(key, f"expected a whole number, got {value!r}")
@@ -95,6 +89,8 @@ def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
     """Convert one YAML value to the annotated type, or raise ConfigError."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
+        if value is None:  # a section whose keys are all commented out
+            value = {}
         if not isinstance(value, Mapping):
             raise ConfigError(key, f"expected a mapping of options, got {_describe(value)}")
         return build(tp, value, prefix=key)

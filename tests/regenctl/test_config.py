@@ -52,6 +52,21 @@ def test_bad_config_names_file_key_and_problem(tmp_path, text, expected):
     assert expected in str(ei.value)
 
 
+def test_exponent_numbers_and_empty_sections_read_as_an_engineer_means_them(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("loop:\n  # rate_hz: 200\nhal:\n  sim:\n    dt_s: 5e-4\n")
+    cfg = load_config(path)
+    assert cfg.hal.sim.dt_s == 5e-4
+    assert cfg.loop == Config().loop
+
+
+def test_file_that_is_not_text_is_a_config_error(tmp_path):
+    path = tmp_path / "b.yaml"
+    path.write_bytes(b"loop:\n  rate_hz: \xff\xfe\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(path)
+
+
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.yaml")

@@ -55,8 +55,13 @@ def test_bad_values_name_the_key_and_the_problem(data, key, message):
     assert str(ei.value.with_source("x.yaml")).startswith(f"x.yaml: {key}: ")
 
 
-def test_numbers_written_as_strings_by_yaml_are_accepted():
-    assert build(Inner, {"r_ohm": "1e-3"}).r_ohm == 1e-3
+def test_quoted_numbers_are_not_numbers():
+    with pytest.raises(ConfigError, match="expected a number, got string '5'"):
+        build(Inner, {"r_ohm": "5"})
+
+
+def test_an_empty_section_takes_its_defaults():
+    assert build(Outer, {"inner": None}) == Outer()
 
 
 def test_render_shows_values_units_and_live_flag():
