@@ -370,6 +370,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except HalError as exc:
+        if isinstance(exc, ValueError):  # a bad input file (e.g. a replay CSV), not the hardware
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         print(f"error: hardware: {exc}", file=sys.stderr)
         return 3
     except UsageError as exc:

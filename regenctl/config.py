@@ -151,6 +151,13 @@ class HalConfig:
     sim: SimSeatParams = section(SimSeatParams, doc="simulated seat: plant, rheostat, sensors")
     excitation: ExcitationParams = section(ExcitationParams, doc="floor motion for the sim")
 
+    def __post_init__(self) -> None:
+        exc = self.excitation
+        if exc.kind == "replay" and not exc.replay.path:
+            raise ValueError(
+                "excitation.kind is replay but excitation.replay.path is empty (expected a CSV)"
+            )
+
 
 @dataclass(frozen=True)
 class LoggingConfig:

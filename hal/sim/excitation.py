@@ -685,8 +685,13 @@ class ReplayExcitation(Excitation):
             raise ReplayError("replay: no file given (expected replay:<path.csv>)")
         if not path.is_file():
             raise ReplayError(f"replay: {path}: no such file")
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+        try:
+            with path.open(newline="", encoding="utf-8") as fh:
+                rows = list(csv.reader(fh))
+        except UnicodeDecodeError as exc:
+            raise ReplayError(f"replay: {path}: not UTF-8 text (byte {exc.start})") from None
+        except OSError as exc:
+            raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
         if not rows:
             raise ReplayError(f"replay: {path}: empty file (expected a header row)")
         header = [h.strip() for h in rows[0]]

@@ -41,6 +41,7 @@ def test_default_config_is_the_paper_setup():
         ("loop: {rate_hz: 100\n", "invalid YAML: line"),
         ("loop:\n  rate_hz: 100\n  rate_hz: 50\n", "key 'rate_hz' appears twice"),
         ("control:\n  model: {r_min: 10}\n", "fail_safe_ohm: 5 Ohm is outside the model's"),
+        ("hal:\n  excitation: {kind: replay}\n", "replay.path is empty"),
     ],
 )
 def test_bad_config_names_file_key_and_problem(tmp_path, text, expected):

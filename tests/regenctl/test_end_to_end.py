@@ -152,6 +152,7 @@ def test_telemetry_has_units_in_every_column_header(tmp_path):
         (["run", "--duration", "1", "--telemetry", "/proc/no/x.csv"], "error: /proc/no"),
         (["simulate", "--seed", "-1"], "expected a whole number >= 0"),
         (["simulate", "--duration", "1e-9"], "shorter than one control period"),
+        (["simulate", "--scenario", "replay:/nonexistent/floor.csv"], "no such file"),
     ],
 )
 def test_bad_command_line_gives_a_clear_error_and_exit_2(argv, message, capsys):

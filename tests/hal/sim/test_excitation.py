@@ -437,3 +437,10 @@ def test_parse_scenario_accepts_every_form() -> None:
 def test_parse_scenario_rejects_bad_forms_with_the_expected_form(text: str, match: str):
     with pytest.raises(ValueError, match=match):
         parse_scenario(text)
+
+
+def test_replay_of_a_file_that_is_not_text_is_a_replay_error(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.csv"
+    path.write_bytes(b"t,zv\n0,0\n1,\xe9\n")
+    with pytest.raises(ReplayError, match=r"latin1\.csv: not UTF-8 text"):
+        make_excitation(_params("replay", path=path), DT, 0)
