@@ -153,6 +153,7 @@ def _execute(
                 telemetry.close()
     if telemetry is not None:
         result.telemetry_rows = telemetry.rows_written
+        result.telemetry_rows_lost = telemetry.rows_dropped + telemetry.rows_rejected
     return result
 
 

@@ -230,7 +230,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = app.run_realtime(cfg, log, args.duration, args.telemetry, args.controller)
     summary = result.as_dict()
     _print_summary(summary, args.json)
-    return 0
+    return _telemetry_status(result)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -259,6 +259,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     summary = {"scenario": args.scenario or cfg.hal.excitation.kind, "plant": cfg.hal.sim.plant}
     summary.update(simulation_summary(sim))
     _print_summary(summary, args.json)
+    return _telemetry_status(sim.loop)
+
+
+def _telemetry_status(result: Any) -> int:
+    """Exit status of a run: 1 (with an error line) when telemetry lost rows, else 0."""
+    lost = result.telemetry_rows_lost
+    if lost:
+        print(
+            f"error: telemetry: {lost} of {result.cycles} rows did not reach the file "
+            "(see the telemetry_error events)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

@@ -171,6 +171,7 @@ class LoopResult:
     faults: dict[str, int] = field(default_factory=dict)
     fail_safe_cycles: int = 0
     telemetry_rows: int | None = None
+    telemetry_rows_lost: int | None = None
     timing: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
@@ -189,6 +190,7 @@ class LoopResult:
             "faults": dict(self.faults),
             "fail_safe_cycles": self.fail_safe_cycles,
             "telemetry_rows": self.telemetry_rows,
+            "telemetry_rows_lost": self.telemetry_rows_lost,
             "timing": self.timing,
         }
 
@@ -269,7 +271,7 @@ class ControlLoop:
         next_stats = t0 + self.stats_interval_s if self.stats_interval_s > 0 else math.inf
         stats_cycles = 0
         stats_missed = 0
-        telemetry_error_reported = False
+        telemetry_errors_seen = 0
         progress = self.progress
         total_s = None if n_periods is None else n_periods * period
         next_progress = self.progress_interval_s if progress is not None else math.inf
@@ -394,9 +396,14 @@ class ControlLoop:
                             missed,
                         )
                     )
-                    if telemetry.error is not None and not telemetry_error_reported:
-                        telemetry_error_reported = True
-                        faults.raise_("telemetry_error", deadline, error=str(telemetry.error))
+                    if telemetry.errors != telemetry_errors_seen:  # a new write error
+                        telemetry_errors_seen = telemetry.errors
+                        faults.raise_(
+                            "telemetry_error",
+                            deadline,
+                            error=str(telemetry.error),
+                            rows_dropped=telemetry.rows_dropped,
+                        )
                 self.record_time.add(perf() - p3)
                 self.lateness.add(late)
                 self.read_time.add(p1 - p0)

@@ -9,16 +9,22 @@ GIL all the time and was measured to push a 100 Hz loop's median lateness to 8-1
 
 Rows are never dropped: the queue is unbounded, ``close()`` drains it, and ``rows_written``
 counts the rows flushed to the file so a test can compare it with the cycles run. A write error
-(disk full, device gone) is kept in ``error`` for the loop to report; later rows are drained
-and not written, so ``rows_written`` stays the number of rows really on disk. Files rotate by size
-(``run.csv``, ``run.1.csv``, ...), each with the header. The file is flushed after a batch that
-comes ``flush_interval_s`` or more after the previous flush, after ``flush_interval_s`` without
-any batch, and on close: what the loop recorded is on disk within about a second.
+(disk full, device or directory gone, the file removed under the writer) is kept in ``error``
+and counted in ``errors`` for the loop to report; the rows it cost are counted in
+``rows_dropped``, and the writer reopens the file (appending) every ``RETRY_S`` until it works.
+``rows_written + rows_dropped + rows_rejected == rows_recorded`` after ``close()``.
+
+Files rotate by size (``run.csv``, ``run.1.csv``, ...), each with the header. The file is
+flushed after a batch that comes ``flush_interval_s`` or more after the previous flush, after
+``flush_interval_s`` without any batch, and on close: what the loop recorded is on disk within
+about a second.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
 import os
 import queue
 import threading
@@ -27,6 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hal.params import param
+
+#: Seconds between attempts to reopen the file after a write error.
+RETRY_S = 5.0
 
 #: The columns, with units in the names (SI; degrees at the rheostat; us for timing).
 COLUMNS: tuple[str, ...] = (
@@ -84,8 +93,14 @@ class TelemetryWriter:
         self.rows_written = 0  # rows flushed to the file (durable as far as the OS goes)
         self.rows_recorded = 0  # rows handed over by the control thread
         self.rows_rejected = 0  # rows that could not be formatted (a bug upstream), skipped
-        self._pending = 0
-        self.error: BaseException | None = None
+        self.rows_dropped = 0  # rows lost to write errors or to a file removed while open
+        self.errors = 0  # write errors so far (the writer reopens the file after each)
+        self._pending = 0  # rows written to the file object but not flushed yet
+        self._rows_in_file = 0
+        self._inode = 0
+        self._retry_at = 0.0
+        self.retry_s = RETRY_S
+        self.error: BaseException | None = None  # the latest write error
         self._batch: list[Sequence[float]] = []
         self._queue: queue.SimpleQueue[list[Sequence[float]] | None] = queue.SimpleQueue()
         self._rotate_bytes = int(config.rotate_mb * 1e6)
@@ -128,15 +143,24 @@ class TelemetryWriter:
         self.close()
 
     # -- writer-thread side ----------------------------------------------------------------
-    def _open_new(self):
-        f = open(self.path, "w", buffering=1 << 16, encoding="ascii", newline="")  # noqa: SIM115
-        f.write(",".join(COLUMNS) + "\n")
+    def _open_new(self, append: bool = False):
+        """Open the file (truncating it at the start of a run, appending after an error) and
+        write the header when the file is empty."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(  # noqa: SIM115 - lives as long as the writer
+            self.path, "a" if append else "w", buffering=1 << 16, encoding="ascii", newline=""
+        )
+        if f.tell() == 0:
+            f.write(",".join(COLUMNS) + "\n")
+        self._inode = os.fstat(f.fileno()).st_ino
+        self._rows_in_file = 0
         return f
 
     def _rotate(self) -> None:
         assert self._file is not None
         self._flush()
         self._file.close()
+        self._file = None
         keep = self.config.keep
         stem, suffix = self.path.stem, self.path.suffix
         if keep == 0:
@@ -163,11 +187,40 @@ class TelemetryWriter:
             return "".join(lines), len(lines)
 
     def _flush(self) -> None:
-        """Flush to the OS; the rows written before it now count as written."""
+        """Flush to the OS; the rows written before it now count as written.
+
+        Raises FileNotFoundError when the file was removed or replaced under the writer: the
+        rows in it are unreachable, so they move from ``rows_written`` to ``rows_dropped``.
+        """
         assert self._file is not None
         self._file.flush()
+        try:
+            gone = os.stat(self.path).st_ino != self._inode
+        except FileNotFoundError:
+            gone = True
+        if gone:
+            self.rows_written -= self._rows_in_file
+            self.rows_dropped += self._rows_in_file + self._pending
+            self._rows_in_file = self._pending = 0
+            raise FileNotFoundError(
+                errno.ENOENT, "telemetry file was removed or replaced while open", str(self.path)
+            )
         self.rows_written += self._pending
+        self._rows_in_file += self._pending
         self._pending = 0
+
+    def _fail(self, exc: OSError, now: float) -> None:
+        """A write failed: drop the unflushed rows, close, and retry in RETRY_S."""
+        self.error = exc
+        self.errors += 1
+        self.rows_dropped += self._pending
+        self._pending = 0
+        if self._file is not None:
+            # the buffer that failed to flush is what was just counted as dropped
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+        self._retry_at = now + self.retry_s
 
     def _run(self) -> None:
         import time
@@ -181,29 +234,34 @@ class TelemetryWriter:
                 batch = []
             if batch is None:
                 break
-            if self.error is not None:
-                continue  # keep draining so the control thread never blocks
+            now = time.monotonic()
+            if self._file is None:  # after an error: retry now and then, drop meanwhile
+                if now >= self._retry_at:
+                    try:
+                        self._file = self._open_new(append=True)
+                    except OSError as exc:
+                        self._fail(exc, now)
+                if self._file is None:
+                    self.rows_dropped += len(batch)
+                    continue
             try:
-                assert self._file is not None
                 if batch:
                     text, n = self._format(batch)
                     self._file.write(text)
                     self._pending += n
-                now = time.monotonic()
                 if now - last_flush >= interval or not batch:
                     self._flush()
                     last_flush = now
                 if self._file.tell() >= self._rotate_bytes:
                     self._rotate()
-            except OSError as exc:  # disk full, device gone: stop writing, keep draining
-                self.error = exc
+            except OSError as exc:  # disk full, device or directory gone
+                self._fail(exc, now)
         if self._file is not None:
             try:
-                if self.error is None:
-                    self._flush()
+                self._flush()
                 self._file.close()
             except OSError as exc:
-                self.error = self.error or exc
+                self._fail(exc, time.monotonic())
             self._file = None
 
 

@@ -76,4 +76,5 @@ def simulation_summary(sim: Any) -> dict[str, Any]:
     out["compute_us"] = loop.timing.get("compute", {})
     if loop.telemetry_rows is not None:
         out["telemetry_rows"] = loop.telemetry_rows
+        out["telemetry_rows_lost"] = loop.telemetry_rows_lost
     return out

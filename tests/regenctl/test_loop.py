@@ -100,6 +100,7 @@ class FakeRheostat:
 
 class Recorder:
     error = None
+    errors = 0
 
     def __init__(self):
         self.rows = []

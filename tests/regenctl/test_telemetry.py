@@ -86,6 +86,7 @@ def test_disk_full_is_reported_and_rows_written_counts_only_what_is_on_disk():
     assert isinstance(w.error, OSError)
     assert w.rows_recorded == 300
     assert w.rows_written == 0
+    assert w.rows_dropped == 300 and w.errors >= 1
 
 
 def test_rows_reach_the_file_within_the_flush_interval_while_running(tmp_path):
@@ -133,3 +134,32 @@ def test_a_last_row_cut_short_by_a_crash_is_dropped_the_rest_read(tmp_path):
     data = read_telemetry(path)
     assert len(data["t_s"]) == 19
     assert data["cycle"][-1] == 18
+
+
+def test_file_removed_while_running_is_detected_counted_and_reopened(tmp_path):
+    import time
+
+    path = tmp_path / "sub" / "t.csv"
+    w = TelemetryWriter(TelemetryConfig(batch_rows=10, flush_interval_s=0.05), path)
+    w.retry_s = 0.05
+    w.open()
+    try:
+        for i in range(30):
+            w.record(_row(i))
+        deadline = time.monotonic() + 10.0
+        while w.rows_written < 30 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert w.rows_written == 30
+        path.unlink()
+        path.parent.rmdir()  # the whole directory goes (an operator clearing old logs)
+        for i in range(30, 200):
+            w.record(_row(i))
+            if i % 10 == 9:
+                time.sleep(0.02)  # let the writer see the loss and reopen
+    finally:
+        w.close()
+    assert w.errors >= 1 and w.rows_dropped >= 30  # the 30 rows in the removed file are lost
+    assert w.rows_written + w.rows_dropped + w.rows_rejected == w.rows_recorded == 200
+    rows = path.read_text().splitlines()  # a new file, with its header, took over
+    assert rows[0] == ",".join(COLUMNS)
+    assert len(rows) - 1 == w.rows_written > 0
