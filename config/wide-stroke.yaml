@@ -9,6 +9,8 @@ hal:
       end_stops: {lo_m: -0.2, hi_m: 0.2}
     simplified:
       end_stops: {lo_m: -0.2, hi_m: 0.2}
+    sensors:                # a laser with the range for that stroke (the default reads +-70 mm)
+      deflection: {range_lo: -0.25, range_hi: 0.25}
   excitation:
     kind: sweep
 telemetry:
