@@ -357,7 +357,9 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
     from regenctl.config import load_config, render
 
     cfg = load_config(args.file)
-    print(f"# {args.file}: valid. Effective configuration (defaults filled in):")
+    print(f"# {args.file}: valid. Effective configuration (defaults filled in).")
+    print("# (live) marks the keys a running daemon can take over at a cycle boundary;")
+    print("# the SIGHUP reload that will apply them is not built yet: restart to change any key.")
     for text in cfg.warnings():
         print(f"# warning: {text}")
     print(render(cfg))

@@ -394,6 +394,7 @@ class ControlLoop:
                             (p2 - p1) * 1e6,
                             (p3 - p2) * 1e6,
                             missed,
+                            cmd.u_dev_n,
                         )
                     )
                     if telemetry.errors != telemetry_errors_seen:  # a new write error

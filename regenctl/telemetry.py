@@ -62,6 +62,7 @@ COLUMNS: tuple[str, ...] = (
     "compute_us",  # estimate + law + map duration, us
     "write_us",  # HAL write (rheostat command) duration, us
     "missed",  # periods skipped just before this cycle
+    "u_dev_n",  # force the device gives at the commanded angle (model, Eq. 24 right side), N
 )
 
 

@@ -41,6 +41,7 @@ class Cmd:
     re_cmd_ohm: float = 10.0
     angle_cmd_deg: float = 20.0
     re_at_angle_ohm: float = 10.0
+    u_dev_n: float = 0.0
 
 
 class FakeController:
