@@ -168,6 +168,13 @@ def _parser() -> argparse.ArgumentParser:
     a = sub.add_parser("analyze", help="ISO 2631-1 figures of a recorded telemetry CSV")
     a.add_argument("telemetry", metavar="TELEMETRY.csv")
     a.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        help="the config the run used, for the rheostat's degrees per Ohm "
+        "(default: 2 deg/Ohm, the paper's rheostat)",
+    )
+    a.add_argument(
         "--settle",
         metavar="S",
         type=_nonnegative_seconds,
@@ -344,9 +351,16 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     if not os.path.isfile(args.telemetry):
         raise UsageError(f"{args.telemetry}: no such file")
+    deg_per_ohm = 2.0
+    if args.config:
+        from regenctl.config import load_config
+
+        deg_per_ohm = load_config(args.config).control.rheostat.deg_per_ohm
     report = _parsed(
         "",
-        lambda p: compare.analyze_telemetry(p, plots_dir=args.plots, settle_s=args.settle),
+        lambda p: compare.analyze_telemetry(
+            p, plots_dir=args.plots, settle_s=args.settle, deg_per_ohm=deg_per_ohm
+        ),
         args.telemetry,
     )
     print(json.dumps(report, indent=2) if args.json else compare.telemetry_text(report))

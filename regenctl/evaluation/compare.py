@@ -1216,6 +1216,7 @@ def analyze_telemetry(
                 },
                 out / "telemetry_acceleration.png",
                 f"{name}: seat and floor acceleration",
+                shade=spans,
             ),
             plots.plot_resistance(
                 {
@@ -1225,11 +1226,13 @@ def analyze_telemetry(
                 },
                 out / "telemetry_resistance.png",
                 f"{name}: load resistance",
+                shade=spans,
             ),
             plots.plot_power(
                 {"harvested": _finite_series(t, np.abs(d["current_a"]), power)},
                 out / "telemetry_power.png",
                 f"{name}: current and power",
+                shade=spans,
             ),
         ]
         if h1 is not None:

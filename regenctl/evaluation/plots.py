@@ -16,7 +16,7 @@ functions are safe in a headless daemon or a worker thread.
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -135,6 +135,38 @@ def _decade_ticks(ax: Axes) -> None:
     ax.xaxis.set_minor_formatter(NullFormatter())
 
 
+#: Fill colour of the spans a plot marks as excluded (``shade``): unhealthy or missing data.
+SHADE_COLOR = "#d62728"
+Spans = Sequence[tuple[float, float]]
+
+
+def _shade(ax: Axes, spans: Spans, label: bool = True) -> None:
+    """Mark ``spans`` ((start s, end s), excluded data) on a time axis; one legend entry."""
+    for i, (a, b) in enumerate(spans):
+        ax.axvspan(
+            a,
+            b,
+            color=SHADE_COLOR,
+            alpha=0.12,
+            lw=0,
+            zorder=0,
+            label="excluded (unhealthy or missing)" if label and i == 0 else None,
+        )
+
+
+def _broken(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(t, *ys)`` with a NaN inserted at every time gap longer than 1.5 median steps, so a
+    line is not drawn across missing or excluded data (figures are taken from the inputs)."""
+    if t.size < 3:
+        return (t, *ys)
+    dt = np.diff(t)
+    cut = np.flatnonzero(dt > 1.5 * np.median(dt)) + 1
+    if not cut.size:
+        return (t, *ys)
+    gap_t = 0.5 * (t[cut - 1] + t[cut])
+    return (np.insert(t, cut, gap_t), *(np.insert(y, cut, np.nan) for y in ys))
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x)))
 
@@ -158,6 +190,7 @@ def plot_acceleration(
     path: str | Path,
     title: str,
     zoom: tuple[float, float] | None = None,
+    shade: Spans = (),
 ) -> Path:
     """Seat acceleration over time (m/s^2), whole record on top and a zoom panel below.
 
@@ -166,6 +199,7 @@ def plot_acceleration(
         path: PNG file to write.
         title: figure title (the scenario).
         zoom: (start s, end s) of the zoom panel; default a window around the largest peak.
+        shade: (start s, end s) spans to mark as excluded; lines break at gaps in time.
     """
     _check_runs(runs, "acceleration runs")
     data = {name: _arrays(t, a) for name, (t, a) in runs.items()}
@@ -177,15 +211,16 @@ def plot_acceleration(
     for name, (t, a) in data.items():
         style = controller_style(name)
         full.plot(
-            t,
-            a,
+            *_broken(t, a),
             **style,
             lw=0.8,
             label=f"{name} (RMS {_rms(a):.3f}, peak {np.max(np.abs(a)):.3f} m/s²)",
         )
         inside = (t >= z0) & (t <= z1)
-        detail.plot(t[inside], a[inside], **style, lw=1.2, label=name)
+        detail.plot(*_broken(t[inside], a[inside]), **style, lw=1.2, label=name)
     full.axvspan(z0, z1, color="0.85", zorder=0, label="zoomed window")
+    _shade(full, shade)
+    _shade(detail, shade, label=False)
     full.set(xlabel="Time (s)", ylabel="Seat acceleration (m/s²)", title="Whole record")
     detail.set(
         xlabel="Time (s)",
@@ -239,7 +274,10 @@ def plot_transmissibility(
 
 
 def plot_resistance(
-    runs: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str
+    runs: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    path: str | Path,
+    title: str,
+    shade: Spans = (),
 ) -> Path:
     """Rheostat load resistance Re (Ohm) over time, with its distribution beside it.
 
@@ -247,6 +285,7 @@ def plot_resistance(
         runs: controller name -> (time s, resistance Ohm).
         path: PNG file to write.
         title: figure title (the scenario).
+        shade: (start s, end s) spans to mark as excluded; lines break at gaps in time.
     """
     _check_runs(runs, "resistance runs")
     data = {name: _arrays(t, r) for name, (t, r) in runs.items()}
@@ -257,7 +296,7 @@ def plot_resistance(
     series, hist = fig.subplots(1, 2, sharey=True, width_ratios=(3, 1))
     for name, (t, r) in data.items():
         style = controller_style(name)
-        series.plot(t, r, **style, lw=0.8, label=f"{name} (mean {r.mean():.1f} Ω)")
+        series.plot(*_broken(t, r), **style, lw=0.8, label=f"{name} (mean {r.mean():.1f} Ω)")
         hist.hist(
             r,
             bins=bins,
@@ -268,6 +307,7 @@ def plot_resistance(
             weights=np.full(r.size, 100.0 / r.size),
             label=name,
         )
+    _shade(series, shade)
     margin = 0.02 * (hi - lo)
     series.set(
         xlabel="Time (s)",
@@ -285,7 +325,10 @@ def plot_resistance(
 
 
 def plot_power(
-    runs: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]], path: str | Path, title: str
+    runs: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    path: str | Path,
+    title: str,
+    shade: Spans = (),
 ) -> Path:
     """Harvested current (A) and power (W) over time, RMS and maximum in the legend.
 
@@ -293,6 +336,7 @@ def plot_power(
         runs: controller name -> (time s, load current A, harvested power W).
         path: PNG file to write.
         title: figure title (the scenario).
+        shade: (start s, end s) spans to mark as excluded; lines break at gaps in time.
     """
     _check_runs(runs, "power runs")
     fig = _new_figure()
@@ -302,14 +346,15 @@ def plot_power(
         style = controller_style(name)
         energy_j = float(np.sum(0.5 * (p_w[1:] + p_w[:-1]) * np.diff(t)))
         cur_ax.plot(
-            t,
-            i_a,
+            *_broken(t, i_a),
             **style,
             lw=0.8,
             label=f"{name}: I rms {_rms(i_a):.3f}, max {np.max(np.abs(i_a)):.3f} A;"
             f" P rms {_rms(p_w):.2f}, max {p_w.max():.2f} W; E {energy_j:.1f} J",
         )
-        pow_ax.plot(t, p_w, **style, lw=0.8)
+        pow_ax.plot(*_broken(t, p_w), **style, lw=0.8)
+    _shade(cur_ax, shade)
+    _shade(pow_ax, shade, label=False)
     cur_ax.set(ylabel="Load current (A)", title="Current")
     pow_ax.set(xlabel="Time (s)", ylabel="Harvested power (W)", title="Power")
     for ax in (cur_ax, pow_ax):

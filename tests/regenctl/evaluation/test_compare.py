@@ -497,3 +497,14 @@ def test_analyze_telemetry_writes_its_plot_set(tmp_path: Path) -> None:
     for f in map(Path, rep["plots"]):
         assert f.stat().st_size > 10_000
         assert _png_size(f) == (1000, 600)
+
+
+def test_analyze_telemetry_plots_a_record_with_excluded_spans(tmp_path: Path) -> None:
+    csv = tmp_path / "gap.csv"
+    _write_telemetry(csv, seconds=30.0, edit=_nan_seat(12.0, 6.0))
+    rep = compare.analyze_telemetry(csv, plots_dir=tmp_path / "p")
+    assert rep["segments"]["excluded_spans_s"] == [pytest.approx([12.0, 18.0])]
+    assert len(rep["plots"]) == 3  # no segment of 20 s for H1
+    for f in map(Path, rep["plots"]):
+        assert f.stat().st_size > 10_000
+        assert _png_size(f) == (1000, 600)
