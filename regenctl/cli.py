@@ -269,6 +269,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return _telemetry_status(sim.loop)
 
 
+def _need_matplotlib() -> None:
+    """--plots needs the optional plotting dependency; say how to get it."""
+    import importlib.util
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise UsageError("--plots needs matplotlib: pip install 'regenctl[plots]'")
+
+
 def _telemetry_status(result: Any) -> int:
     """Exit status of a run: 1 (with an error line) when telemetry lost rows, else 0."""
     lost = result.telemetry_rows_lost
@@ -328,6 +336,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.plots:
         import os
 
+        _need_matplotlib()
         os.makedirs(args.plots, exist_ok=True)  # fail now, not after the simulations
     result = _parsed(
         "--controllers",
@@ -351,6 +360,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     if not os.path.isfile(args.telemetry):
         raise UsageError(f"{args.telemetry}: no such file")
+    if args.plots:
+        _need_matplotlib()
     deg_per_ohm = 2.0
     if args.config:
         from regenctl.config import load_config
