@@ -6,9 +6,7 @@ from typing import Any
 
 import numpy as np
 
-
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if x.size else 0.0
+from regenctl.evaluation.iso2631 import ride_metrics, rms
 
 
 def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
@@ -26,15 +24,15 @@ def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
     p = truth["power"]
     cur = truth["load_current"]
     return {
-        "rms_seat_acc": round(_rms(truth["zs_acc"]), 6),
-        "rms_floor_acc": round(_rms(truth["zv_acc"]), 6),
+        "rms_seat_acc": round(rms(truth["zs_acc"]), 6),
+        "rms_floor_acc": round(rms(truth["zv_acc"]), 6),
         "max_abs_seat_acc": round(float(np.max(np.abs(truth["zs_acc"]))), 6),
         "max_deflection_m": round(float(np.max(np.abs(truth["h"]))), 6),
         "max_seat_displacement_m": round(float(np.max(np.abs(truth["zs"]))), 6),
-        "power_rms_w": round(_rms(p), 6),
+        "power_rms_w": round(rms(p), 6),
         "power_max_w": round(float(np.max(p)), 6),
         "energy_j": round(float(np.sum(p) * dt), 6),
-        "current_rms_a": round(_rms(cur), 6),
+        "current_rms_a": round(rms(cur), 6),
         "current_max_a": round(float(np.max(np.abs(cur))), 6),
         "mean_re_ohm": round(float(np.mean(truth["re_ohm"])), 4),
     }
@@ -42,8 +40,6 @@ def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
 
 def iso_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
     """ISO 2631-1 figures (Wk, Eq. 25) of the true seat and floor accelerations, whole run."""
-    from regenctl.evaluation.iso2631 import ride_metrics
-
     fs = 1.0 / float(np.median(np.diff(truth["t"])))
     m = ride_metrics(truth["zs_acc"], truth["zv_acc"], fs)
     return {
