@@ -61,7 +61,7 @@ def with_friction(cfg: Config, f0_n: float) -> Config:
         integrated=dataclasses.replace(sim.integrated, f0_n=f0_n),
         simplified=dataclasses.replace(sim.simplified, f0_n=f0_n),
     )
-    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim))
+    return dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", sim))
 
 
 def scaled(scenario: str, factor: float) -> Any:
@@ -172,7 +172,7 @@ def with_rheostat_rate(cfg: Config, rate_deg_s: float) -> Config:
         cfg.control,
         rheostat=dataclasses.replace(cfg.control.rheostat, rate_limit_deg_s=rate_deg_s),
     )
-    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim), control=ctl)
+    return dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", sim), control=ctl)
 
 
 def section_rheostat(cfg: Config, duration: float | None) -> None:

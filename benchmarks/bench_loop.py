@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import tempfile
 
+from hal.base import WallClock
 from regenctl import app
 from regenctl.config import Config, load_config
 from regenctl.loop import ControlLoop
@@ -68,16 +69,16 @@ class NaiveWriter(TelemetryWriter):
 
 
 def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
-    clock = app.WallClock(spin_s=cfg.loop.spin_s)
-    seat = app.build_seat(cfg, clock)
+    clock = WallClock(spin_s=cfg.loop.spin_s)
+    sensors, drive = app.build_hal(cfg, clock)
     controller = app.build_controller(cfg, app.build_law(cfg))
     telemetry = None
     if mode != "off":
         tcfg = TelemetryConfig(path=os.path.join(tmp, f"{mode}.csv"))
         telemetry = (NaiveWriter if mode == "naive" else TelemetryWriter)(tcfg)
     loop = ControlLoop(
-        seat,
-        seat,
+        sensors,
+        drive,
         controller,
         clock,
         cfg.period_s,
@@ -85,7 +86,8 @@ def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
         phase_offset_s=cfg.loop.phase_offset_s,
         stats_interval_s=0.0,
     )
-    seat.open()
+    sensors.open()
+    drive.open()
     if telemetry:
         telemetry.open()
     try:
@@ -93,7 +95,8 @@ def wall_run(cfg: Config, seconds: float, mode: str, tmp: str) -> dict:
     finally:
         if telemetry:
             telemetry.close()
-        seat.close()
+        drive.close()
+        sensors.close()
     lat = res.timing["lateness"]
     return {
         "mode": mode,

@@ -12,24 +12,25 @@ control:
     deg_per_ohm: 2.0
     rate_limit_deg_s: 600.0
 hal:
-  backend: sim
+  sensors: sim             # backend of the sensor samples: sim | can (hal.registry)
+  rheostat: sim            # backend of the rheostat motor: sim | can | serial
   sim:
     plant: integrated       # integrated (Eq. 1-10) | simplified (Eq. 11-14)
     dt_s: 0.001             # plant's internal step
     seed: 2                 # the standard random scenario's seed (docs/evaluation.md)
-  excitation:
-    kind: random            # sine | sweep | bump | random | replay
-    random:                 # the standard random scenario: ISO 8608 class C at 34 km/h through
-      iso_class: C          # a 2 Hz quarter-car cab, floor FW-RMS (Wk) 1.118 m/s^2 as designed,
-      speed_kmh: 34.0       # the level the paper's SEAT values imply (docs/evaluation.md)
-      low_cut_cpm: 0.01
-      envelope_cpm: 5.0
-      cabin: quarter_car
-      body_freq_hz: 2.0
-      body_damping: 0.3
-      wheel_freq_hz: 10.0
-      mass_ratio: 0.15
-      scale: 1.01
+    excitation:
+      kind: random            # sine | sweep | bump | random | replay
+      random:                 # the standard random scenario: ISO 8608 class C at 34 km/h through
+        iso_class: C          # a 2 Hz quarter-car cab, floor FW-RMS (Wk) 1.118 m/s^2 as designed,
+        speed_kmh: 34.0       # the level the paper's SEAT values imply (docs/evaluation.md)
+        low_cut_cpm: 0.01
+        envelope_cpm: 5.0
+        cabin: quarter_car
+        body_freq_hz: 2.0
+        body_damping: 0.3
+        wheel_freq_hz: 10.0
+        mass_ratio: 0.15
+        scale: 1.01
 telemetry:
   enabled: true
   path: telemetry/regenctl.csv

@@ -11,7 +11,7 @@ hal:
       end_stops: {lo_m: -0.2, hi_m: 0.2}
     sensors:                # a laser with the range for that stroke (the default reads +-70 mm)
       deflection: {range_lo: -0.25, range_hi: 0.25}
-  excitation:
-    kind: sweep
+    excitation:
+      kind: sweep
 telemetry:
   path: telemetry/wide-stroke.csv

@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import ctypes
 import ctypes.util
+import math
 import time
 from dataclasses import dataclass
 from enum import IntEnum
@@ -114,6 +115,13 @@ class SensorSource(abc.ABC):
         not by raising.
         """
 
+    def diagnostics(self) -> dict[str, int | float | str]:
+        """Counters and state for status and logs (frames lost, CRC errors, bus state, ...).
+
+        Cheap and safe to call from another thread; values are plain numbers or strings.
+        """
+        return {}
+
 
 class RheostatDrive(abc.ABC):
     """The motor that turns the rotary rheostat (0-50 Ohm over 0-100 degrees)."""
@@ -128,8 +136,22 @@ class RheostatDrive(abc.ABC):
     def command_angle(self, angle_deg: float) -> None:
         """Command the rheostat to ``angle_deg`` degrees. Raises HalIOError on failure.
 
-        The angle reached is reported back in ``Sample.rheostat_angle_deg``.
+        The angle reached is reported back in ``Sample.rheostat_angle_deg`` (by the sensor
+        source) or by :meth:`feedback` (by the drive itself). Must return within the cycle: a
+        driver that waits for a reply bounds the wait well inside one period.
         """
+
+    def feedback(self) -> tuple[float, Health]:
+        """The latest angle the drive itself measured, deg, and its health.
+
+        ``(nan, Health.MISSING)`` when the drive does not report one (the default); the
+        composition root then keeps the sensor source's ``rheostat_angle`` channel.
+        """
+        return (math.nan, Health.MISSING)
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        """Counters and state for status and logs (retries, timeouts, reconnects, ...)."""
+        return {}
 
 
 class Clock(abc.ABC):
@@ -208,3 +230,46 @@ class WallClock(Clock):
         while now < deadline_s:
             now = time.monotonic()
         return now
+
+
+_ANGLE = CHANNELS.index("rheostat_angle")
+
+
+class DriveFeedbackSource(SensorSource):
+    """A sensor source whose ``rheostat_angle`` channel comes from the drive when it reports one.
+
+    For a config whose sensors and rheostat are different backends (sensors on CAN, the motor
+    controller on a serial line): the motor controller's own reply is the measured angle.
+    Where the drive reports nothing (``Health.MISSING``) the sensors' channel is kept.
+    """
+
+    def __init__(self, sensors: SensorSource, drive: RheostatDrive) -> None:
+        self.sensors = sensors
+        self.drive = drive
+
+    def open(self) -> None:
+        self.sensors.open()
+
+    def close(self) -> None:
+        self.sensors.close()
+
+    def read(self) -> Sample:
+        s = self.sensors.read()
+        angle, health = self.drive.feedback()
+        if health == Health.MISSING:
+            return s
+        h = list(s.health)
+        h[_ANGLE] = health
+        return Sample(
+            s.t_s,
+            s.deflection_m,
+            s.seat_acc_mps2,
+            s.base_acc_mps2,
+            s.current_a,
+            s.voltage_v,
+            float(angle),
+            tuple(h),
+        )
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        return self.sensors.diagnostics()

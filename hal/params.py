@@ -1,15 +1,38 @@
-"""Declaring parameters once: default, unit, bounds, description, live flag.
+"""The one schema mechanism: declare parameters once, build, check, render and list live keys.
 
 Every tunable number of the HAL and of the controller is a field of a frozen dataclass declared
-with :func:`param`. The config loader (``regenctl.config``) walks those dataclasses to validate a
-YAML file and to print the effective configuration, so a parameter's unit, bounds and meaning are
-written in exactly one place, next to the code that uses it.
+with :func:`param` (default, unit, bounds, choices, description, live flag). The same metadata
+drives everything else, so a parameter's unit, bounds and meaning are written in exactly one
+place, next to the code that uses it:
+
+* :func:`build` turns a parsed YAML mapping into a tree of frozen dataclasses, or raises
+  :class:`ConfigError` naming the key and what is wrong with it (``<file>: <key>: <what>``);
+* :func:`check` re-validates an instance built in code (``dataclasses.replace`` skips it);
+* :func:`render` prints the effective configuration as commented YAML;
+* :func:`iter_params` / :func:`live_keys` walk the tree (hot reload needs the live keys);
+* :func:`load_yaml` reads a file strictly (duplicate keys rejected, YAML 1.2 numbers).
+
+It lives in ``hal`` so a backend, or the bench's plant process, can load its own section without
+importing the controller; ``regenctl.config`` assembles the daemon's whole file from it.
+
+A class may take over its own building by defining ``__schema_build__(data, prefix)`` (a
+classmethod); a field whose metadata has ``sections=True`` holds a mapping of name -> section
+dataclass that is rendered, walked and flattened as if each entry were a section of its own
+(``hal.config.HalConfig`` uses both: its sections are the backends the config names).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
+import re
+import types
+import typing
+from collections.abc import Iterator, Mapping
 from typing import Any
+
+import yaml
 
 
 def param(
@@ -46,3 +69,292 @@ def param(
 def section(factory: Any, *, doc: str = "") -> Any:
     """A nested parameter group (another dataclass), built by ``factory`` by default."""
     return dataclasses.field(default_factory=factory, metadata={"doc": doc, "section": True})
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong. ``str()`` gives ``<file>: <key>: <what is wrong>``."""
+
+    def __init__(self, key: str, message: str, source: str = "") -> None:
+        self.key = key
+        self.message = message
+        self.source = source
+        super().__init__(self._text())
+
+    def _text(self) -> str:
+        parts = [p for p in (self.source, self.key, self.message) if p]
+        return ": ".join(parts)
+
+    def with_source(self, source: str) -> ConfigError:
+        """The same error, naming the file it came from."""
+        return ConfigError(self.key, self.message, source)
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    """Resolved type annotations of a dataclass (cached)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {value}"
+    if isinstance(value, (int, float)):
+        return f"number {value!r}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)}"
+    if value is None:
+        return "nothing (null)"
+    return type(value).__name__
+
+
+def _check_bounds(key: str, x: float, meta: Mapping[str, Any]) -> None:
+    lo, hi, unit = meta.get("lo"), meta.get("hi"), meta.get("unit") or ""
+    u = f" {unit}" if unit else ""
+    if lo is not None and x < lo:
+        raise ConfigError(key, f"{x!r} is below the minimum {lo}{u}")
+    if hi is not None and x > hi:
+        raise ConfigError(key, f"{x!r} is above the maximum {hi}{u}")
+
+
+def _number(key: str, value: Any, kind: type, meta: Mapping[str, Any]) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"expected a number, got {_describe(value)}")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise ConfigError(key, f"expected a whole number, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+        if math.isnan(value):
+            raise ConfigError(key, "expected a number, got NaN")
+    _check_bounds(key, value, meta)
+    return value
+
+
+def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
+    """Convert one YAML value to the annotated type, or raise ConfigError."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if value is None:  # a section whose keys are all commented out
+            value = {}
+        if not isinstance(value, Mapping):
+            raise ConfigError(key, f"expected a mapping of options, got {_describe(value)}")
+        return build(tp, value, prefix=key)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return None
+        return _convert(key, value, args[0], meta)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"expected true or false, got {_describe(value)}")
+        return value
+    if tp in (int, float):
+        return _number(key, value, tp, meta)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"expected a string, got {_describe(value)}")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(key, f"expected one of {', '.join(choices)}; got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(key, f"expected a list, got {_describe(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(f"{key}[{i}]", v, args[0], meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            what = "numbers" if all(a in (int, float) for a in args) else "items"
+            raise ConfigError(key, f"expected {len(args)} {what}, got {len(value)}")
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_convert(f"{key}[{i}]", v, a, meta) for i, (v, a) in pairs)
+    raise TypeError(f"{key}: unsupported parameter type {tp!r}")
+
+
+def build(cls: type, data: Mapping[str, Any] | None, prefix: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``, validating every key.
+
+    Unknown keys are rejected (with the valid ones listed); missing keys take their defaults.
+    """
+    custom = getattr(cls, "__schema_build__", None)
+    if custom is not None:
+        return custom(data, prefix)
+    data = {} if data is None else data
+    if not isinstance(data, Mapping):
+        raise ConfigError(prefix or "(top level)", f"expected a mapping, got {_describe(data)}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = _hints(cls)
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
+        raise ConfigError(key, f"unknown option (valid here: {', '.join(fields)})")
+    kwargs = {}
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else name
+        kwargs[name] = _convert(key, value, hints[name], fields[name].metadata)
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:  # cross-field checks in __post_init__
+        raise ConfigError(prefix or "(top level)", str(exc)) from None
+
+
+def check(obj: Any, prefix: str = "") -> Any:
+    """Validate a dataclass instance built in code (``dataclasses.replace`` checks nothing).
+
+    Returns the instance rebuilt through :func:`build`; raises ConfigError as a file would.
+    """
+    return build(type(obj), to_plain(obj), prefix)
+
+
+def _fields(obj: Any) -> Iterator[tuple[str, Any, Mapping[str, Any]]]:
+    """(name, value, metadata) of a dataclass's fields, a ``sections`` mapping flattened."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.metadata.get("sections"):
+            for name, sub in value.items():
+                yield name, sub, {"doc": getattr(type(sub), "__doc__", "") or ""}
+        else:
+            yield f.name, value, f.metadata
+
+
+def to_plain(obj: Any) -> Any:
+    """A dataclass tree as plain dicts / lists / scalars (for YAML or JSON output)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {name: to_plain(value) for name, value, _ in _fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+def iter_params(obj: Any, prefix: str = "") -> Iterator[tuple[str, Any, Mapping[str, Any]]]:
+    """Yield (dotted key, value, metadata) for every leaf parameter of a dataclass tree."""
+    for name, value, meta in _fields(obj):
+        key = f"{prefix}.{name}" if prefix else name
+        if dataclasses.is_dataclass(value):
+            yield from iter_params(value, key)
+        else:
+            yield key, value, meta
+
+
+def live_keys(obj: Any) -> list[str]:
+    """Dotted keys of the parameters declared ``live`` (changeable on a running daemon)."""
+    return [key for key, _, meta in iter_params(obj) if meta.get("live")]
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return ".inf" if value > 0 else "-.inf"
+        return repr(value)
+    if isinstance(value, str):
+        return repr(value) if value == "" or ":" in value or value.strip() != value else value
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)
+
+
+def render(obj: Any, indent: int = 0) -> str:
+    """The effective configuration as commented YAML: value, then unit, live flag and meaning."""
+    lines: list[str] = []
+    pad = "  " * indent
+    for name, value, meta in _fields(obj):
+        if dataclasses.is_dataclass(value):
+            doc = meta.get("doc", "").strip().splitlines()[0] if meta.get("doc") else ""
+            lines.append(f"{pad}{name}:" + (f"  # {doc}" if doc else ""))
+            lines.append(render(value, indent + 1))
+            continue
+        notes = []
+        if meta.get("unit"):
+            notes.append(f"[{meta['unit']}]")
+        if meta.get("live"):
+            notes.append("(live)")
+        if meta.get("doc"):
+            notes.append(meta["doc"])
+        comment = f"  # {' '.join(notes)}" if notes else ""
+        lines.append(f"{pad}{name}: {_fmt(value)}{comment}")
+    return "\n".join(lines)
+
+
+# --- YAML files -----------------------------------------------------------------------------
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping (YAML keeps the last)."""
+
+
+def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
+    seen: dict[object, int] = {}
+    for key_node, _value in node.value:
+        key = loader.construct_object(key_node)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"key {key!r} appears twice (first on line {seen[key]})",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line + 1
+    return loader.construct_mapping(node)
+
+
+_StrictLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates
+)
+# YAML 1.1 (PyYAML) reads 1e-3 or 5E+2 as strings; YAML 1.2 and every engineer read numbers.
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(path: str | os.PathLike[str]) -> Any:
+    """Read one YAML document strictly; ConfigError (``<file>: <what>``) on any problem.
+
+    A key given twice is an error (YAML keeps the last silently); ``1e-3`` reads as a number.
+    """
+    source = os.fspath(path)
+    try:
+        with open(source, encoding="utf-8") as f:
+            return yaml.load(f, Loader=_StrictLoader)  # a SafeLoader subclass
+    except FileNotFoundError:
+        raise ConfigError("", "no such file", source) from None
+    except OSError as exc:
+        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"not UTF-8 text (byte {exc.start})", source) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError("", f"invalid YAML: {where}{problem}", source) from None
+
+
+def load_section(cls: type, path: str | os.PathLike[str], key: str = "") -> Any:
+    """Build ``cls`` from the dotted ``key`` of a YAML file (the whole file when empty).
+
+    What a backend or the bench's plant process uses to read its own section of the daemon's
+    file without importing the controller. A missing section takes the defaults.
+    """
+    data = load_yaml(path)
+    source = os.fspath(path)
+    node: Any = data
+    for part in [k for k in key.split(".") if k]:
+        if node is None:
+            break
+        if not isinstance(node, Mapping):
+            raise ConfigError(key, "expected a mapping", source)
+        node = node.get(part)
+    try:
+        return build(cls, node, prefix=key)
+    except ConfigError as exc:
+        raise exc.with_source(source) from None

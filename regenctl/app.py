@@ -1,6 +1,9 @@
 """Composition root: builds the HAL, the controller and the loop from a :class:`Config`.
 
-The CLI calls these; tests and tools may too. Two ways to run the same loop:
+The HAL comes from :mod:`hal.registry`: ``hal.sensors`` and ``hal.rheostat`` name the backends
+(``sim``, ``can``, ``serial``, ...), each built from its own section; this module is typed to the
+interfaces of :mod:`hal.base` and names no backend. The CLI calls these; tests and tools may
+too. Two ways to run the same loop:
 
 * :func:`run_realtime`: wall clock, the daemon (``regenctl run``), with signals for a clean stop,
   optional SCHED_FIFO for the control thread and a smaller GIL switch interval.
@@ -20,9 +23,16 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from hal.base import Clock, VirtualClock, WallClock
-from hal.sim.excitation import Excitation, ExcitationParams, make_excitation
-from hal.sim.seat import SimulatedSeat
+from hal import registry
+from hal.base import (
+    Clock,
+    DriveFeedbackSource,
+    RheostatDrive,
+    SensorSource,
+    VirtualClock,
+    WallClock,
+)
+from hal.params import to_plain
 from regenctl.config import Config
 from regenctl.control.controller import Controller
 from regenctl.control.laws import (
@@ -33,7 +43,6 @@ from regenctl.control.laws import (
     parse_controller,
 )
 from regenctl.loop import ControlLoop, LoopResult
-from regenctl.schema import to_plain
 from regenctl.telemetry import TelemetryWriter, replace_path
 
 #: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
@@ -79,21 +88,30 @@ def build_controller(cfg: Config, law: Law) -> Controller:
     )
 
 
-def build_excitation(cfg: Config, params: ExcitationParams | None = None) -> Excitation:
-    """The floor excitation of the config (or ``params``), sampled at the plant's step."""
-    sim = cfg.hal.sim
-    return make_excitation(params or cfg.hal.excitation, dt_s=sim.dt_s, seed=sim.seed)
-
-
-def build_seat(
+def build_hal(
     cfg: Config,
     clock: Clock,
-    excitation: Excitation | None = None,
+    *,
+    log: Any = None,
     record_truth: bool = False,
-) -> SimulatedSeat:
-    """The simulated seat of ``hal.sim`` driven by ``excitation`` (default: the config's)."""
-    exc = excitation if excitation is not None else build_excitation(cfg)
-    return SimulatedSeat(cfg.hal.sim, exc, clock, record_truth=record_truth)
+    options: dict[str, Any] | None = None,
+) -> tuple[SensorSource, RheostatDrive]:
+    """The sensor source and the rheostat drive the config names (``hal.sensors``,
+    ``hal.rheostat``), each from its backend's section; not opened yet.
+
+    Where they are different devices, the sensor source is wrapped so that the drive's own
+    measured angle (:meth:`hal.base.RheostatDrive.feedback`) fills the ``rheostat_angle``
+    channel. ``options`` go to the backends (see :class:`hal.registry.BuildContext`).
+    """
+    hal = cfg.hal
+    ctx = registry.BuildContext(
+        clock, cfg.period_s, log=log, record_truth=record_truth, options=dict(options or {})
+    )
+    sensors = registry.create("sensors", hal.sensors, hal.section(hal.sensors), ctx)
+    drive = registry.create("rheostat", hal.rheostat, hal.section(hal.rheostat), ctx)
+    if drive is not sensors:
+        sensors = DriveFeedbackSource(sensors, drive)  # type: ignore[arg-type]
+    return sensors, drive  # type: ignore[return-value]
 
 
 @contextmanager
@@ -112,7 +130,8 @@ def _opened(*devices: Any) -> Iterator[None]:
 
 def build_loop(
     cfg: Config,
-    seat: SimulatedSeat,
+    sensors: SensorSource,
+    drive: RheostatDrive,
     controller: Controller,
     clock: Clock,
     telemetry: TelemetryWriter | None,
@@ -120,10 +139,10 @@ def build_loop(
     realtime: bool,
     progress: Any = None,
 ) -> ControlLoop:
-    """The cycle around ``seat``; in virtual time without grid phase and stats line."""
+    """The cycle around the HAL; in virtual time without grid phase and stats line."""
     return ControlLoop(
-        seat,
-        seat,
+        sensors,
+        drive,
         controller,
         clock,
         cfg.period_s,
@@ -138,17 +157,21 @@ def build_loop(
 
 def _execute(
     loop: ControlLoop,
-    seat: SimulatedSeat,
     telemetry: TelemetryWriter | None,
     duration_s: float | None,
 ) -> LoopResult:
-    """Open the HAL and telemetry, run the loop, close both (also on error); count rows."""
-    with _opened(seat):
+    """Open the HAL and telemetry, run the loop, close both (also on error); count rows.
+
+    However the run ends (its duration, a stop request, an exception), the rheostat is left at
+    the fail-safe resistance before the devices close (:meth:`ControlLoop.park`).
+    """
+    with _opened(loop.sensors, loop.rheostat):
         if telemetry is not None:
             telemetry.open()
         try:
             result = loop.run(duration_s)
         finally:
+            loop.park()
             if telemetry is not None:
                 telemetry.close()
     if telemetry is not None:
@@ -177,12 +200,12 @@ def run_realtime(
 ) -> LoopResult:
     """Run the daemon's loop on the wall clock until ``duration_s`` or SIGINT/SIGTERM."""
     clock = WallClock(spin_s=cfg.loop.spin_s)
-    seat = build_seat(cfg, clock)
+    sensors, drive = build_hal(cfg, clock, log=log)
     law = build_law(cfg, controller_spec)
     controller = build_controller(cfg, law)
     tcfg = replace_path(cfg.telemetry, telemetry_path)
     telemetry = TelemetryWriter(tcfg) if tcfg.enabled else None
-    loop = build_loop(cfg, seat, controller, clock, telemetry, log, realtime=True)
+    loop = build_loop(cfg, sensors, drive, controller, clock, telemetry, log, realtime=True)
 
     def _stop(signum: int, _frame: Any) -> None:
         log.info("signal", signal=signal.Signals(signum).name)
@@ -198,10 +221,9 @@ def run_realtime(
     log.info(
         "start",
         mode="realtime",
-        backend=cfg.hal.backend,
-        plant=cfg.hal.sim.plant,
+        sensors=cfg.hal.sensors,
+        rheostat=cfg.hal.rheostat,
         law=law.spec(),
-        excitation=cfg.hal.excitation.kind,
         rate_hz=cfg.loop.rate_hz,
         telemetry=str(telemetry.path) if telemetry else None,
         pid=os.getpid(),
@@ -211,7 +233,7 @@ def run_realtime(
         log.warning("config_warning", detail=text)
     try:
         _realtime_setup(cfg.loop.realtime_priority, log)
-        result = _execute(loop, seat, telemetry, duration_s)
+        result = _execute(loop, telemetry, duration_s)
     finally:
         sys.setswitchinterval(old_switch)
         for s, h in old.items():
@@ -235,31 +257,39 @@ def simulate(
     cfg: Config,
     log: Any = None,
     duration_s: float | None = None,
-    excitation: ExcitationParams | None = None,
+    excitation: Any = None,
     controller_spec: str | None = None,
     telemetry_path: str | None = None,
     progress: Any = None,
 ) -> SimulationResult:
     """Run the same loop in virtual time on the simulated seat; record the seat's truth.
 
+    The seat is the config's ``hal.sim`` section, whatever backends the daemon would use (a
+    bench config simulates the seat its plant process would run). ``excitation`` (excitation
+    parameters, e.g. from ``parse_scenario``) replaces the section's.
+
     ``duration_s`` defaults to the excitation's natural length (sweep 40 s) or 60 s.
     Telemetry is written only when ``telemetry_path`` is given. ``progress(done_s, total_s)``
     is called every 10 s of simulated time.
     """
     clock = VirtualClock()
-    exc = build_excitation(cfg, excitation)
-    seat = build_seat(cfg, clock, exc, record_truth=True)
+    cfg = dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sensors="sim", rheostat="sim"))
+    sensors, drive = build_hal(
+        cfg, clock, log=log, record_truth=True, options={"sim.excitation": excitation}
+    )
+    seat: Any = drive  # the simulated seat: its truth record and end-stop count
     if duration_s is None:
-        duration_s = float(exc.duration_s) if exc.duration_s else DEFAULT_SIM_DURATION_S
+        natural = seat.excitation_duration_s
+        duration_s = float(natural) if natural else DEFAULT_SIM_DURATION_S
     law = build_law(cfg, controller_spec)
     controller = build_controller(cfg, law)
     telemetry = None
     if telemetry_path:
         telemetry = TelemetryWriter(replace_path(cfg.telemetry, telemetry_path))
     loop = build_loop(
-        cfg, seat, controller, clock, telemetry, log, realtime=False, progress=progress
+        cfg, sensors, drive, controller, clock, telemetry, log, realtime=False, progress=progress
     )
-    result = _execute(loop, seat, telemetry, duration_s)
+    result = _execute(loop, telemetry, duration_s)
     return SimulationResult(
         loop=result,
         truth=seat.truth_record(),
@@ -275,4 +305,4 @@ def with_overrides(cfg: Config, plant: str | None = None, seed: int | None = Non
         sim = dataclasses.replace(sim, plant=plant)
     if seed is not None:
         sim = dataclasses.replace(sim, seed=seed)
-    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim))
+    return dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", sim))

@@ -250,7 +250,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     log = configure("warning", cfg.logging.format, cfg.logging.path)
     excitation = None
     if args.scenario:
-        excitation = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.excitation)
+        excitation = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.sim.excitation)
     _check_run_args(args, cfg)
     sim = app.simulate(
         cfg,
@@ -263,7 +263,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     if sys.stderr.isatty():
         print(file=sys.stderr)
-    summary = {"scenario": args.scenario or cfg.hal.excitation.kind, "plant": cfg.hal.sim.plant}
+    summary = {"scenario": args.scenario or cfg.hal.sim.excitation.kind, "plant": cfg.hal.sim.plant}
     summary.update(simulation_summary(sim))
     _print_summary(summary, args.json)
     return _telemetry_status(sim.loop)
@@ -325,9 +325,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from regenctl.evaluation import compare
 
     cfg = app.with_overrides(_load(args.config), plant=args.plant, seed=args.seed)
-    exc = cfg.hal.excitation
+    exc = cfg.hal.sim.excitation
     if args.scenario:
-        exc = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.excitation)
+        exc = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.sim.excitation)
     controllers = _parsed("--controllers", compare.parse_controllers, args.controllers)
     for spec in controllers:
         if spec != "best-fixed":
@@ -395,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``regenctl`` console script; returns the exit status."""
     args = _parser().parse_args(argv)
     from hal.base import HalError
-    from regenctl.schema import ConfigError
+    from hal.params import ConfigError
 
     handlers = {
         "run": _cmd_run,

@@ -5,8 +5,9 @@ Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl
     loop:       rate, time-grid phase, wake-up spin, real-time priority, fault/stats intervals
     control:    law and its gains (live), fail-safe resistance, rheostat limits as the controller
                 knows them, the controller's seat model (Table 2) and the estimator
-    hal:        backend selection and its settings (``sim``: the plant, rheostat, sensors, faults,
-                and the floor excitation)
+    hal:        which backend serves the sensors and which the rheostat, and each backend's own
+                section (``sim``: plant, rheostat, sensors, faults and floor excitation; ``can``;
+                ``serial``), see :mod:`hal.config` and :mod:`hal.registry`
     telemetry:  CSV path, rotation, flush interval, batch size
     logging:    level, format, destination
 
@@ -18,17 +19,12 @@ and what is wrong, e.g. ``config/sim.yaml: control.gains: expected 2 numbers, go
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass
 
-import yaml
-
-from hal.params import param, section
-from hal.sim.excitation import ExcitationParams
-from hal.sim.params import SimSeatParams
+from hal.config import HalConfig
+from hal.params import ConfigError, build, live_keys, load_yaml, param, render, section, to_plain
 from regenctl.control.estimator import EstimatorParams
 from regenctl.control.model import SeatModel
-from regenctl.schema import ConfigError, build, render, to_plain
 from regenctl.telemetry import TelemetryConfig
 
 __all__ = [
@@ -39,6 +35,7 @@ __all__ = [
     "LoggingConfig",
     "LoopConfig",
     "RheostatConfig",
+    "live_keys",
     "load_config",
     "parse_config",
     "render",
@@ -144,22 +141,6 @@ class ControlConfig:
 
 
 @dataclass(frozen=True)
-class HalConfig:
-    """Which hardware provides the seat, and its settings."""
-
-    backend: str = param("sim", choices=("sim",), doc="sim: the simulated seat, in-process")
-    sim: SimSeatParams = section(SimSeatParams, doc="simulated seat: plant, rheostat, sensors")
-    excitation: ExcitationParams = section(ExcitationParams, doc="floor motion for the sim")
-
-    def __post_init__(self) -> None:
-        exc = self.excitation
-        if exc.kind == "replay" and not exc.replay.path:
-            raise ValueError(
-                "excitation.kind is replay but excitation.replay.path is empty (expected a CSV)"
-            )
-
-
-@dataclass(frozen=True)
 class LoggingConfig:
     """Event log (structlog). 100 Hz data goes to telemetry, not here."""
 
@@ -191,7 +172,7 @@ class Config:
         usually a slip, so every one is reported: the CLI prints them, the daemon logs them.
         """
         out: list[str] = []
-        if self.hal.backend != "sim":
+        if "sim" not in self.hal.backends:
             return out
         sim, ctl = self.hal.sim, self.control
         pairs = [
@@ -234,36 +215,6 @@ class Config:
         return out
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key given twice in one mapping (YAML keeps the last)."""
-
-
-def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
-    seen: dict[object, int] = {}
-    for key_node, _value in node.value:
-        key = loader.construct_object(key_node)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None,
-                None,
-                f"key {key!r} appears twice (first on line {seen[key]})",
-                key_node.start_mark,
-            )
-        seen[key] = key_node.start_mark.line + 1
-    return loader.construct_mapping(node)
-
-
-_StrictLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates
-)
-# YAML 1.1 (PyYAML) reads 1e-3 or 5E+2 as strings; YAML 1.2 and every engineer read numbers.
-_StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
 def parse_config(data: object, source: str = "") -> Config:
     """Build a :class:`Config` from a parsed YAML document (a mapping or None)."""
     try:
@@ -281,18 +232,4 @@ def load_config(path: str | os.PathLike[str] | None) -> Config:
     if path is None:
         return Config()
     source = os.fspath(path)
-    try:
-        with open(source, encoding="utf-8") as f:
-            data = yaml.load(f, Loader=_StrictLoader)  # a SafeLoader subclass
-    except FileNotFoundError:
-        raise ConfigError("", "no such file", source) from None
-    except OSError as exc:
-        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError("", f"not UTF-8 text (byte {exc.start})", source) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError("", f"invalid YAML: {where}{problem}", source) from None
-    return parse_config(data, source)
+    return parse_config(load_yaml(source), source)

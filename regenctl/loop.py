@@ -40,6 +40,7 @@ from hal.base import (
     CHANNELS,
     Clock,
     HalIOError,
+    Health,
     RheostatDrive,
     Sample,
     SensorSource,
@@ -249,6 +250,65 @@ class ControlLoop:
     def swap_controller(self, controller: Any) -> None:
         """Replace the controller at the next cycle boundary (hot reload)."""
         self._pending = controller
+
+    def park(self, timeout_s: float = 0.5, tolerance_deg: float = 1.0) -> bool | None:
+        """Leave the rheostat at the fail-safe resistance (on stop, fatal error and close).
+
+        Commands the fail-safe angle at once (the motor's own rate limit applies) and, on a
+        wall clock, keeps commanding it every period for up to ``timeout_s`` while watching the
+        measured angle (the drive's :meth:`~hal.base.RheostatDrive.feedback`, else the sensors'
+        ``rheostat_angle`` channel). Returns True when a healthy measured angle came within
+        ``tolerance_deg``, False when the command failed or the angle did not get there in
+        time, None when nothing reports the angle or the clock is virtual (no waiting: the
+        plant would run on past the evaluated record). Never raises.
+        """
+        c = self.controller
+        target = c.fail_safe_ohm * c.deg_per_ohm
+        clock = self.clock
+        reached: bool | None = None
+        angle = _NAN
+        error = ""
+        end = clock.now() + timeout_s
+        while True:
+            try:
+                self.rheostat.command_angle(target)
+            except Exception as exc:  # report, keep trying until the timeout
+                error = f"{type(exc).__name__}: {exc}"
+                reached = False
+            if not clock.realtime:
+                break
+            angle, health = self._measured_angle()
+            if health == Health.OK:
+                if abs(angle - target) <= tolerance_deg:
+                    reached = True
+                    break
+                reached = False
+            now = clock.now()
+            if now >= end:
+                break
+            clock.sleep_until(min(end, now + self.period_s))
+        if self.log is not None:
+            event = self.log.info if reached or reached is None else self.log.error
+            event(
+                "rheostat_parked",
+                target_deg=round(target, 3),
+                fail_safe_ohm=c.fail_safe_ohm,
+                reached=reached,
+                measured_deg=round(angle, 3) if isfinite(angle) else None,
+                error=error or None,
+            )
+        return reached
+
+    def _measured_angle(self) -> tuple[float, Health]:
+        """The measured rheostat angle and its health: the drive's own, else the sensors'."""
+        try:
+            angle, health = self.rheostat.feedback()
+            if health != Health.MISSING:
+                return angle, health
+            sample = self.sensors.read()
+            return sample.rheostat_angle_deg, sample.channel_health("rheostat_angle")
+        except Exception:  # a failing read while parking: not reported
+            return _NAN, Health.MISSING
 
     # -- the cycle -------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> LoopResult:

@@ -40,196 +40,24 @@ from typing import Any
 import numpy as np
 
 from hal.base import HalInitError
-from hal.params import param, section
+from hal.params import check
+from hal.sim.params import (  # the parameter dataclasses live with the other sim params
+    ISO8608_GD_N0,
+    ISO8608_N0,
+    KINDS,
+    BumpParams,
+    ExcitationParams,
+    RandomRoadParams,
+    ReplayParams,
+    SineParams,
+    SweepParams,
+)
 
 #: Samples generated per internal chunk (4.096 s at the usual 1 ms step).
 CHUNK_SAMPLES = 4096
 
-#: ISO 8608 geometric-mean displacement PSD Gd(n0) per road class, m^3 (n0 = 0.1 cycles/m).
-ISO8608_GD_N0: dict[str, float] = {
-    c: 16e-6 * 4.0**i for i, c in enumerate(("A", "B", "C", "D", "E", "F", "G", "H"))
-}
-#: ISO 8608 reference spatial frequency, cycles/m.
-ISO8608_N0 = 0.1
 
 Block = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-# --- parameters -----------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class SineParams:
-    """Sinusoidal floor motion (the paper's 1.5 Hz sine test)."""
-
-    freq_hz: float = param(1.5, unit="Hz", doc="sine frequency", lo=0.01, hi=200.0)
-    amplitude_m: float = param(
-        0.01,
-        unit="m",
-        doc="displacement amplitude (10 mm at 1.5 Hz: 0.89 m/s^2 peak)",
-        lo=0.0,
-        hi=0.5,
-    )
-    fade_in_periods: float = param(
-        2.0,
-        doc="raised-cosine fade-in length in periods (0: start at full amplitude)",
-        lo=0.0,
-        hi=1000.0,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class SweepParams:
-    """Linear chirp (the paper's Fig. 15 simulation: 1 to 3 Hz in 40 s, 30 mm)."""
-
-    f0_hz: float = param(1.0, unit="Hz", doc="start frequency", lo=0.0, hi=200.0)
-    f1_hz: float = param(3.0, unit="Hz", doc="end frequency", lo=0.0, hi=200.0)
-    duration_s: float = param(40.0, unit="s", doc="sweep length T", lo=0.01, hi=1e5)
-    amplitude_m: float = param(0.03, unit="m", doc="displacement amplitude", lo=0.0, hi=0.5)
-    fade_s: float = param(
-        0.0,
-        unit="s",
-        doc="raised-cosine taper at both ends (0: the paper's bare chirp)",
-        lo=0.0,
-        hi=1e4,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class BumpParams:
-    """A single raised-cosine bump passed at constant speed (the paper's bump test)."""
-
-    height_m: float = param(0.025, unit="m", doc="bump height H", lo=-0.5, hi=0.5)
-    length_m: float = param(1.0, unit="m", doc="bump length L along the road", lo=0.01, hi=100.0)
-    speed_kmh: float = param(
-        10.0, unit="km/h", doc="vehicle speed V over the bump", lo=0.1, hi=300.0
-    )
-    start_s: float = param(1.0, unit="s", doc="time the bump starts", lo=0.0, hi=1e4)
-    tail_s: float = param(
-        3.0,
-        unit="s",
-        doc="still floor after the bump counted in the natural duration",
-        lo=0.0,
-        hi=1e4,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class RandomRoadParams:
-    """ISO 8608 random road seen through a cabin filter (the paper's random test)."""
-
-    iso_class: str = param("C", doc="ISO 8608 road class", choices=tuple(ISO8608_GD_N0))
-    speed_kmh: float = param(34.0, unit="km/h", doc="vehicle speed V", lo=0.1, hi=300.0)
-    low_cut_cpm: float = param(
-        0.01,
-        unit="cycles/m",
-        doc="low cut-off n_c of the road (keeps its elevation bounded)",
-        lo=1e-4,
-        hi=1.0,
-    )
-    envelope_cpm: float = param(
-        5.0,
-        unit="cycles/m",
-        doc="tyre envelope cut-off n_h (2nd-order Butterworth low-pass on the road)",
-        lo=0.5,
-        hi=100.0,
-    )
-    cabin: str = param(
-        "quarter_car", doc="filter between road and cab floor", choices=("quarter_car", "none")
-    )
-    body_freq_hz: float = param(
-        2.0,
-        unit="Hz",
-        doc="quarter car: sqrt(ks/ms)/(2 pi), body on its suspension spring",
-        lo=0.1,
-        hi=20.0,
-    )
-    body_damping: float = param(
-        0.3, doc="quarter car: body damping ratio cs / (2 sqrt(ks ms))", lo=0.01, hi=2.0
-    )
-    wheel_freq_hz: float = param(
-        10.0,
-        unit="Hz",
-        doc="quarter car: sqrt(kt/mu)/(2 pi), unsprung mass on the tyre",
-        lo=1.0,
-        hi=100.0,
-    )
-    mass_ratio: float = param(
-        0.15, doc="quarter car: unsprung / sprung mass mu/ms", lo=0.01, hi=2.0
-    )
-    scale: float = param(
-        1.0,
-        doc="gain on the road amplitude (calibration; the PSD scales with its square)",
-        lo=0.0,
-        hi=100.0,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class ReplayParams:
-    """A recorded floor motion read from a CSV file with a header row."""
-
-    path: str = param("", doc="CSV file (header row, comma separated)")
-    quantity: str = param(
-        "auto",
-        doc="what the value column holds (auto: displacement column if present)",
-        choices=("auto", "displacement", "acceleration"),
-    )
-    time_column: str = param("t", doc="name of the time column, s (strictly increasing)")
-    displacement_column: str = param("zv", doc="name of the floor displacement column, m")
-    acceleration_column: str = param("acc", doc="name of the floor acceleration column, m/s^2")
-    smooth_hz: float = param(
-        25.0,
-        unit="Hz",
-        doc="displacement: zero-phase low-pass before differentiation (0: none)",
-        lo=0.0,
-        hi=1e4,
-    )
-    drift_cut_hz: float = param(
-        0.0,
-        unit="Hz",
-        doc="acceleration: optional zero-phase high-pass before integration (0: none)",
-        lo=0.0,
-        hi=100.0,
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class ExcitationParams:
-    """Which floor excitation drives the simulated seat, and the settings of each kind."""
-
-    kind: str = param(
-        "sine", doc="excitation kind", choices=("sine", "sweep", "bump", "random", "replay")
-    )
-    sine: SineParams = section(SineParams, doc="sine excitation")
-    sweep: SweepParams = section(SweepParams, doc="linear chirp excitation")
-    bump: BumpParams = section(BumpParams, doc="single bump excitation")
-    random: RandomRoadParams = section(RandomRoadParams, doc="ISO 8608 random road")
-    replay: ReplayParams = section(ReplayParams, doc="recorded floor motion")
-
-
-KINDS: tuple[str, ...] = ("sine", "sweep", "bump", "random", "replay")
-
-
-def check_params(obj: Any, where: str = "") -> None:
-    """Check every field of a parameter dataclass against its declared bounds and choices.
-
-    Raises:
-        ValueError: naming the field, its value and the allowed range or choices.
-    """
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        name = f"{where}{f.name}"
-        if f.metadata.get("section"):
-            check_params(value, name + ".")
-            continue
-        choices = f.metadata.get("choices")
-        if choices is not None and value not in choices:
-            raise ValueError(f"{name}: {value!r} is not one of {', '.join(choices)}")
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            if not math.isfinite(value):
-                raise ValueError(f"{name}: {value!r} is not a finite number")
-            lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                raise ValueError(f"{name}: {value!r} is outside [{lo}, {hi}]")
 
 
 # --- the interface --------------------------------------------------------------------------
@@ -752,7 +580,7 @@ def make_excitation(params: ExcitationParams, dt_s: float, seed: int) -> Excitat
         ValueError: a parameter out of bounds, a bad kind or dt_s.
         ReplayError: a replay file problem.
     """
-    check_params(params)
+    check(params)
     kind = params.kind
     if kind == "sine":
         return SineExcitation(params.sine, dt_s)
@@ -827,9 +655,8 @@ def parse_scenario(text: str, base: ExcitationParams | None = None) -> Excitatio
             raise ValueError(
                 f"bad scenario {text!r}: {key}={value!r}: {exc}; valid keys for {kind}: {keys}"
             ) from None
-    new_sub = dataclasses.replace(sub, **changes)
     try:
-        check_params(new_sub, f"{kind}.")
+        new_sub = check(dataclasses.replace(sub, **changes), kind)
     except ValueError as exc:
         raise ValueError(f"bad scenario {text!r}: {exc}; valid keys for {kind}: {keys}") from None
     return dataclasses.replace(base, kind=kind, **{kind: new_sub})

@@ -234,6 +234,11 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         return self._t_open
 
     @property
+    def excitation_duration_s(self) -> float | None:
+        """Natural length of the floor excitation, s (None: endless, e.g. a random road)."""
+        return self._excitation.duration_s
+
+    @property
     def end_stop_hits(self) -> int:
         """Entries into an end stop since open."""
         return int(self._state[S_HITS])

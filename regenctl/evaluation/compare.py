@@ -16,7 +16,7 @@ How the CLI calls this module (``regenctl evaluate`` / ``regenctl analyze``)::
     from regenctl.evaluation import compare
 
     cfg = app.with_overrides(cfg, plant=args.plant)            # plant None keeps the config's
-    exc = parse_scenario(args.scenario, cfg.hal.excitation)
+    exc = parse_scenario(args.scenario, cfg.hal.sim.excitation)
     progress = (lambda s: print(s, file=sys.stderr)) if sys.stderr.isatty() else None
     result = compare.evaluate(cfg, exc, compare.parse_controllers(args.controllers),
                               args.duration, progress=progress)

@@ -24,8 +24,8 @@ def test_default_config_is_the_paper_setup():
     assert cfg.period_s == pytest.approx(0.01)
     assert cfg.control.law == "hinf"
     assert cfg.control.gains == (4600.0, -600.0)
-    assert cfg.hal.backend == "sim"
-    assert cfg.hal.excitation.kind == "random"
+    assert (cfg.hal.sensors, cfg.hal.rheostat) == ("sim", "sim")
+    assert cfg.hal.sim.excitation.kind == "random"
 
 
 @pytest.mark.parametrize(
@@ -34,14 +34,18 @@ def test_default_config_is_the_paper_setup():
         ("control:\n  gains: [1, 2, 3]\n", "control.gains: expected 2 numbers, got 3"),
         ("loop:\n  rate_hz: 0\n", "loop.rate_hz: 0.0 is below the minimum 1.0 Hz"),
         ("loop:\n  rate: 100\n", "loop.rate: unknown option"),
-        ("hal:\n  backend: can0\n", "hal.backend: expected one of sim"),
+        ("hal:\n  sensors: can0\n", "hal.sensors: expected one of sim, can, serial; got 'can0'"),
+        ("hal:\n  sensors: serial\n", "hal.sensors: backend 'serial' cannot provide the sensors"),
+        ("hal:\n  backend: sim\n", "hal.backend: unknown option: hal.backend is now two keys"),
+        ("hal:\n  excitation: {}\n", "hal.excitation: unknown option: the floor excitation"),
+        ("hal:\n  vcan: {}\n", "hal.vcan: unknown option (valid here: sensors, rheostat, sim"),
         ("control:\n  fail_safe_ohm: 80\n", "control.fail_safe_ohm: 80.0 is above the maximum"),
         ("control: [1, 2]\n", "control: expected a mapping"),
         ("- just\n- a list\n", "(top level): expected a mapping"),
         ("loop: {rate_hz: 100\n", "invalid YAML: line"),
         ("loop:\n  rate_hz: 100\n  rate_hz: 50\n", "key 'rate_hz' appears twice"),
         ("control:\n  model: {r_min: 10}\n", "fail_safe_ohm: 5 Ohm is outside the model's"),
-        ("hal:\n  excitation: {kind: replay}\n", "replay.path is empty"),
+        ("hal:\n  sim:\n    excitation: {kind: replay}\n", "hal.sim: excitation.kind is replay"),
     ],
 )
 def test_bad_config_names_file_key_and_problem(tmp_path, text, expected):
@@ -101,8 +105,8 @@ def test_default_config_runs_the_documented_standard_random_scenario():
 
     cfg = load_config(ROOT / "config" / "sim.yaml")
     assert cfg.hal.sim.seed == compare.STANDARD_SEED
-    assert cfg.hal.excitation == parse_scenario(
-        compare.STANDARD_RANDOM_SCENARIO, cfg.hal.excitation
+    assert cfg.hal.sim.excitation == parse_scenario(
+        compare.STANDARD_RANDOM_SCENARIO, cfg.hal.sim.excitation
     )
 
 

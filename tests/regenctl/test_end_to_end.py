@@ -25,7 +25,7 @@ def fig15(request):
     """The paper's Fig. 15 sweep (1 -> 3 Hz in 40 s, 30 mm) on the integrated plant, with the
     real +-60 mm stroke (50 Ohm hits the stops) and with the paper's unlimited one."""
     cfg = load_config(ROOT / "config" / request.param)
-    exc = parse_scenario("sweep", cfg.hal.excitation)
+    exc = parse_scenario("sweep", cfg.hal.sim.excitation)
     out = {}
     for spec in ("fixed:50", "fixed:0", "hinf"):
         sim = app.simulate(cfg, excitation=exc, controller_spec=spec)
@@ -108,7 +108,7 @@ def _fault_cfg(mode: str, channel: str = "seat_acc"):
         "hal": {"sim": {"faults": {channel: {"mode": mode, "start_s": 2.0, "duration_s": 1.0}}}}
     }
     faulty = parse_config(data)
-    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=faulty.hal.sim))
+    return dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", faulty.hal.sim))
 
 
 @pytest.mark.parametrize("mode", ["nan", "freeze", "out_of_range", "dropout"])

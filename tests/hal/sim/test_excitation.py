@@ -397,7 +397,7 @@ def test_replay_of_a_missing_file_names_it(tmp_path: Path) -> None:
 
 # --- factory and parsing --------------------------------------------------------------------
 def test_make_excitation_rejects_out_of_bounds_parameters() -> None:
-    with pytest.raises(ValueError, match=r"sine.freq_hz: -1.0 is outside"):
+    with pytest.raises(ValueError, match=r"sine.freq_hz: -1.0 is below the minimum 0.01 Hz"):
         make_excitation(ExcitationParams(sine=SineParams(freq_hz=-1.0)), DT, 0)
     with pytest.raises(ValueError, match="dt_s"):
         make_excitation(ExcitationParams(), 0.0, 0)
@@ -429,9 +429,9 @@ def test_parse_scenario_accepts_every_form() -> None:
         ("sine:freq=2", "unknown key 'freq' for sine; valid keys: freq_hz, amplitude_m"),
         ("sine:freq_hz=fast", "freq_hz='fast'.*valid keys for sine"),
         ("sine:freq_hz", "'freq_hz' is not key=value.*keys for sine: freq_hz"),
-        ("random:iso_class=Z", "iso_class: 'Z' is not one of A, B"),
-        ("bump:speed_kmh=-3", r"bump.speed_kmh: -3.0 is outside \[0.1"),
-        ("sweep:f1_hz=nan", "not a finite number"),
+        ("random:iso_class=Z", "iso_class: expected one of A, B"),
+        ("bump:speed_kmh=-3", r"bump.speed_kmh: -3.0 is below the minimum 0.1 km/h"),
+        ("sweep:f1_hz=nan", "sweep.f1_hz: expected a number, got NaN"),
     ],
 )
 def test_parse_scenario_rejects_bad_forms_with_the_expected_form(text: str, match: str):

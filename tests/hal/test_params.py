@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from hal.params import param, section
-from regenctl.schema import ConfigError, build, iter_params, render, to_plain
+from hal.params import ConfigError, build, iter_params, param, render, section, to_plain
 
 
 @dataclass(frozen=True)
