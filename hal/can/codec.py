@@ -1,0 +1,368 @@
+"""Frames of the seat bus: cantools encode/decode plus the end-to-end checks of each frame.
+
+Every frame of ``config/seat.dbc`` carries, after AUTOSAR E2E profile 1:
+
+* ``<frame>_CRC`` (byte 0): CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR
+  0xFF) over the low byte of the frame id followed by the whole payload with the CRC byte set to
+  0x00. Including the id detects a frame that arrives under another id with a valid-looking
+  payload.
+* ``<frame>_Counter`` (4 bits): an alive counter the sender advances by one per frame, 0..15,
+  wrapping.
+
+The signals themselves are packed and unpacked by cantools from the DBC (scaling, sign, byte
+order); this module only fills in the counter, computes the CRC over cantools' bytes and puts it
+into the CRC signal's byte, and checks both on receipt. A frame whose DLC differs from the DBC's
+length or whose CRC does not match is *corrupted* and discarded. A measured signal's raw value
+32767 (its ``SNA`` choice in the DBC) means "signal not available"; a decoded value outside the
+signal's DBC ``[minimum, maximum]`` is *out of range*.
+
+Costs on this machine (cantools 45, see ``benchmarks/bench_can.py``): decode about 2 us, encode
+about 2.5 us (``strict=False``; the range is handled here) per frame, CRC about 1 us.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import cantools
+from cantools.database.can import Message, Signal
+
+from hal.base import HalInitError
+
+# --- CRC-8 SAE J1850 ---------------------------------------------------------------------------
+_POLY = 0x1D
+
+
+def _make_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ _POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_TABLE = _make_table()
+
+
+def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
+    """CRC-8 SAE J1850 of ``data`` (poly 0x1D, init 0xFF, final XOR 0xFF; check "123456789"
+    gives 0x4B)."""
+    table = _TABLE
+    for b in data:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
+
+
+def frame_crc(frame_id: int, data: bytes | bytearray, crc_byte: int) -> int:
+    """The E2E CRC of one frame: CRC-8 J1850 over ``[frame_id & 0xFF] + data`` with byte
+    ``crc_byte`` of ``data`` taken as 0x00."""
+    table = _TABLE
+    crc = table[0xFF ^ (frame_id & 0xFF)]
+    for i, b in enumerate(data):
+        crc = table[crc ^ (0 if i == crc_byte else b)]
+    return crc ^ 0xFF
+
+
+# --- frame descriptions ------------------------------------------------------------------------
+#: Result of :meth:`FrameCodec.decode` for a frame that passed every check.
+OK = 0
+#: The frame's DLC is not the DBC length, or its CRC does not match (or cantools refused it).
+CORRUPTED = 1
+#: The counter did not advance: a repeated frame, its values are not fresh.
+REPEATED = 2
+#: The id is not one this codec decodes.
+UNKNOWN = 3
+
+
+@dataclass
+class FrameStats:
+    """Counters of one frame id (plain ints, readable from another thread)."""
+
+    received: int = 0  # frames with this id that arrived (good or bad)
+    valid: int = 0  # passed DLC, CRC and counter checks
+    lost: int = 0  # frames missed, from counter jumps (a jump of k counts k - 1)
+    repeated: int = 0  # counter unchanged
+    corrupted: int = 0  # DLC or CRC wrong, or undecodable
+    out_of_range: int = 0  # valid frames with a signal outside its DBC range (or SNA)
+    timeouts: int = 0  # times the frame went older than its freshness timeout
+    last_counter: int = -1  # -1: none yet (or resynchronising after a timeout)
+
+
+@dataclass
+class SignalSpec:
+    """One measured signal of a frame."""
+
+    name: str
+    minimum: float
+    maximum: float
+    #: The physical values the signal's bit field can carry (raw minimum to the raw value
+    #: below SNA), used to saturate an out-of-range value on encode.
+    enc_lo: float
+    enc_hi: float
+    has_sna: bool
+
+
+@dataclass
+class FrameSpec:
+    """One DBC frame with its E2E signals located."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time_s: float | None
+    senders: tuple[str, ...]
+    receivers: tuple[str, ...]
+    crc_signal: str
+    counter_signal: str
+    crc_byte: int
+    signals: dict[str, SignalSpec]
+    message: Message = field(repr=False)
+
+
+def _signal_range(sig: Signal) -> tuple[float, float]:
+    lo = sig.minimum if sig.minimum is not None else -math.inf
+    hi = sig.maximum if sig.maximum is not None else math.inf
+    return float(lo), float(hi)
+
+
+def _encodable(sig: Signal, sna_raw: int | None) -> tuple[float, float]:
+    raw_lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+    raw_hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+    if sna_raw is not None and sna_raw == raw_hi:
+        raw_hi -= 1
+    a = raw_lo * sig.scale + sig.offset
+    b = raw_hi * sig.scale + sig.offset
+    return (min(a, b), max(a, b))
+
+
+def _e2e_signal(msg: Message, suffix: str) -> Signal:
+    found = [s for s in msg.signals if s.name.endswith(suffix)]
+    if len(found) != 1:
+        raise HalInitError(
+            f"DBC frame {msg.name} (0x{msg.frame_id:03X}) needs exactly one signal named "
+            f"*{suffix}, found {len(found)}"
+        )
+    return found[0]
+
+
+def _frame_spec(msg: Message) -> FrameSpec:
+    crc = _e2e_signal(msg, "_CRC")
+    counter = _e2e_signal(msg, "_Counter")
+    if crc.length != 8 or crc.start % 8 or crc.byte_order != "little_endian" or crc.is_signed:
+        raise HalInitError(
+            f"DBC frame {msg.name}: {crc.name} must be an unsigned 8-bit Intel signal on a "
+            f"byte boundary (start {crc.start}, length {crc.length})"
+        )
+    if counter.length != 4 or counter.is_signed:
+        raise HalInitError(f"DBC frame {msg.name}: {counter.name} must be an unsigned 4-bit signal")
+    signals: dict[str, SignalSpec] = {}
+    for sig in msg.signals:
+        if sig in (crc, counter):
+            continue
+        sna = None
+        if sig.choices:
+            sna = next((int(k) for k, v in sig.choices.items() if str(v) == "SNA"), None)
+        lo, hi = _signal_range(sig)
+        enc_lo, enc_hi = _encodable(sig, sna)
+        signals[sig.name] = SignalSpec(sig.name, lo, hi, enc_lo, enc_hi, sna is not None)
+    cycle = msg.cycle_time / 1000.0 if msg.cycle_time else None
+    return FrameSpec(
+        name=msg.name,
+        frame_id=msg.frame_id,
+        length=msg.length,
+        cycle_time_s=cycle,
+        senders=tuple(msg.senders),
+        receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
+        crc_signal=crc.name,
+        counter_signal=counter.name,
+        crc_byte=crc.start // 8,
+        signals=signals,
+        message=msg,
+    )
+
+
+def load_dbc(path: str | os.PathLike[str]) -> cantools.database.can.Database:
+    """Load a DBC file (strict: overlapping signals are an error). Relative paths resolve
+    against the current directory. Raises HalInitError."""
+    try:
+        db = cantools.database.load_file(os.fspath(path), database_format="dbc", strict=True)
+    except FileNotFoundError:
+        raise HalInitError(
+            f"DBC file {os.fspath(path)!r} not found (relative paths resolve against the "
+            f"current directory {os.getcwd()!r})"
+        ) from None
+    except Exception as exc:  # cantools raises its own ParseError, UnsupportedDatabaseFormatError
+        raise HalInitError(f"cannot read DBC file {os.fspath(path)!r}: {exc}") from None
+    return db
+
+
+class FrameCodec:
+    """Encode and check the frames of one DBC, with per-frame counters.
+
+    One instance per receiving side: the counters (``stats``) and the expected counter values
+    are state. ``decode`` is called on the receiving thread only; ``stats`` may be read from
+    anywhere.
+    """
+
+    def __init__(self, db: cantools.database.can.Database) -> None:
+        self.db = db
+        self.frames: dict[int, FrameSpec] = {}
+        for msg in db.messages:
+            if msg.is_extended_frame or msg.is_fd or msg.is_container:
+                raise HalInitError(
+                    f"DBC frame {msg.name}: only classic CAN frames with 11-bit ids are used"
+                )
+            self.frames[msg.frame_id] = _frame_spec(msg)
+        self.by_name: dict[str, FrameSpec] = {f.name: f for f in self.frames.values()}
+        self.stats: dict[int, FrameStats] = {fid: FrameStats() for fid in self.frames}
+        self._tx_counter: dict[int, int] = dict.fromkeys(self.frames, 0)
+        #: Frames with an id not in the DBC.
+        self.unknown: int = 0
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str]) -> FrameCodec:
+        return cls(load_dbc(path))
+
+    def frame(self, name_or_id: str | int) -> FrameSpec:
+        """The frame named (or with id) ``name_or_id``; KeyError otherwise."""
+        if isinstance(name_or_id, str):
+            return self.by_name[name_or_id]
+        return self.frames[name_or_id]
+
+    def locate(self, ref: str) -> tuple[FrameSpec, SignalSpec]:
+        """``"FRAME.Signal"`` -> its frame and signal; HalInitError naming what is missing."""
+        frame_name, _, signal_name = ref.partition(".")
+        spec = self.by_name.get(frame_name)
+        if spec is None:
+            raise HalInitError(
+                f"signal {ref!r}: no frame {frame_name!r} in the DBC "
+                f"(frames: {', '.join(self.by_name)})"
+            )
+        sig = spec.signals.get(signal_name)
+        if sig is None:
+            raise HalInitError(
+                f"signal {ref!r}: frame {frame_name} has no measured signal {signal_name!r} "
+                f"(signals: {', '.join(spec.signals)})"
+            )
+        return spec, sig
+
+    def ids_received_by(self, node: str) -> tuple[int, ...]:
+        """Ids of the frames whose signals ``node`` receives (DBC receivers)."""
+        return tuple(sorted(f.frame_id for f in self.frames.values() if node in f.receivers))
+
+    def ids_sent_by(self, node: str) -> tuple[int, ...]:
+        """Ids of the frames ``node`` sends (DBC senders)."""
+        return tuple(sorted(f.frame_id for f in self.frames.values() if node in f.senders))
+
+    # --- encode -----------------------------------------------------------------------------
+    def encode(
+        self, name_or_id: str | int, values: Mapping[str, Any], *, counter: int | None = None
+    ) -> tuple[int, bytearray]:
+        """(frame id, payload) of one frame with its counter advanced and CRC filled in.
+
+        ``values`` maps the frame's measured signals to physical values; NaN (or a missing
+        value) is sent as the signal's SNA raw value where the DBC defines one. A value beyond
+        what the bit field carries saturates there (still out of the DBC range, so the receiver
+        sees it as out of range). ``counter`` overrides the alive counter (fault injection).
+        """
+        spec = self.frame(name_or_id)
+        fid = spec.frame_id
+        if counter is None:
+            counter = self._tx_counter[fid]
+            self._tx_counter[fid] = (counter + 1) & 0x0F
+        data: dict[str, Any] = {spec.crc_signal: 0, spec.counter_signal: counter & 0x0F}
+        for name, sig in spec.signals.items():
+            v = values.get(name, math.nan)
+            if isinstance(v, str):
+                data[name] = v
+            elif v != v:  # NaN
+                if not sig.has_sna:
+                    raise ValueError(f"{spec.name}.{name}: NaN but the DBC defines no SNA value")
+                data[name] = "SNA"
+            else:
+                data[name] = min(max(float(v), sig.enc_lo), sig.enc_hi)
+        payload = bytearray(spec.message.encode(data, strict=False))
+        payload[spec.crc_byte] = frame_crc(fid, payload, spec.crc_byte)
+        return fid, payload
+
+    # --- decode -----------------------------------------------------------------------------
+    def decode(
+        self, frame_id: int, data: bytes | bytearray, dlc: int | None = None
+    ) -> tuple[int, dict[str, Any] | None]:
+        """Check and decode one received frame, updating its counters.
+
+        Returns ``(status, values)``: ``(OK, {signal: value})`` for a good frame (a value may be
+        a string, the SNA choice; range checks are the caller's, see :meth:`in_range`);
+        ``(REPEATED, values)`` when the counter did not advance; ``(CORRUPTED, None)``;
+        ``(UNKNOWN, None)``. Never raises for any bytes.
+        """
+        spec = self.frames.get(frame_id)
+        if spec is None:
+            self.unknown += 1
+            return UNKNOWN, None
+        st = self.stats[frame_id]
+        st.received += 1
+        n = len(data)
+        if n != spec.length or (dlc is not None and dlc != n):
+            st.corrupted += 1
+            return CORRUPTED, None
+        if data[spec.crc_byte] != frame_crc(frame_id, data, spec.crc_byte):
+            st.corrupted += 1
+            return CORRUPTED, None
+        try:
+            values = spec.message.decode(bytes(data), decode_choices=True)
+        except Exception:  # cantools DecodeError and anything odd: the frame is unusable
+            st.corrupted += 1
+            return CORRUPTED, None
+        counter = int(values[spec.counter_signal])
+        last = st.last_counter
+        st.last_counter = counter
+        if last >= 0:
+            delta = (counter - last) & 0x0F
+            if delta == 0:
+                st.repeated += 1
+                return REPEATED, values
+            st.lost += delta - 1
+        st.valid += 1
+        return OK, values
+
+    def resync(self, frame_id: int) -> None:
+        """Forget the expected counter of a frame (after a timeout the next one starts anew)."""
+        st = self.stats.get(frame_id)
+        if st is not None:
+            st.last_counter = -1
+
+    def next_counter(self, name_or_id: str | int) -> int:
+        """The alive counter the next :meth:`encode` of this frame will use."""
+        return self._tx_counter[self.frame(name_or_id).frame_id]
+
+    def reset_tx_counters(self) -> None:
+        """Start every frame's alive counter at 0 again."""
+        for fid in self._tx_counter:
+            self._tx_counter[fid] = 0
+
+    def stats_dict(self) -> dict[str, int]:
+        """Flat counters for diagnostics: ``<FRAME>.<counter>``, plus ``unknown_id``."""
+        out: dict[str, int] = {"unknown_id": self.unknown}
+        for fid, st in self.stats.items():
+            name = self.frames[fid].name
+            out[f"{name}.received"] = st.received
+            out[f"{name}.lost"] = st.lost
+            out[f"{name}.repeated"] = st.repeated
+            out[f"{name}.corrupted"] = st.corrupted
+            out[f"{name}.out_of_range"] = st.out_of_range
+            out[f"{name}.timeouts"] = st.timeouts
+        return out
+
+
+def in_range(sig: SignalSpec, value: Any) -> bool | None:
+    """True inside the DBC range, False outside it, None when not a number (SNA)."""
+    if not isinstance(value, (int, float)):
+        return None
+    return sig.minimum <= value <= sig.maximum

@@ -1,0 +1,172 @@
+"""The seat's side of the CAN bus: sensor nodes and rheostat controller in one object.
+
+The bench's plant process (``regenctl plant``) uses :class:`SeatCanNode` to speak exactly the
+frames of ``config/seat.dbc`` that the real laser, IMU, power board and rheostat controller send,
+with alive counters and CRCs, and to receive the daemon's rheostat command. It is the mirror of
+:mod:`hal.can.backend`: it sends every DBC frame that ``params.node`` (the daemon) does not send,
+and receives the ones it does.
+
+Fault knobs for tests and for bench fault scenarios (:meth:`SeatCanNode.inject`): skip frames (the
+counter still advances, so the receiver counts them lost), repeat a counter, corrupt a CRC,
+truncate a frame (wrong DLC).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+from hal.base import CHANNELS
+from hal.can.bus import CanLink
+from hal.can.codec import OK, FrameCodec
+from hal.can.params import CanParams
+
+#: Fault kinds of :meth:`SeatCanNode.inject`.
+FAULTS: tuple[str, ...] = ("skip", "repeat", "corrupt", "truncate")
+
+
+class SeatCanNode:
+    """Sends the seat's sensor and rheostat-status frames; receives the rheostat command.
+
+    Args:
+        params: the same CAN section the daemon uses (interface, channel, DBC, signal names).
+        log: structlog-style logger or None (bus errors and recoveries are logged).
+        bus_factory: passed to :class:`CanLink` (tests).
+    """
+
+    def __init__(self, params: CanParams, log: Any = None, *, bus_factory: Any = None) -> None:
+        self.params = params
+        self.codec = FrameCodec.from_file(params.dbc)
+        self._log = log
+        daemon_tx = self.codec.ids_sent_by(params.node)
+        self.tx_ids = tuple(fid for fid in self.codec.frames if fid not in daemon_tx)
+        self.link = CanLink(params, daemon_tx, now=time.monotonic, log=log, bus_factory=bus_factory)
+        # channel -> (frame id, signal), plus the rheostat status signal
+        refs = {ch: getattr(params.signals, ch) for ch in CHANNELS}
+        refs["rheostat_status"] = params.signals.rheostat_status
+        self._targets: dict[str, tuple[int, str]] = {}
+        for key, ref in refs.items():
+            spec, sig = self.codec.locate(ref)
+            self._targets[key] = (spec.frame_id, sig.name)
+        cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
+        self._cmd_id = cmd_spec.frame_id
+        self._cmd_signal = cmd_sig.name
+        self._faults: dict[int, list[str]] = {}
+        self._last_counter: dict[int, int] = {}
+        self.published = 0
+        self.send_failures = 0
+        self.commands = 0
+
+    def open(self) -> None:
+        """Open the bus. Raises HalInitError."""
+        self.link.open()
+
+    def close(self) -> None:
+        """Close the bus; safe to call twice."""
+        self.link.close()
+
+    def __enter__(self) -> SeatCanNode:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- faults -------------------------------------------------------------------------------
+    def inject(self, frame: str | int, fault: str, count: int = 1) -> None:
+        """Apply ``fault`` to the next ``count`` sends of ``frame`` (name or id).
+
+        ``skip``: not sent (its counter value is used up, so the receiver sees a jump);
+        ``repeat``: sent with the previous frame's counter; ``corrupt``: CRC byte inverted;
+        ``truncate``: the last payload byte dropped (DLC one short).
+        """
+        if fault not in FAULTS:
+            raise ValueError(f"fault must be one of {FAULTS}, got {fault!r}")
+        fid = self.codec.frame(frame).frame_id
+        self._faults.setdefault(fid, []).extend([fault] * int(count))
+
+    # --- traffic ------------------------------------------------------------------------------
+    def publish(
+        self,
+        *,
+        deflection_m: float,
+        seat_acc_mps2: float,
+        base_acc_mps2: float,
+        current_a: float,
+        voltage_v: float,
+        rheostat_angle_deg: float,
+        rheostat_status: int = 0,
+    ) -> None:
+        """Send one set of sensor frames (counters advanced, checksums computed).
+
+        Values outside a signal's DBC range are sent as they are (saturated at what the bit
+        field holds), so the daemon sees them out of range; NaN is sent as SNA. A frame the bus
+        refuses is counted in ``send_failures`` (the link logs and recovers), never raised.
+        """
+        values = {
+            "deflection": deflection_m,
+            "seat_acc": seat_acc_mps2,
+            "base_acc": base_acc_mps2,
+            "current": current_a,
+            "voltage": voltage_v,
+            "rheostat_angle": rheostat_angle_deg,
+            "rheostat_status": rheostat_status,
+        }
+        frames: dict[int, dict[str, Any]] = {fid: {} for fid in self.tx_ids}
+        for key, value in values.items():
+            fid, sig = self._targets[key]
+            if fid in frames:
+                frames[fid][sig] = value
+        for fid, sigs in frames.items():
+            self._send(fid, sigs)
+        self.published += 1
+
+    def send_frame(self, frame: str | int, values: Mapping[str, Any]) -> None:
+        """Send one frame of the DBC with the given signal values (counter and CRC filled in)."""
+        self._send(self.codec.frame(frame).frame_id, dict(values))
+
+    def _send(self, fid: int, sigs: Mapping[str, Any]) -> None:
+        pending = self._faults.get(fid)
+        fault = pending.pop(0) if pending else None
+        counter = None
+        if fault == "repeat" and fid in self._last_counter:
+            counter = self._last_counter[fid]
+        used = self.codec.next_counter(fid) if counter is None else counter
+        fid, data = self.codec.encode(fid, sigs, counter=counter)
+        spec = self.codec.frames[fid]
+        self._last_counter[fid] = used
+        if fault == "skip":
+            return
+        if fault == "corrupt":
+            data[spec.crc_byte] ^= 0xFF
+        elif fault == "truncate":
+            data = data[:-1]
+        if not self.link.send(fid, data):
+            self.send_failures += 1
+
+    def poll_command(self) -> float | None:
+        """Latest rheostat angle command (deg) received since the last poll, or None. Never
+        blocks. Corrupted, repeated and SNA commands are counted and ignored."""
+        latest: float | None = None
+        for msg in self.link.drain():
+            if msg.is_error_frame or msg.arbitration_id != self._cmd_id:
+                continue
+            status, values = self.codec.decode(msg.arbitration_id, msg.data, msg.dlc)
+            if status != OK or values is None:
+                continue
+            v = values.get(self._cmd_signal)
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                latest = float(v)
+                self.commands += 1
+        return latest
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        """Bus state, frames published, commands received, per-frame receive counters."""
+        d = self.link.diagnostics()
+        d.update(self.codec.stats_dict())
+        d["published"] = self.published
+        d["send_failures"] = self.send_failures
+        d["commands"] = self.commands
+        return d

@@ -1,0 +1,157 @@
+"""SeatCanNode, the seat's side of the bus: the frames it publishes, the command it polls, its
+fault knobs. Checked against a plain python-can virtual bus and a separate codec."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import pytest
+
+from hal.can.codec import CORRUPTED, OK, REPEATED, FrameCodec
+from hal.can.node import SeatCanNode
+from hal.can.params import CanParams
+
+from .conftest import DBC
+
+VALUES = dict(
+    deflection_m=0.0123,
+    seat_acc_mps2=-1.5,
+    base_acc_mps2=2.25,
+    current_a=0.8,
+    voltage_v=24.0,
+    rheostat_angle_deg=61.3,
+    rheostat_status=0,
+)
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(timeout=0)) is not None:
+        out.append(msg)
+    return out
+
+
+@pytest.fixture
+def node_and_peer(params: CanParams):
+    node = SeatCanNode(params)
+    node.open()
+    peer = can.Bus(interface="virtual", channel=params.channel)
+    yield node, peer
+    peer.shutdown()
+    node.close()
+
+
+def test_publish_sends_every_sensor_frame_once_with_its_values(node_and_peer) -> None:
+    node, peer = node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    node.publish(**VALUES)
+    msgs = _drain(peer)
+    assert sorted(m.arbitration_id for m in msgs) == [0x110, 0x120, 0x130, 0x140]
+    got = {}
+    for m in msgs:
+        assert not m.is_extended_id
+        status, values = rx.decode(m.arbitration_id, m.data, m.dlc)
+        assert status == OK
+        got.update(values)
+    assert got["Deflection"] == pytest.approx(0.0123, abs=1e-5)
+    assert got["SeatAcc"] == pytest.approx(-1.5, abs=1e-3)
+    assert got["BaseAcc"] == pytest.approx(2.25, abs=1e-3)
+    assert got["LoadCurrent"] == pytest.approx(0.8, abs=2e-4)
+    assert got["LoadVoltage"] == pytest.approx(24.0, abs=4e-3)
+    assert got["RheoAngle"] == pytest.approx(61.3, abs=1e-2)
+    assert str(got["RheoSt_Status"]) == "OK"
+
+
+def test_counters_advance_per_publish(node_and_peer) -> None:
+    node, peer = node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    for _ in range(40):
+        node.publish(**VALUES)
+    for m in _drain(peer):
+        assert rx.decode(m.arbitration_id, m.data, m.dlc)[0] == OK
+    for fid in (0x110, 0x120, 0x130, 0x140):
+        st = rx.stats[fid]
+        assert (st.valid, st.lost, st.repeated, st.corrupted) == (40, 0, 0, 0)
+    assert node.diagnostics()["published"] == 40
+
+
+def test_nan_and_out_of_range_values_are_published_as_such(node_and_peer) -> None:
+    node, peer = node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    node.publish(**{**VALUES, "deflection_m": math.nan, "seat_acc_mps2": 30.0})
+    got = {}
+    for m in _drain(peer):
+        got.update(rx.decode(m.arbitration_id, m.data, m.dlc)[1])
+    assert str(got["Deflection"]) == "SNA"
+    assert got["SeatAcc"] > 19.6133
+
+
+def test_poll_command_returns_the_latest_and_then_none(node_and_peer) -> None:
+    node, peer = node_and_peer
+    tx = FrameCodec.from_file(DBC)
+    assert node.poll_command() is None
+    for angle in (10.0, 20.0, 33.33):
+        fid, data = tx.encode("RHEO_CMD", {"RheoCmd_Angle": angle})
+        peer.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    assert node.poll_command() == pytest.approx(33.33, abs=0.005)
+    assert node.poll_command() is None
+    assert node.diagnostics()["commands"] == 3
+
+
+def test_poll_command_ignores_corrupted_and_foreign_frames(node_and_peer) -> None:
+    node, peer = node_and_peer
+    tx = FrameCodec.from_file(DBC)
+    fid, data = tx.encode("RHEO_CMD", {"RheoCmd_Angle": 50.0})
+    data[2] ^= 0x40
+    peer.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    peer.send(can.Message(arbitration_id=0x7AB, data=b"\x01\x02", is_extended_id=False))
+    assert node.poll_command() is None
+    d = node.diagnostics()
+    assert d["RHEO_CMD.corrupted"] == 1
+    assert d["rx_filtered"] == 1
+
+
+@pytest.mark.parametrize(
+    ("fault", "expect_status", "counter", "lost"),
+    [
+        ("repeat", REPEATED, "repeated", 0),
+        # a discarded frame also leaves a gap in the sequence of valid counters
+        ("corrupt", CORRUPTED, "corrupted", 1),
+        ("truncate", CORRUPTED, "corrupted", 1),
+    ],
+)
+def test_fault_knobs_reach_the_receiver_as_counted_faults(
+    node_and_peer, fault: str, expect_status: int, counter: str, lost: int
+) -> None:
+    node, peer = node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    node.publish(**VALUES)
+    node.inject("IMU_ACCEL", fault)
+    node.publish(**VALUES)
+    node.publish(**VALUES)
+    statuses = [
+        (m.arbitration_id, rx.decode(m.arbitration_id, m.data, m.dlc)[0]) for m in _drain(peer)
+    ]
+    assert [s for fid, s in statuses if fid == 0x120] == [OK, expect_status, OK]
+    assert getattr(rx.stats[0x120], counter) == 1
+    assert rx.stats[0x120].lost == lost
+    assert rx.stats[0x110].valid == 3  # other frames untouched
+
+
+def test_skip_leaves_a_counter_gap_counted_as_lost(node_and_peer) -> None:
+    node, peer = node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    node.publish(**VALUES)
+    node.inject("LASER_DEFLECTION", "skip", count=3)
+    for _ in range(4):
+        node.publish(**VALUES)
+    ids = [m.arbitration_id for m in _drain(peer) if rx.decode(m.arbitration_id, m.data)[0] == OK]
+    assert ids.count(0x110) == 2
+    assert rx.stats[0x110].lost == 3
+
+
+def test_inject_rejects_unknown_fault(params: CanParams) -> None:
+    node = SeatCanNode(params)
+    with pytest.raises(ValueError, match="fault must be"):
+        node.inject("IMU_ACCEL", "explode")
