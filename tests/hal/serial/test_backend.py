@@ -1,0 +1,384 @@
+"""SerialRheostatDrive against a device on a pty, over loop:// and socket://, and with a fake clock.
+
+No timed assertions: a bound on the time of a command is checked on a fake clock; on real ports
+only a hang guard (a second, against a budget of milliseconds) is used.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import serial
+
+from hal.base import HalInitError, HalIOError, HalTimeout, Health, VirtualClock
+from hal.registry import BuildContext, create
+from hal.serial.backend import SerialRheostatDrive
+from hal.serial.protocol import (
+    REPLY_LEN,
+    REPLY_SOF,
+    Command,
+    FrameScanner,
+    Status,
+    decode_reply,
+    decode_request,
+    encode_reply,
+    encode_request,
+)
+from hal.serial.server import RheostatServer, byte_time_s
+
+from .conftest import FakeClock, Motor, ScriptedPort, params, start_device
+
+#: A hang guard, not a speed check: the budget is 6.5 ms; a blocking read would wait 1 s or more.
+HANG_GUARD_S = 1.0
+
+
+def _wait_until(cond, timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+def _command_retrying(drive, angle: float, tries: int = 50) -> None:
+    """Command until one attempt succeeds (a VM stall may time out a single exchange)."""
+    for _ in range(tries):
+        try:
+            drive.command_angle(angle)
+            return
+        except HalTimeout:
+            time.sleep(0.01)
+    raise AssertionError(f"no successful command in {tries} tries: {drive.diagnostics()}")
+
+
+@pytest.fixture
+def drive_on(device):
+    d = SerialRheostatDrive(params(device.link))
+    d.open()
+    yield d
+    d.close()
+
+
+# --- round trip ---------------------------------------------------------------------------
+def test_commands_reach_the_device_and_replies_become_feedback(device, drive_on):
+    for angle in (10.0, 55.5, 99.99):
+        _command_retrying(drive_on, angle)
+        assert device.motor.targets[-1] == pytest.approx(angle, abs=0.005)
+        fb_angle, health = drive_on.feedback()
+        assert health == Health.OK and fb_angle == pytest.approx(angle, abs=0.005)
+    diag = drive_on.diagnostics()
+    assert diag["replies"] >= 3 and diag["crc_errors"] == 0 and diag["connected"] == 1
+    assert drive_on.at_target(99.99)
+
+
+def test_read_status_does_not_move_the_rheostat(device, drive_on):
+    device.motor.angle_deg = 33.0
+    reply = drive_on.read_status(timeout_s=1.0)
+    assert reply.cmd == Command.READ and reply.angle_deg == pytest.approx(33.0)
+    assert device.motor.targets == []
+
+
+def test_round_trip_with_line_time_of_115200_baud(tmp_path):
+    dev = start_device(os.fspath(tmp_path / "r"), byte_time_s=byte_time_s(115200))
+    drive = SerialRheostatDrive(params(dev.link))
+    try:
+        drive.open()
+        _command_retrying(drive, 20.0)
+        assert dev.motor.targets[-1] == pytest.approx(20.0)
+        # the simulated line makes an exchange at least as long as 20 bytes at 115200 baud
+        assert drive.diagnostics()["last_exchange_s"] >= 20 * byte_time_s(115200)
+    finally:
+        drive.close()
+        dev.stop()
+
+
+def test_non_finite_command_is_refused_without_sending(device, drive_on):
+    with pytest.raises(HalIOError):
+        drive_on.command_angle(math.nan)
+    assert drive_on.diagnostics()["requests"] == 0
+
+
+def test_feedback_is_missing_before_any_reply_and_stale_when_old(device):
+    drive = SerialRheostatDrive(params(device.link, stale_after_s=0.02))
+    drive.open()
+    try:
+        assert drive.feedback()[1] == Health.MISSING
+        _command_retrying(drive, 40.0)
+        time.sleep(0.05)  # older than stale_after_s: waiting longer can only make it staler
+        angle, health = drive.feedback()
+        assert health == Health.STALE and angle == pytest.approx(40.0)
+    finally:
+        drive.close()
+
+
+def test_fault_status_makes_feedback_invalid_until_cleared(device, drive_on):
+    device.motor.status = int(Status.OVERTEMP)
+    _command_retrying(drive_on, 10.0)
+    assert drive_on.feedback()[1] == Health.INVALID
+    device.motor.status = int(Status.REACHED)
+    _command_retrying(drive_on, 10.0)
+    assert drive_on.feedback()[1] == Health.OK
+    assert drive_on.diagnostics()["fault_replies"] >= 1
+
+
+def test_stall_is_counted_but_the_measured_angle_stays_valid(device, drive_on):
+    device.motor.status = int(Status.STALLED)
+    _command_retrying(drive_on, 10.0)
+    assert drive_on.feedback()[1] == Health.OK
+    assert drive_on.diagnostics()["stall_replies"] >= 1
+
+
+def test_probe_at_open_reads_the_device_state(device):
+    device.motor.angle_deg = 12.0
+    drive = SerialRheostatDrive(params(device.link, open_probe_timeout_s=1.0))
+    drive.open()
+    try:
+        assert drive.feedback() == (pytest.approx(12.0), Health.OK)
+    finally:
+        drive.close()
+
+
+# --- a port that stops answering, late and garbled replies ---------------------------------
+def test_silent_device_times_out_within_the_budget_and_counts(device, drive_on):
+    device.server.mute = True
+    t0 = time.monotonic()
+    with pytest.raises(HalTimeout):
+        drive_on.command_angle(30.0)
+    assert time.monotonic() - t0 < HANG_GUARD_S
+    diag = drive_on.diagnostics()
+    assert diag["timeouts"] >= 1 and diag["commands_failed"] == 1
+    assert diag["requests"] == diag["timeouts"] <= 1 + drive_on.params.retries
+    device.server.mute = False
+    _command_retrying(drive_on, 30.0)
+    assert drive_on.feedback()[1] == Health.OK
+
+
+def test_late_replies_are_recognised_by_seq_and_discarded(device, drive_on):
+    device.server.extra_delay_s = 0.012  # longer than the whole budget
+    with pytest.raises(HalTimeout):
+        drive_on.command_angle(5.0)
+    device.server.extra_delay_s = 0.0
+    time.sleep(0.03)  # let the late replies land
+    _command_retrying(drive_on, 6.0)
+    diag = drive_on.diagnostics()
+    assert diag["stale_replies"] >= 1
+    assert drive_on.feedback()[0] == pytest.approx(6.0)
+
+
+def _flip_crc(frame: bytes) -> bytes:
+    return frame[:-1] + bytes([frame[-1] ^ 0x5A])
+
+
+@pytest.mark.parametrize(
+    ("corrupt", "counter"),
+    [
+        (_flip_crc, "crc_errors"),
+        (lambda f: f[:7], "truncated"),
+        (lambda f: bytes(reversed(f)), "junk_bytes"),
+        (lambda f: b"\x5a" * 12, "crc_errors"),
+    ],
+    ids=["bad-crc", "truncated", "reversed", "sof-run"],
+)
+def test_garbled_replies_are_counted_and_never_taken(device, drive_on, corrupt, counter):
+    device.motor.angle_deg = 77.0
+    device.server.corrupt = corrupt
+    with pytest.raises(HalTimeout):
+        drive_on.command_angle(10.0)
+    diag = drive_on.diagnostics()
+    assert diag[counter] >= 1 and diag["replies"] == 0
+    assert drive_on.feedback()[1] == Health.MISSING
+    device.server.corrupt = None
+    _command_retrying(drive_on, 11.0)
+    assert drive_on.feedback()[1] == Health.OK
+
+
+def test_command_time_is_bounded_by_the_budget_on_a_fake_clock():
+    """A port that answers nothing: every read returns nothing, time moves 0.7 ms per look."""
+    clock = FakeClock(step_s=0.7e-3)
+    port = ScriptedPort()
+    p = params("unused://", reply_timeout_s=0.002, retries=5, cycle_budget_s=0.0065)
+    drive = SerialRheostatDrive(p, monotonic=clock, open_port=lambda _p: port)
+    drive.open()
+    t0 = clock.t
+    with pytest.raises(HalTimeout):
+        drive.command_angle(1.0)
+    elapsed = clock.t - t0
+    assert elapsed <= p.cycle_budget_s + 3 * clock.step_s
+    # only attempts that fit wholly in the budget were started
+    assert 2 <= len(port.written) <= 1 + int(p.cycle_budget_s / p.reply_timeout_s)
+    assert drive.diagnostics()["retries"] == len(port.written) - 1
+
+
+def test_loop_port_echo_is_discarded_not_taken_as_a_reply():
+    """On loop:// (and a half-duplex RS-485 line) the host hears its own request."""
+    drive = SerialRheostatDrive(params("loop://"))
+    drive.open()
+    try:
+        with pytest.raises(HalTimeout):
+            drive.command_angle(10.0)
+        diag = drive.diagnostics()
+        assert diag["echoes"] >= 1 and diag["replies"] == 0 and diag["junk_bytes"] == 0
+    finally:
+        drive.close()
+
+
+def test_scripted_device_reply_with_wrong_command_is_rejected():
+    def respond(req: bytes) -> bytes:
+        r = decode_request(req)
+        return encode_reply(r.seq, Command.READ, 1.0, 1.0, 0)  # answers as if READ
+
+    drive = SerialRheostatDrive(
+        params("unused://", reply_timeout_s=0.002, cycle_budget_s=0.0065),
+        monotonic=FakeClock(0.5e-3),
+        open_port=lambda _p: ScriptedPort(respond),
+    )
+    drive.open()
+    with pytest.raises(HalTimeout):
+        drive.command_angle(10.0)
+    assert drive.diagnostics()["bad_replies"] >= 1
+
+
+# --- a port that disappears and comes back --------------------------------------------------
+def test_pty_that_disappears_and_comes_back_is_reconnected(tmp_path):
+    link = os.fspath(tmp_path / "rheostat")
+    dev = start_device(link)
+    drive = SerialRheostatDrive(params(link))
+    drive.open()
+    try:
+        _command_retrying(drive, 10.0)
+        dev.stop()  # the line vanishes: master closed, symlink removed
+        with pytest.raises(HalIOError):
+            for _ in range(3):
+                drive.command_angle(11.0)
+        assert drive.diagnostics()["port_losses"] == 1
+        assert drive.feedback()[1] == Health.STALE
+        t0 = time.monotonic()
+        with pytest.raises(HalIOError):
+            drive.command_angle(12.0)  # down: refused at once, never waits for the port
+        assert time.monotonic() - t0 < HANG_GUARD_S
+        dev = start_device(link)  # a new pty behind the same symlink
+        assert _wait_until(lambda: _tries(drive, 13.0)), drive.diagnostics()
+        diag = drive.diagnostics()
+        assert diag["reconnects"] == 1 and diag["connected"] == 1
+        assert dev.motor.targets[-1] == pytest.approx(13.0)
+        assert drive.feedback()[1] == Health.OK
+    finally:
+        drive.close()
+        dev.stop()
+
+
+def _tries(drive, angle: float) -> bool:
+    try:
+        drive.command_angle(angle)
+    except HalIOError:
+        return False
+    return True
+
+
+class _TcpDevice:
+    """A motor controller behind a TCP port (what a serial-to-Ethernet converter offers)."""
+
+    def __init__(self, port: int = 0) -> None:
+        self.motor = Motor()
+        self.listener = socket.create_server(("127.0.0.1", port))
+        self.port = self.listener.getsockname()[1]
+        self.conn: socket.socket | None = None
+        self.server: RheostatServer | None = None
+        self._t = threading.Thread(target=self._accept, daemon=True)
+        self._t.start()
+
+    def _accept(self) -> None:
+        with contextlib.suppress(OSError):
+            conn, _ = self.listener.accept()
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conn = conn
+            self.server = RheostatServer(conn, self.motor.set_angle, self.motor.get_state)
+            self.server.start()
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+        for s in (self.conn, self.listener):
+            if s is not None:
+                with contextlib.suppress(OSError):
+                    s.shutdown(socket.SHUT_RDWR)
+                s.close()
+
+
+def test_socket_device_that_goes_away_and_comes_back_is_reconnected():
+    dev = _TcpDevice()
+    url = f"socket://127.0.0.1:{dev.port}"
+    drive = SerialRheostatDrive(params(url))
+    drive.open()
+    try:
+        _command_retrying(drive, 21.0)
+        assert dev.motor.targets[-1] == pytest.approx(21.0)
+        dev.stop()
+        assert _wait_until(lambda: drive.diagnostics()["port_losses"] == 1 or _lost(drive, 22.0))
+        dev = _TcpDevice(int(url.rsplit(":", 1)[1]))
+        assert _wait_until(lambda: _tries(drive, 23.0)), drive.diagnostics()
+        assert drive.diagnostics()["reconnects"] == 1
+        assert dev.motor.targets[-1] == pytest.approx(23.0)
+    finally:
+        drive.close()
+        dev.stop()
+
+
+def _lost(drive, angle: float) -> bool:
+    with contextlib.suppress(HalIOError):
+        drive.command_angle(angle)
+    return drive.diagnostics()["port_losses"] == 1
+
+
+def test_open_of_a_missing_port_is_an_init_error(tmp_path):
+    drive = SerialRheostatDrive(params(os.fspath(tmp_path / "nothing")))
+    with pytest.raises(HalInitError):
+        drive.open()
+
+
+# --- registry -----------------------------------------------------------------------------
+def test_registry_builds_the_serial_rheostat_only(device):
+    ctx = BuildContext(clock=VirtualClock(), period_s=0.01)
+    drive = create("rheostat", "serial", params(device.link), ctx)
+    assert isinstance(drive, SerialRheostatDrive)
+    with pytest.raises(HalInitError):
+        create("sensors", "serial", params(device.link), ctx)
+
+
+def test_budget_not_inside_the_period_is_refused(device):
+    ctx = BuildContext(clock=VirtualClock(), period_s=0.005)
+    with pytest.raises(HalInitError, match="cycle_budget_s"):
+        create("rheostat", "serial", params(device.link, cycle_budget_s=0.006), ctx)
+
+
+def test_params_reject_a_timeout_shorter_than_the_line_time():
+    with pytest.raises(ValueError, match="baud"):
+        params("loop://", baudrate=9600, reply_timeout_s=0.003)
+
+
+def test_params_module_does_not_import_pyserial():
+    code = "import sys, hal.serial.params; print('serial' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_the_device_counts_bad_requests_and_reports_them(device):
+    """Server side: junk before a request is counted and reported in the reply's rx_errors."""
+    port = serial.serial_for_url(device.link, timeout=1.0)
+    try:
+        port.write(b"\x00\x13\x37" + encode_request(5, Command.READ))
+        raw = port.read(REPLY_LEN)
+    finally:
+        port.close()
+    (_sof, frame), *_ = FrameScanner({REPLY_SOF: REPLY_LEN}).feed(raw)
+    reply = decode_reply(frame)
+    assert reply.seq == 5 and reply.rx_errors == 3 == device.server.rx_errors
