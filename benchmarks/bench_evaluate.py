@@ -34,7 +34,7 @@ from typing import Any
 from hal.sim.excitation import parse_scenario
 from regenctl import app
 from regenctl.config import Config, load_config
-from regenctl.evaluation import compare
+from regenctl.evaluation import compare, report
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECTIONS = ("tables", "levels", "rheostat", "cabin", "seeds", "dwells", "speed")
@@ -93,9 +93,9 @@ def print_comparison(c: compare.Comparison, heading: str) -> None:
             f"{b.simulations} simulations).\n"
         )
     t3 = c.table3()
-    labels = {**compare.TABLE3_ROWS, **compare.EXTRA_ROWS}
+    labels = {**report.TABLE3_ROWS, **report.EXTRA_ROWS}
     shown = [
-        *compare.TABLE3_ROWS,
+        *report.TABLE3_ROWS,
         "max_abs_seat_acc",
         "power_rms_w",
         "power_max_w",
@@ -104,12 +104,12 @@ def print_comparison(c: compare.Comparison, heading: str) -> None:
         "max_deflection_m",
         "end_stop_hits",
     ]
-    print("\n".join(md_table({labels[r]: t3[r] for r in shown}, cols, compare._fmt_value)))
+    print("\n".join(md_table({labels[r]: t3[r] for r in shown}, cols, report.fmt_value)))
     print()
     t4 = c.table4()
-    rows4 = [*compare.TABLE3_ROWS, "max_abs_seat_acc"]
+    rows4 = [*report.TABLE3_ROWS, "max_abs_seat_acc"]
     print(f"Table 4, {cols[0]} against:\n")
-    print("\n".join(md_table({labels[r]: t4[r] for r in rows4}, cols[1:], compare._fmt_pct)))
+    print("\n".join(md_table({labels[r]: t4[r] for r in rows4}, cols[1:], report.fmt_pct)))
     print()
 
 
@@ -120,7 +120,7 @@ def section_tables(cfg: Config, duration: float | None) -> None:
             c = compare.evaluate(
                 app.with_overrides(cfg, plant=plant),
                 parse_scenario(scen),
-                compare.DEFAULT_CONTROLLERS,
+                report.DEFAULT_CONTROLLERS,
                 duration if name == "standard random" else None,
             )
             print_comparison(c, f"{name}, {plant} plant (`{scen}`)")
@@ -280,7 +280,7 @@ def section_dwells(cfg: Config, plots_dir: str | None) -> None:
 
             path = plots.plot_transmissibility(
                 {
-                    compare.display_name(c, laws[c]): (e.freq_hz, e.magnitude)
+                    report.display_name(c, laws[c]): (e.freq_hz, e.magnitude)
                     for c, e in curves.items()
                 },
                 os.path.join(plots_dir, f"dwells_{plant}.png"),
@@ -297,7 +297,7 @@ def section_speed(cfg: Config) -> None:
         pc = app.with_overrides(cfg, plant=plant)
         compare.evaluate(pc, exc, ["fixed:0"], 2.0)  # warm-up (numba caches)
         t0 = time.perf_counter()
-        c = compare.evaluate(pc, exc, compare.DEFAULT_CONTROLLERS, 60.0)
+        c = compare.evaluate(pc, exc, report.DEFAULT_CONTROLLERS, 60.0)
         wall = time.perf_counter() - t0
         sims = len(c.runs) - 1 + (c.best_fixed.simulations if c.best_fixed else 0)
         per = [r.metrics["wall_s"] for k, r in c.runs.items() if k != "best-fixed"]

@@ -322,13 +322,13 @@ def _frequencies(text: str) -> list[float]:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hal.sim.excitation import parse_scenario
     from regenctl import app
-    from regenctl.evaluation import compare
+    from regenctl.evaluation import compare, plots, report
 
     cfg = app.with_overrides(_load(args.config), plant=args.plant, seed=args.seed)
     exc = cfg.hal.sim.excitation
     if args.scenario:
         exc = _parsed("--scenario", parse_scenario, args.scenario, cfg.hal.sim.excitation)
-    controllers = _parsed("--controllers", compare.parse_controllers, args.controllers)
+    controllers = _parsed("--controllers", report.parse_controllers, args.controllers)
     for spec in controllers:
         if spec != "best-fixed":
             _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
@@ -346,7 +346,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         controllers,
     )
     if args.plots:
-        result_plots = compare.write_plots(result, args.plots)
+        result_plots = plots.write_comparison_plots(result, args.plots)
     print(json.dumps(result.to_dict(), indent=2) if args.json else result.text())
     if args.plots and not args.json:
         print(f"plots: {len(result_plots)} files in {args.plots}")
@@ -356,7 +356,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     import os
 
-    from regenctl.evaluation import compare
+    from regenctl.evaluation import analysis
 
     if not os.path.isfile(args.telemetry):
         raise UsageError(f"{args.telemetry}: no such file")
@@ -369,12 +369,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         deg_per_ohm = load_config(args.config).control.rheostat.deg_per_ohm
     report = _parsed(
         "",
-        lambda p: compare.analyze_telemetry(
+        lambda p: analysis.analyze_telemetry(
             p, plots_dir=args.plots, settle_s=args.settle, deg_per_ohm=deg_per_ohm
         ),
         args.telemetry,
     )
-    print(json.dumps(report, indent=2) if args.json else compare.telemetry_text(report))
+    print(json.dumps(report, indent=2) if args.json else analysis.telemetry_text(report))
     return 0
 
 

@@ -15,6 +15,7 @@ functions are safe in a headless daemon or a worker thread.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -25,6 +26,8 @@ import numpy as np
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
+
+    from regenctl.evaluation.compare import Comparison, Traces
 
 #: Figure size (inches) and resolution (dots per inch): 1000 x 600 pixel PNGs.
 FIGSIZE_IN = (10.0, 6.0)
@@ -394,3 +397,81 @@ def plot_force_displacement(
     ax.legend(loc="upper left", fontsize="small")
     fig.suptitle(title)
     return _save(fig, path)
+
+
+# --- a whole comparison -------------------------------------------------------------------
+def _fd_window(runs: Mapping[str, Traces], width_s: float = 4.0) -> tuple[float, float]:
+    """A window of ``width_s`` centred on the largest deflection of any run."""
+    best_t, best_h, lo, hi = 0.0, -1.0, math.inf, -math.inf
+    for tr in runs.values():
+        i = int(np.argmax(np.abs(tr.h)))
+        if abs(tr.h[i]) > best_h:
+            best_t, best_h = float(tr.t[i]), float(abs(tr.h[i]))
+        lo, hi = min(lo, float(tr.t[0])), max(hi, float(tr.t[-1]))
+    width = min(width_s, hi - lo)
+    start = min(max(best_t - width / 2, lo), hi - width)
+    return start, start + width
+
+
+def write_comparison_plots(
+    comparison: Comparison, out_dir: str | Path, scenario_title: str | None = None
+) -> list[Path]:
+    """The comparison's PNGs in ``out_dir``: seat acceleration (with zoom), transmissibility
+    (when computed), resistance over time and histogram, current and power, and
+    force-displacement loops (force = m zs'', the total suspension force on the seat, over a
+    4 s window around the largest deflection). Returns the files written."""
+    out = Path(out_dir)
+    title = scenario_title or comparison.title
+
+    def head(what: str, note: str = "") -> str:
+        return f"{what}, {comparison.plant} plant\n{title}" + (f"\n{note}" if note else "")
+
+    labels = comparison.labels()
+    tr = {labels[c]: r.traces for c, r in comparison.runs.items() if r.traces is not None}
+    if not tr:
+        raise ValueError("no traces kept to plot")
+    files = [
+        plot_acceleration(
+            {n: (x.t, x.seat_acc) for n, x in tr.items()},
+            out / "acceleration.png",
+            head("Seat acceleration"),
+        ),
+    ]
+    if comparison.transmissibility:
+        files.append(
+            plot_transmissibility(
+                {
+                    labels[c]: (e.freq_hz, e.magnitude)
+                    for c, e in comparison.transmissibility.items()
+                },
+                out / "transmissibility.png",
+                head("Transmissibility", comparison.transmissibility_method),
+            )
+        )
+    files.append(
+        plot_resistance(
+            {n: (x.t, x.re_ohm) for n, x in tr.items()},
+            out / "resistance.png",
+            head("Load resistance"),
+        )
+    )
+    files.append(
+        plot_power(
+            {n: (x.t, x.current, x.power) for n, x in tr.items()},
+            out / "power.png",
+            head("Harvested current and power"),
+        )
+    )
+    z0, z1 = _fd_window(tr)
+    loops = {}
+    for n, x in tr.items():
+        inside = (x.t >= z0) & (x.t <= z1)
+        loops[n] = (x.h[inside], x.force[inside])
+    files.append(
+        plot_force_displacement(
+            loops,
+            out / "force_displacement.png",
+            head(f"Suspension force m·zs'' vs deflection, {z0:.1f} to {z1:.1f} s"),
+        )
+    )
+    return files
