@@ -1,13 +1,28 @@
 """Event logging with structlog: one JSON line (or console line) per thing that happened.
 
 Events are rare (start, stop, faults, config, the 1 Hz stats line); 100 Hz data goes to
-telemetry. Writing a JSON event synchronously costs 7-9 us, well inside a cycle's slack.
+telemetry. A log sink must never stop or stall the control cycle, whatever happens to it:
+standard error may be a pipe whose reader went away (EPIPE), a full disk or ``/dev/full``
+(ENOSPC), a journald socket that is restarting, or a reader that stops reading (a full pipe
+blocks the writer). So the logger the control thread calls only renders the line and puts it
+on a bounded queue (:class:`LogSink`, ``put_nowait``; a few microseconds); a writer thread
+drains the queue to the file descriptor. When the queue is full the line is dropped and
+counted; a write that fails is counted too, and the next line that gets through is preceded
+by a ``log_lines_dropped`` line saying how many were lost. ``log_drops()`` gives the count for
+the daemon's status.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import json
 import logging
+import os
+import queue
 import sys
+import threading
+import time
 from typing import Any, TextIO
 
 import structlog
@@ -19,6 +34,181 @@ _LEVELS = {
     "error": logging.ERROR,
 }
 
+#: Lines held for the writer thread; beyond this, lines are dropped (and counted).
+QUEUE_LINES = 1000
+#: Seconds ``close()`` (and interpreter exit) waits for queued lines to be written.
+DRAIN_TIMEOUT_S = 1.0
+
+
+class LogSink:
+    """A line sink whose :meth:`write` never raises and never blocks.
+
+    Lines go through a bounded queue to a writer thread that writes them to ``fd`` with
+    ``os.write``. Counters (read from any thread): ``lines_queued``, ``lines_written``,
+    ``dropped_full`` (queue full: the writer is stuck or slow), ``dropped_error`` (the write
+    failed: EPIPE, ENOSPC, EBADF, ...), ``errors`` (failed writes), ``last_error``.
+
+    Args:
+        fd: file descriptor to write to (not closed by the sink unless ``owns_fd``).
+        fmt: ``json`` or ``console``: the form of the ``log_lines_dropped`` report line.
+        max_lines: capacity of the queue (lines).
+    """
+
+    def __init__(
+        self, fd: int, fmt: str = "json", max_lines: int = QUEUE_LINES, owns_fd: bool = False
+    ):
+        self.fd = fd
+        self.fmt = fmt
+        self.owns_fd = owns_fd
+        self.lines_queued = 0
+        self.lines_written = 0
+        self.dropped_full = 0
+        self.dropped_error = 0
+        self.errors = 0
+        self.last_error: str | None = None
+        self._reported = 0  # drops already reported in a log_lines_dropped line
+        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=max_lines)
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
+        self._thread.start()
+
+    @property
+    def dropped(self) -> int:
+        """Lines lost so far (queue full or write failed)."""
+        return self.dropped_full + self.dropped_error
+
+    # -- any thread ------------------------------------------------------------------------
+    def write(self, line: str) -> None:
+        """Queue one line (a newline is added). Never raises, never blocks."""
+        if self._closed:
+            self.dropped_full += 1
+            return
+        try:
+            data = (line + "\n").encode("utf-8", "replace")
+            self._queue.put_nowait(data)
+            self.lines_queued += 1
+        except queue.Full:
+            self.dropped_full += 1
+        except Exception:
+            self.dropped_error += 1
+
+    def close(self, timeout_s: float = DRAIN_TIMEOUT_S) -> bool:
+        """Stop taking lines; wait up to ``timeout_s`` for the queued ones. True when drained."""
+        if self._closed:
+            return not self._thread.is_alive()
+        self._closed = True
+        try:
+            self._queue.put(None, timeout=timeout_s)
+        except queue.Full:
+            return False
+        self._thread.join(timeout_s)
+        done = not self._thread.is_alive()
+        if done and self.owns_fd:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+        return done
+
+    # -- writer thread ---------------------------------------------------------------------
+    def _write_all(self, data: bytes) -> bool:
+        view = memoryview(data)
+        try:
+            while view:
+                n = os.write(self.fd, view)
+                view = view[n:]
+            return True
+        except OSError as exc:  # EPIPE, ENOSPC, EBADF, EIO ...
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc.strerror or exc}"
+            return False
+
+    def _drop_report(self) -> bytes:
+        lost = self.dropped - self._reported
+        ts = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        if self.fmt == "json":
+            text = json.dumps(
+                {
+                    "event": "log_lines_dropped",
+                    "lines": lost,
+                    "total": self.dropped,
+                    "last_error": self.last_error,
+                    "level": "warning",
+                    "timestamp": ts,
+                }
+            )
+        else:
+            text = f"{ts} [warning  ] log_lines_dropped lines={lost} total={self.dropped}"
+        return (text + "\n").encode()
+
+    def _run(self) -> None:
+        while True:
+            data = self._queue.get()
+            if data is None:
+                return
+            if self.dropped > self._reported:
+                seen = self.dropped
+                if self._write_all(self._drop_report()):
+                    self._reported = seen
+            if self._write_all(data):
+                self.lines_written += 1
+            else:
+                self.dropped_error += 1
+
+
+class _SinkLogger:
+    """The structlog logger: every level method hands the rendered line to the sink."""
+
+    def __init__(self, sink: LogSink) -> None:
+        self._sink = sink
+
+    def msg(self, message: str) -> None:
+        self._sink.write(message)
+
+    log = debug = info = warning = warn = error = err = critical = fatal = exception = msg
+    failure = msg
+
+
+_SINK: LogSink | None = None
+
+
+def log_drops() -> int:
+    """Log lines lost so far by the configured sink (0 before :func:`configure`)."""
+    return _SINK.dropped if _SINK is not None else 0
+
+
+def current_sink() -> LogSink | None:
+    """The sink :func:`configure` set up last (None before)."""
+    return _SINK
+
+
+def shutdown(timeout_s: float = DRAIN_TIMEOUT_S) -> None:
+    """Write out the queued lines (waiting at most ``timeout_s``) and stop the writer."""
+    global _SINK
+    if _SINK is not None:
+        _SINK.close(timeout_s)
+        _SINK = None
+
+
+atexit.register(shutdown)
+
+
+def open_log_file(path: str) -> int:
+    """Open (create) ``path`` for appending as a log file and return its descriptor.
+
+    Raises OSError naming the file when it cannot be used (a directory, no permission, a
+    missing directory); a FIFO or device is refused as well (it could block).
+    """
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
+    try:
+        import stat
+
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(22, "not a regular file", path)
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
 
 def configure(
     level: str = "info", fmt: str = "json", path: str = "", stream: TextIO | None = None
@@ -29,11 +219,32 @@ def configure(
         level: minimum level (debug, info, warning, error).
         fmt: ``json`` (JSON lines) or ``console`` (human-readable).
         path: log file to append to; empty means ``stream`` (default standard error).
+        stream: where lines go without ``path``: an object with ``fileno()`` is written to
+            through a :class:`LogSink` (never blocks the caller); one without (a StringIO in a
+            test) is written to directly.
     """
+    global _SINK
+    if _SINK is not None:
+        _SINK.close(0.2)
+        _SINK = None
+    logger: Any
     if path:
-        out: TextIO = open(path, "a", buffering=1, encoding="utf-8")  # noqa: SIM115 - lives on
+        _SINK = LogSink(open_log_file(path), fmt, owns_fd=True)
+        logger = _SinkLogger(_SINK)
     else:
         out = stream or sys.stderr
+        fd = None
+        try:
+            fd = out.fileno()
+        except (AttributeError, OSError, ValueError):
+            fd = None
+        if fd is not None:
+            with contextlib.suppress(OSError, ValueError):
+                out.flush()
+            _SINK = LogSink(fd, fmt)
+            logger = _SinkLogger(_SINK)
+        else:
+            logger = structlog.WriteLogger(out)
     renderer: Any = (
         structlog.processors.JSONRenderer()
         if fmt == "json"
@@ -46,7 +257,7 @@ def configure(
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(_LEVELS[level]),
-        logger_factory=structlog.WriteLoggerFactory(file=out),
+        logger_factory=lambda *_args: logger,
         cache_logger_on_first_use=False,
     )
     return structlog.get_logger("regenctl")

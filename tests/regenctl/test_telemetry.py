@@ -150,8 +150,9 @@ def test_file_removed_while_running_is_detected_counted_and_reopened(tmp_path):
         while w.rows_written < 30 and time.monotonic() < deadline:
             time.sleep(0.02)
         assert w.rows_written == 30
-        path.unlink()
-        path.parent.rmdir()  # the whole directory goes (an operator clearing old logs)
+        import shutil
+
+        shutil.rmtree(path.parent)  # the whole directory goes (an operator clearing old logs)
         for i in range(30, 200):
             w.record(_row(i))
             if i % 10 == 9:
@@ -163,3 +164,121 @@ def test_file_removed_while_running_is_detected_counted_and_reopened(tmp_path):
     rows = path.read_text().splitlines()  # a new file, with its header, took over
     assert rows[0] == ",".join(COLUMNS)
     assert len(rows) - 1 == w.rows_written > 0
+
+
+# --- one writer per file ---------------------------------------------------------------------
+def test_a_second_writer_on_the_same_file_is_refused_naming_the_holder(tmp_path):
+    import os
+
+    from regenctl.telemetry import TelemetryBusy
+
+    path = tmp_path / "t.csv"
+    first = TelemetryWriter(TelemetryConfig(), path)
+    first.open()
+    try:
+        for i in range(5):
+            first.record(_row(i))
+        second = TelemetryWriter(TelemetryConfig(), path)
+        with pytest.raises(TelemetryBusy, match=f"pid {os.getpid()}"):
+            second.open()
+        for i in range(5, 10):
+            first.record(_row(i))
+    finally:
+        first.close()
+    # the refused writer truncated nothing: every row of the first is there
+    assert read_telemetry(path)["cycle"].tolist() == list(range(10))
+    again = TelemetryWriter(TelemetryConfig(), path)  # the lock went with close()
+    with again:
+        again.record(_row(0))
+    assert again.rows_written == 1
+
+
+def test_a_second_process_on_the_same_file_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "t.csv"
+    code = (
+        "import sys\n"
+        "from regenctl.telemetry import TelemetryConfig, TelemetryWriter\n"
+        "w = TelemetryWriter(TelemetryConfig(), sys.argv[1])\n"
+        "try:\n"
+        "    w.open()\n"
+        "except OSError as exc:\n"
+        "    print(exc); sys.exit(7)\n"
+        "w.close()\n"
+    )
+    with TelemetryWriter(TelemetryConfig(), path) as w:
+        w.record(_row(0))
+        proc = subprocess.run(
+            [sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60
+        )
+    assert proc.returncode == 7, proc.stderr
+    assert "in use by another regenctl" in proc.stdout
+    assert len(read_telemetry(path)["cycle"]) == 1
+
+
+@pytest.mark.parametrize("kind", ["directory", "fifo"])
+def test_a_directory_or_fifo_as_telemetry_path_is_refused_without_blocking(tmp_path, kind):
+    import os
+
+    path = tmp_path / "t.csv"
+    if kind == "directory":
+        path.mkdir()
+    else:
+        os.mkfifo(path)
+    w = TelemetryWriter(TelemetryConfig(), path)
+    with pytest.raises(OSError):
+        w.open()
+
+
+# --- hostile files for the reader ------------------------------------------------------------
+def _write(path, rows, header=True):
+    text = (",".join(COLUMNS) + "\n" if header else "") + "".join(
+        ",".join(str(c) for c in r) + "\n" for r in rows
+    )
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda rows: rows.__setitem__(3, ("x",) + rows[3][1:]), "line 5: column 1: not a number"),
+        (lambda rows: rows.__setitem__(3, rows[3][:1] + (1e30,) + rows[3][2:]), "cycle"),
+        (lambda rows: rows.__setitem__(4, (0.0,) + rows[4][1:]), "t_s does not increase"),
+        (lambda rows: rows.__setitem__(4, rows[4][:1] + (2.5,) + rows[4][2:]), "whole number"),
+        (lambda rows: rows.__setitem__(2, rows[2][:5] + (1e300,) + rows[2][6:]), "out of range"),
+        (lambda rows: rows.__setitem__(2, tuple(COLUMNS)), "line 4: repeated header"),
+        (lambda rows: rows.__setitem__(2, rows[2][:1] + (10**12,) + rows[2][2:]), "cycle"),
+        (lambda rows: rows.__setitem__(2, ("1_0",) + rows[2][1:]), "not a plain number"),
+    ],
+)
+def test_hostile_telemetry_cells_give_a_clear_error_naming_the_line(tmp_path, change, message):
+    rows = [_row(i) for i in range(20)]
+    change(rows)
+    with pytest.raises(ValueError, match=message):
+        read_telemetry(_write(tmp_path / "t.csv", rows))
+
+
+def test_huge_cycle_span_is_refused_before_any_allocation(tmp_path):
+    rows = [_row(i) for i in range(20)]
+    rows[-1] = (19.0, 2**52) + rows[-1][2:]
+    with pytest.raises(ValueError, match="span"):
+        read_telemetry(_write(tmp_path / "t.csv", rows))
+
+
+def test_a_directory_or_device_is_not_read(tmp_path):
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_telemetry(tmp_path)
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_telemetry("/dev/zero")  # would never end
+
+
+def test_nan_cells_are_kept_as_missing_values(tmp_path):
+    rows = [_row(i) for i in range(5)]
+    rows[2] = rows[2][:13] + (float("nan"),) + rows[2][14:]
+    data = read_telemetry(_write(tmp_path / "t.csv", rows))
+    import math
+
+    assert math.isnan(data["current_a"][2]) and data["current_a"][3] == 3.0
