@@ -1,0 +1,229 @@
+"""One contract, every backend: the same assertions on each HAL backend (python-can's
+``back2back`` way). Each rig builds the backend through :mod:`hal.registry` and plays the far
+side of its interface:
+
+* ``sim``: the in-process simulated seat on a virtual clock (both roles);
+* ``can``: sensors and rheostat on a python-can ``virtual`` bus, the seat's side played by
+  :class:`hal.can.node.SeatCanNode` (an instant rheostat that echoes its command);
+* ``serial``: the rheostat motor controller on a pty pair served by
+  :class:`hal.serial.server.RheostatServer` (sensors from the simulated seat).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hal import registry
+from hal.base import (
+    CHANNELS,
+    Clock,
+    DriveFeedbackSource,
+    HalIOError,
+    Health,
+    RheostatDrive,
+    Sample,
+    SensorSource,
+    VirtualClock,
+)
+
+PERIOD = 0.01
+DBC = str(Path(__file__).resolve().parents[2] / "config" / "seat.dbc")
+
+
+@dataclass
+class Rig:
+    """A backend under test and the far side of its interfaces."""
+
+    name: str
+    sensors: SensorSource
+    drive: RheostatDrive
+    clock: Clock
+    far: Any = None
+    silence: Any = None  # callable that makes the far side stop answering, or None
+    angle: float = 0.0
+    silent: bool = False
+    closers: list[Any] = field(default_factory=list)
+
+    def step(self, n: int = 1) -> None:
+        """Let ``n`` periods pass, the far side answering as hardware would."""
+        for _ in range(n):
+            if isinstance(self.clock, VirtualClock):
+                self.clock.advance(PERIOD)
+            else:
+                time.sleep(PERIOD)
+            if self.far is not None and not self.silent:
+                self.far(self)
+
+    def measured(self) -> tuple[float, Health]:
+        s = self.source().read()
+        return s.rheostat_angle_deg, s.channel_health("rheostat_angle")
+
+    def source(self) -> SensorSource:
+        if self.sensors is self.drive:
+            return self.sensors
+        return DriveFeedbackSource(self.sensors, self.drive)
+
+
+def _sim_rig(tmp_path: Path) -> Rig:
+    from hal.sim.params import SimSeatParams
+
+    clock = VirtualClock()
+    ctx = registry.BuildContext(clock, PERIOD)
+    p = SimSeatParams()
+    sensors = registry.create("sensors", "sim", p, ctx)
+    drive = registry.create("rheostat", "sim", p, ctx)
+    return Rig("sim", sensors, drive, clock)
+
+
+def _can_rig(tmp_path: Path) -> Rig:
+    from hal.can.node import SeatCanNode
+    from hal.can.params import CanParams
+
+    channel = f"contract-{os.getpid()}-{tmp_path.name}"
+    p = CanParams(interface="virtual", channel=channel, bitrate=0, dbc=DBC)
+    node = SeatCanNode(p)
+    node.open()
+    clock = VirtualClock(100.0)
+    ctx = registry.BuildContext(clock, PERIOD)
+    sensors = registry.create("sensors", "can", p, ctx)
+    drive = registry.create("rheostat", "can", p, ctx)
+
+    def far(rig: Rig) -> None:
+        cmd = node.poll_command()
+        if cmd is not None:
+            rig.angle = cmd
+        node.publish(
+            deflection_m=0.001,
+            seat_acc_mps2=0.1,
+            base_acc_mps2=-0.1,
+            current_a=0.2,
+            voltage_v=2.0,
+            rheostat_angle_deg=rig.angle,
+        )
+
+    rig = Rig("can", sensors, drive, clock, far=far, angle=10.0)
+    rig.silence = lambda: setattr(rig, "silent", True)
+    rig.closers.append(node.close)
+    return rig
+
+
+def _serial_rig(tmp_path: Path) -> Rig:
+    from hal.serial.params import SerialParams
+    from hal.serial.protocol import Status
+    from hal.serial.server import RheostatServer, open_pty_pair
+    from hal.sim.params import SimSeatParams
+
+    link = os.fspath(tmp_path / "rheostat")
+    master, _ = open_pty_pair(link)
+    state = {"angle": 10.0}
+
+    def set_angle(a: float) -> None:
+        state["angle"] = a
+
+    server = RheostatServer(master, set_angle, lambda: (state["angle"], int(Status.REACHED)))
+    server.start()
+    clock = VirtualClock()
+    ctx = registry.BuildContext(clock, PERIOD)
+    sensors = registry.create("sensors", "sim", SimSeatParams(), ctx)
+    p = SerialParams(url=link, open_probe_timeout_s=0.0, reconnect_interval_s=0.02)
+    drive = registry.create("rheostat", "serial", p, ctx)
+    rig = Rig("serial", sensors, drive, clock)
+    rig.silence = server.stop
+    rig.closers += [server.stop, master.close]
+    return rig
+
+
+RIGS = {"sim": _sim_rig, "can": _can_rig, "serial": _serial_rig}
+
+
+@pytest.fixture(params=list(RIGS))
+def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
+    r = RIGS[request.param](tmp_path)
+    r.sensors.open()
+    r.drive.open()
+    r.step()
+    try:
+        yield r
+    finally:
+        r.drive.close()
+        r.sensors.close()
+        for c in r.closers:
+            c()
+
+
+def test_a_read_gives_a_sample_with_one_health_per_channel(rig: Rig) -> None:
+    s = rig.source().read()
+    assert isinstance(s, Sample)
+    assert len(s.health) == len(CHANNELS)
+    assert all(isinstance(h, Health) for h in s.health)
+    assert math.isfinite(s.t_s)
+    for name, h in zip(CHANNELS, s.health, strict=True):
+        if h == Health.OK:
+            value = {
+                "deflection": s.deflection_m,
+                "seat_acc": s.seat_acc_mps2,
+                "base_acc": s.base_acc_mps2,
+                "current": s.current_a,
+                "voltage": s.voltage_v,
+                "rheostat_angle": s.rheostat_angle_deg,
+            }[name]
+            assert math.isfinite(value), name
+
+
+def test_the_measured_angle_follows_the_command(rig: Rig) -> None:
+    for target in (30.0, 72.0):
+        for _ in range(60):  # 0.6 s: the slowest rheostat (sim, 600 deg/s) needs < 0.1 s
+            rig.drive.command_angle(target)
+            rig.step()
+            angle, health = rig.measured()
+            if health == Health.OK and abs(angle - target) < 0.5:
+                break
+        assert health == Health.OK, rig.name
+        assert angle == pytest.approx(target, abs=0.5), rig.name
+
+
+def test_a_non_finite_command_is_refused_with_a_hal_error(rig: Rig) -> None:
+    for bad in (math.nan, math.inf):
+        with pytest.raises(HalIOError):
+            rig.drive.command_angle(bad)
+    rig.drive.command_angle(20.0)  # and the drive still works
+
+
+def test_diagnostics_are_plain_values(rig: Rig) -> None:
+    for d in (rig.sensors.diagnostics(), rig.drive.diagnostics()):
+        assert all(isinstance(k, str) for k in d)
+        assert all(isinstance(v, (int, float, str)) for v in d.values())
+
+
+def test_close_twice_is_safe(rig: Rig) -> None:
+    rig.drive.close()
+    rig.drive.close()
+    rig.sensors.close()
+    rig.sensors.close()
+
+
+def test_a_silent_far_side_makes_the_angle_unhealthy_not_an_exception(rig: Rig) -> None:
+    if rig.silence is None:
+        pytest.skip("the in-process plant cannot fall silent (its faults are tested in hal/sim)")
+    rig.drive.command_angle(40.0)
+    rig.step(3)
+    rig.silence()
+    health = Health.OK
+    for _ in range(30):
+        try:
+            rig.drive.command_angle(40.0)
+        except HalIOError:
+            pass  # a drive may report the missing reply; the loop records it and goes on
+        rig.step()
+        _, health = rig.measured()
+        if health != Health.OK:
+            break
+    assert health != Health.OK, rig.name
