@@ -26,6 +26,24 @@ def _round(x: float) -> float:
     return float(f"{x:.6g}")
 
 
+def _indents(text: str) -> tuple[int, int]:
+    """(mapping indent, dash offset of block sequences) as the file writes them (2, 0 if it
+    has none), so that ruamel.yaml writes them back the same way."""
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    mapping, offset = 2, 0
+    steps = [len(ln) - len(ln.lstrip()) for ln in lines if not ln.lstrip().startswith("- ")]
+    positive = [n for n in steps if n > 0]
+    if positive:
+        mapping = min(positive)
+    for j, ln in enumerate(lines):
+        if ln.lstrip().startswith("- ") and j > 0:
+            parent = lines[j - 1]
+            if parent.rstrip().endswith(":"):
+                offset = max(0, (len(ln) - len(ln.lstrip())) - (len(parent) - len(parent.lstrip())))
+                break
+    return mapping, offset
+
+
 def _yaml():
     try:
         from ruamel.yaml import YAML
@@ -44,7 +62,6 @@ def gains_text(path: str | os.PathLike[str], gains: Sequence[float]) -> str:
     from ruamel.yaml.comments import CommentedMap, CommentedSeq
     from ruamel.yaml.error import YAMLError
 
-    y = _yaml()
     source = os.fspath(path)
     try:
         with open(source, encoding="utf-8") as f:
@@ -55,6 +72,9 @@ def gains_text(path: str | os.PathLike[str], gains: Sequence[float]) -> str:
         raise ConfigWriteError(f"{source}: no such file") from None
     except UnicodeDecodeError:
         raise ConfigWriteError(f"{source}: not UTF-8 text") from None
+    y = _yaml()
+    mapping, offset = _indents(text)
+    y.indent(mapping=mapping, sequence=offset + 2, offset=offset)
     try:
         doc = y.load(text)
     except YAMLError as exc:
