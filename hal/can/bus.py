@@ -5,6 +5,8 @@
 * ``drain()`` reads with ``recv(timeout=0)`` until nothing is waiting (at most
   ``max_frames_per_read`` frames), so a cycle takes what has arrived and goes on;
 * ``send()`` waits at most ``send_timeout_s`` for room in the transmit queue;
+* an error frame (not bus-off) is counted and logged once until a good frame arrives
+  (``can_bus_error`` kind ``error_frame``, then ``can_bus_error_cleared``);
 * a ``can.CanError`` from either (bus-off, adapter unplugged, socket error), or an error frame
   reporting bus-off, starts an *episode*: it is logged once (``can_bus_error``), the bus is shut
   down, and every ``recovery_interval_s`` a helper thread tries to open a new one. The caller's
@@ -137,6 +139,7 @@ class CanLink:
         self._pending: can.BusABC | None = None
         self._pending_error = ""
         self.last_error = ""
+        self._error_frame_episode = False
         # counters
         self.rx_frames = 0
         self.rx_filtered = 0
@@ -301,6 +304,7 @@ class CanLink:
                 break
             if msg is None:
                 break
+            msg.is_rx = True  # some interfaces (virtual) pass on the sender's flag
             if rec is not None:
                 rec.put(msg)
             if msg.is_error_frame:
@@ -309,9 +313,28 @@ class CanLink:
                     self.bus_off += 1
                     self._fault("bus_off", f"error frame 0x{msg.arbitration_id:X}: bus-off")
                     break
+                if not self._error_frame_episode:
+                    self._error_frame_episode = True
+                    if self._log is not None:
+                        self._log.warning(
+                            "can_bus_error",
+                            kind="error_frame",
+                            error=f"error frame 0x{msg.arbitration_id:X}",
+                            interface=self.params.interface,
+                            channel=self.params.channel,
+                        )
                 out.append(msg)
                 continue
             self.rx_frames += 1
+            if self._error_frame_episode:
+                self._error_frame_episode = False
+                if self._log is not None:
+                    self._log.info(
+                        "can_bus_error_cleared",
+                        interface=self.params.interface,
+                        channel=self.params.channel,
+                        error_frames=self.error_frames,
+                    )
             if soft and msg.arbitration_id not in ids:
                 self.rx_filtered += 1
                 continue

@@ -13,6 +13,7 @@ truncate a frame (wrong DLC).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -33,10 +34,22 @@ class SeatCanNode:
     Args:
         params: the same CAN section the daemon uses (interface, channel, DBC, signal names).
         log: structlog-style logger or None (bus errors and recoveries are logged).
+        record_path: record this side's traffic (.blf, .asc, .log); ``params.record_path``
+            belongs to the daemon and is not used here (two writers on one file would corrupt
+            it when both sides load the same section).
         bus_factory: passed to :class:`CanLink` (tests).
     """
 
-    def __init__(self, params: CanParams, log: Any = None, *, bus_factory: Any = None) -> None:
+    def __init__(
+        self,
+        params: CanParams,
+        log: Any = None,
+        *,
+        record_path: str = "",
+        bus_factory: Any = None,
+    ) -> None:
+        # params.record_path is the daemon's recording; the node records only when asked
+        params = dataclasses.replace(params, record_path=record_path)
         self.params = params
         self.codec = FrameCodec.from_file(params.dbc)
         self._log = log

@@ -1,0 +1,197 @@
+"""The CAN backend: sensors and (optionally) the rheostat drive on one python-can bus.
+
+``create(role, params, ctx)`` is the registry's factory (``hal.registry``: backend ``can``):
+
+* ``sensors`` -> :class:`CanSensorSource`: each ``read()`` drains the frames that have arrived
+  (``recv(timeout=0)``, never waiting), checks them (DLC, CRC, alive counter, DBC range) and
+  returns the latest value of each channel with its health (see :mod:`hal.can.receiver`);
+* ``rheostat`` -> :class:`CanRheostatDrive`: ``command_angle()`` sends ``RHEO_CMD`` (counter and
+  CRC filled in); ``feedback()`` reports the measured angle of ``RHEO_STATUS``.
+
+When both roles are on CAN they share one :class:`CanSession` (one bus, one set of counters)
+through ``ctx.shared["can"]``. Freshness uses ``ctx.clock.now()`` (the loop's clock): a frame is
+stamped with the clock's time when it is drained.
+
+Bus errors and bus-off never stop the loop: the link logs the episode once, re-opens the bus
+every ``recovery_interval_s`` from a helper thread, and meanwhile reads return stale channels and
+commands raise :class:`hal.base.HalIOError` (the loop records it and commands again next cycle).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
+from hal.can.bus import CanLink
+from hal.can.codec import FrameCodec
+from hal.can.params import CanParams
+from hal.can.receiver import ChannelReceiver
+
+
+class CanSession:
+    """The bus, codec and channel state of one ``hal.can`` section, shared by both roles.
+
+    Args:
+        params: the section.
+        clock: time for freshness and recovery (the loop's clock).
+        log: structlog-style logger or None.
+        bus_factory: builds the python-can bus (default ``can.Bus``; tests inject failures).
+    """
+
+    def __init__(
+        self, params: CanParams, clock: Clock, log: Any = None, *, bus_factory: Any = None
+    ) -> None:
+        self.params = params
+        self.clock = clock
+        self.log = log
+        self.codec = FrameCodec.from_file(params.dbc)
+        self.receiver = ChannelReceiver(self.codec, params)
+        ids = params.receive_ids or self.codec.ids_received_by(params.node)
+        if not ids:
+            raise HalInitError(
+                f"hal.can: the DBC names no frame received by node {params.node!r} and "
+                f"receive_ids is empty: nothing to receive"
+            )
+        unknown = [i for i in params.receive_ids if i not in self.codec.frames]
+        if unknown:
+            raise HalInitError(
+                f"hal.can.receive_ids: 0x{unknown[0]:03X} is not a frame of {params.dbc}"
+            )
+        self.link = CanLink(params, ids, now=clock.now, log=log, bus_factory=bus_factory)
+        cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
+        self.cmd_id = cmd_spec.frame_id
+        self.cmd_signal = cmd_sig.name
+        self.cmd_lo = cmd_sig.minimum
+        self.cmd_hi = cmd_sig.maximum
+        self._users = 0
+
+    def acquire(self) -> None:
+        """Open the bus for one more user (the first opens it). Raises HalInitError."""
+        if self._users == 0:
+            self.link.open()
+        self._users += 1
+
+    def release(self) -> None:
+        """Drop one user (the last closes the bus)."""
+        if self._users > 0:
+            self._users -= 1
+            if self._users == 0:
+                self.link.close()
+
+    def poll(self) -> None:
+        """Take every frame waiting on the bus (never waits)."""
+        msgs = self.link.drain()
+        if not msgs:
+            return
+        now = self.clock.now()
+        frame = self.receiver.frame
+        for msg in msgs:
+            if not msg.is_error_frame:
+                frame(msg.arbitration_id, msg.data, msg.dlc, now)
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        d = self.link.diagnostics()
+        d.update(self.codec.stats_dict())
+        st = self.receiver.rheostat_status
+        d["rheostat_status"] = "none" if st is None else str(st)
+        return d
+
+
+class CanSensorSource(SensorSource):
+    """Sensor channels from the frames of the DBC (see the module docstring)."""
+
+    def __init__(self, session: CanSession) -> None:
+        self.session = session
+        self._open = False
+
+    def open(self) -> None:
+        if not self._open:
+            self.session.acquire()
+            self._open = True
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self.session.release()
+
+    def read(self) -> Sample:
+        s = self.session
+        s.poll()
+        return s.receiver.sample(s.clock.now())
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        return self.session.diagnostics()
+
+
+class CanRheostatDrive(RheostatDrive):
+    """The rheostat motor controller on CAN: ``RHEO_CMD`` out, ``RHEO_STATUS`` back."""
+
+    def __init__(self, session: CanSession) -> None:
+        self.session = session
+        self._open = False
+        self.commands_sent = 0
+        self.commands_clipped = 0
+        self.commands_failed = 0
+
+    def open(self) -> None:
+        if not self._open:
+            self.session.acquire()
+            self._open = True
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self.session.release()
+
+    def command_angle(self, angle_deg: float) -> None:
+        """Send one command frame. An angle outside the DBC range [0, 100] deg is clipped (and
+        counted); NaN, a bus that is down or a full transmit queue raise HalIOError."""
+        s = self.session
+        a = float(angle_deg)
+        if not math.isfinite(a):
+            self.commands_failed += 1
+            raise HalIOError(f"rheostat command {angle_deg!r} deg is not a number")
+        if a < s.cmd_lo or a > s.cmd_hi:
+            self.commands_clipped += 1
+            a = min(max(a, s.cmd_lo), s.cmd_hi)
+        fid, data = s.codec.encode(s.cmd_id, {s.cmd_signal: a})
+        if not s.link.send(fid, data):
+            self.commands_failed += 1
+            raise HalIOError(
+                f"CAN rheostat command not sent (bus {s.link.state}: {s.link.last_error})"
+            )
+        self.commands_sent += 1
+
+    def feedback(self) -> tuple[float, Health]:
+        """The angle of the latest ``RHEO_STATUS``, deg, and its health (STALE after the
+        rheostat_angle timeout; INVALID on SNA or status SENSOR_FAULT)."""
+        s = self.session
+        s.poll()
+        return s.receiver.angle(s.clock.now())
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        d = self.session.diagnostics()
+        d["commands_sent"] = self.commands_sent
+        d["commands_clipped"] = self.commands_clipped
+        d["commands_failed"] = self.commands_failed
+        return d
+
+
+def create(role: str, params: CanParams, ctx: Any) -> SensorSource | RheostatDrive:
+    """Registry factory: the ``sensors`` or ``rheostat`` device of the ``hal.can`` section.
+
+    ``ctx`` is a :class:`hal.registry.BuildContext`; both roles share ``ctx.shared["can"]``.
+    ``ctx.options["can.bus_factory"]`` may replace ``can.Bus`` (tests).
+    """
+    session = ctx.shared.get("can")
+    if session is None:
+        session = CanSession(
+            params, ctx.clock, ctx.log, bus_factory=ctx.options.get("can.bus_factory")
+        )
+        ctx.shared["can"] = session
+    if role == "sensors":
+        return CanSensorSource(session)
+    if role == "rheostat":
+        return CanRheostatDrive(session)
+    raise HalInitError(f"hal.can cannot provide role {role!r}")

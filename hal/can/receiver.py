@@ -1,0 +1,150 @@
+"""Latest value and health of each sensor channel, from checked frames.
+
+:class:`ChannelReceiver` takes frames (id, payload, DLC, receive time) one by one, checks them
+through :class:`hal.can.codec.FrameCodec` and keeps, per channel, the latest valid value and the
+time of its frame. :meth:`ChannelReceiver.sample` turns that into a :class:`hal.base.Sample` at a
+given time:
+
+* a channel whose last valid frame is older than its timeout (or that never had one) is
+  ``STALE``; its value is the last one received (NaN if none). A lost, repeated or corrupted frame
+  does not refresh the channel, so a run of them makes it stale once the timeout passes;
+* a channel configured ``absent`` is ``MISSING`` (value NaN);
+* a value outside the signal's DBC range is ``OUT_OF_RANGE`` (the value is kept);
+* SNA (signal not available), or a rheostat status ``SENSOR_FAULT`` for the angle, is ``INVALID``
+  (value NaN).
+
+Used by the live backend (frames drained from the bus) and by the trace replay (frames read from
+a file), so both judge frames the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from hal.base import CHANNELS, Health, Sample
+from hal.can.codec import OK, FrameCodec, FrameSpec, SignalSpec, in_range
+from hal.can.params import CanParams
+
+_NAN = math.nan
+_N = len(CHANNELS)
+_ANGLE = CHANNELS.index("rheostat_angle")
+_OK, _STALE, _OOR, _INVALID, _MISSING = (
+    Health.OK,
+    Health.STALE,
+    Health.OUT_OF_RANGE,
+    Health.INVALID,
+    Health.MISSING,
+)
+
+
+class ChannelReceiver:
+    """Per-channel state fed by frames; see the module docstring for the health rules."""
+
+    def __init__(self, codec: FrameCodec, params: CanParams) -> None:
+        self.codec = codec
+        self.params = params
+        self._absent = frozenset(CHANNELS.index(c) for c in params.absent)
+        self._timeout = [float(getattr(params.timeouts, c)) for c in CHANNELS]
+        #: frame id -> [(channel index, signal)] carried by that frame
+        self._by_frame: dict[int, list[tuple[int, SignalSpec]]] = {}
+        self._frame_of: list[int] = []
+        for i, ch in enumerate(CHANNELS):
+            spec, sig = codec.locate(getattr(params.signals, ch))
+            self._by_frame.setdefault(spec.frame_id, []).append((i, sig))
+            self._frame_of.append(spec.frame_id)
+        status_spec, status_sig = codec.locate(params.signals.rheostat_status)
+        self._status_frame = status_spec.frame_id
+        self._status_signal = status_sig.name
+        #: the latest rheostat controller status (its DBC choice name, or the number)
+        self.rheostat_status: str | int | None = None
+        # smallest timeout of the channels of each frame (for its timeout counter)
+        self._frame_timeout: dict[int, float] = {
+            fid: min(self._timeout[i] for i, _ in chans) for fid, chans in self._by_frame.items()
+        }
+        # a 4-bit counter tells how many frames were lost only while fewer than 16 were: after
+        # a longer gap (15 cycle times, or the timeout if the DBC gives no cycle time) the
+        # sequence starts anew instead of counting a wrapped jump
+        self._resync_gap: dict[int, float] = {}
+        for fid in self._by_frame:
+            cycle = codec.frames[fid].cycle_time_s
+            self._resync_gap[fid] = 15.0 * cycle if cycle else self._frame_timeout[fid]
+        self._frame_t: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
+        self._frame_stale: dict[int, bool] = dict.fromkeys(self._by_frame, True)
+        self._value = [_NAN] * _N
+        self._t = [-math.inf] * _N
+        self._quality = [_OK] * _N  # from the last valid frame: OK, OUT_OF_RANGE or INVALID
+        self.last_rx_s = -math.inf
+
+    @property
+    def frame_ids(self) -> tuple[int, ...]:
+        """Ids of the frames carrying channels."""
+        return tuple(sorted(self._by_frame))
+
+    def frame(self, frame_id: int, data: bytes | bytearray, dlc: int | None, t_s: float) -> int:
+        """Take one received frame (any id, any bytes; never raises). Returns the codec status."""
+        chans = self._by_frame.get(frame_id)
+        if chans is not None and t_s - self._frame_t[frame_id] > self._resync_gap[frame_id]:
+            self.codec.resync(frame_id)
+        status, values = self.codec.decode(frame_id, data, dlc)
+        if status != OK or values is None or chans is None:
+            return status
+        self.last_rx_s = t_s
+        self._frame_t[frame_id] = t_s
+        self._frame_stale[frame_id] = False
+        bad_range = False
+        for i, sig in chans:
+            v = values.get(sig.name)
+            ok = in_range(sig, v)
+            if ok is None:
+                self._value[i] = _NAN
+                self._quality[i] = _INVALID
+            else:
+                self._value[i] = float(v)  # type: ignore[arg-type]
+                if ok:
+                    self._quality[i] = _OK
+                else:
+                    self._quality[i] = _OOR
+                    bad_range = True
+            self._t[i] = t_s
+        if frame_id == self._status_frame:
+            st: Any = values.get(self._status_signal)
+            self.rheostat_status = str(st) if hasattr(st, "value") else st
+            if self.rheostat_status == "SENSOR_FAULT":
+                self._value[_ANGLE] = _NAN
+                self._quality[_ANGLE] = _INVALID
+        if bad_range:
+            self.codec.stats[frame_id].out_of_range += 1
+        return status
+
+    def _update_timeouts(self, now: float) -> None:
+        for fid, t in self._frame_t.items():
+            if not self._frame_stale[fid] and now - t > self._frame_timeout[fid]:
+                self._frame_stale[fid] = True
+                self.codec.stats[fid].timeouts += 1
+
+    def health(self, index: int, now: float) -> Health:
+        """Health of channel ``index`` (of :data:`hal.base.CHANNELS`) at ``now``."""
+        if index in self._absent:
+            return _MISSING
+        if now - self._t[index] > self._timeout[index]:
+            return _STALE
+        return self._quality[index]
+
+    def sample(self, now: float) -> Sample:
+        """The latest value of every channel with its health at ``now`` (s, the same clock as
+        the receive times)."""
+        self._update_timeouts(now)
+        v = self._value
+        health = tuple(self.health(i, now) for i in range(_N))
+        values = [_NAN if h is _MISSING else v[i] for i, h in enumerate(health)]
+        return Sample(now, *values, health=health)
+
+    def angle(self, now: float) -> tuple[float, Health]:
+        """The measured rheostat angle, deg, and its health (for ``RheostatDrive.feedback``)."""
+        self._update_timeouts(now)
+        h = self.health(_ANGLE, now)
+        return (_NAN if h is _MISSING else self._value[_ANGLE], h)
+
+    def frame_spec(self, frame_id: int) -> FrameSpec:
+        return self.codec.frames[frame_id]

@@ -1,0 +1,215 @@
+"""Re-running a recorded CAN trace: a sensor source fed from a file, and a drive that records.
+
+:class:`TraceSensorSource` reads a trace written by the backend's ``record_path`` (or by any
+tool: BLF, ASC, candump .log, anything ``can.LogReader`` reads) and feeds its frames, in trace
+time, to the same checks as the live backend (:class:`hal.can.receiver.ChannelReceiver`: DLC,
+CRC, alive counter, DBC range, freshness). Trace time follows the loop's clock: at the first
+``read()`` the trace's first frame is placed ``lead_s`` before the clock's now, and each later
+``read()`` takes every frame up to ``first + (now - start)``. With a
+:class:`hal.base.VirtualClock` the loop runs as fast as it goes; with a
+:class:`hal.base.WallClock` in real time. A gap in the recording shows as stale channels, as it
+did on the vehicle.
+
+:class:`RecordingDrive` takes the replayed controller's commands and keeps them (time, angle);
+the trace's own rheostat commands (``RHEO_CMD`` frames recorded from the vehicle's daemon) are
+kept by the source in :attr:`TraceSensorSource.recorded_commands` for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from array import array
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import can
+
+from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
+from hal.can.codec import OK, FrameCodec
+from hal.can.params import CanParams
+from hal.can.receiver import ChannelReceiver
+
+
+class TraceSensorSource(SensorSource):
+    """Sensor samples from a recorded CAN trace, in trace time following ``clock``.
+
+    Args:
+        path: the trace (.blf, .asc, .log, ... by suffix).
+        params: the ``hal.can`` section the trace was recorded with (DBC, signals, timeouts,
+            absent channels, node); its bus settings are not used.
+        clock: the loop's clock.
+        lead_s: how long before the first ``read()`` the trace's first frame lies, s (half a
+            10 ms frame period by default: the first sample has the frames of the first half
+            period; a channel whose first frame comes later is stale in that first cycle).
+        on_end: called once, from ``read()``, when the last frame of the trace has been taken.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        params: CanParams,
+        clock: Clock,
+        *,
+        lead_s: float = 0.005,
+        on_end: Callable[[], None] | None = None,
+    ) -> None:
+        self.path = os.fspath(path)
+        self.params = params
+        self.clock = clock
+        self.lead_s = float(lead_s)
+        self.on_end = on_end
+        self.codec = FrameCodec.from_file(params.dbc)
+        self.receiver = ChannelReceiver(self.codec, params)
+        self._ids = frozenset(params.receive_ids or self.codec.ids_received_by(params.node))
+        cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
+        self._cmd_id = cmd_spec.frame_id
+        self._cmd_signal = cmd_sig.name
+        self._cmd_codec = FrameCodec(self.codec.db)
+        self._reader: Any = None
+        self._it: Iterator[can.Message] | None = None
+        self._next: can.Message | None = None
+        self._offset: float | None = None  # clock time minus trace time
+        self.first_ts: float | None = None
+        self.last_ts: float | None = None
+        self.frames_read = 0
+        self.finished = False
+        #: (clock time, angle deg) of the RHEO_CMD frames in the trace
+        self.recorded_t = array("d")
+        self.recorded_angle = array("d")
+
+    def open(self) -> None:
+        """Open the trace and read its first frame. Raises HalInitError."""
+        if self._it is not None:
+            return
+        try:
+            self._reader = can.LogReader(self.path)
+            self._it = iter(self._reader)
+            self._next = self._pull()
+        except HalIOError:
+            raise
+        except Exception as exc:  # OSError, ValueError (unknown suffix), parse errors
+            self.close()
+            raise HalInitError(f"cannot read CAN trace {self.path!r}: {exc}") from exc
+        if self._next is None:
+            self.close()
+            raise HalInitError(f"CAN trace {self.path!r} holds no frames")
+        self.first_ts = self._next.timestamp
+
+    def _pull(self) -> can.Message | None:
+        assert self._it is not None
+        try:
+            return next(self._it)
+        except StopIteration:
+            return None
+        except Exception as exc:  # a damaged file part-way through
+            raise HalIOError(f"CAN trace {self.path!r}: {exc}") from exc
+
+    def close(self) -> None:
+        reader, self._reader = self._reader, None
+        self._it = None
+        if reader is not None and hasattr(reader, "stop"):
+            reader.stop()
+
+    def read(self) -> Sample:
+        """Feed the trace up to the clock's now; return the sample at now."""
+        now = self.clock.now()
+        if self._it is None:
+            raise HalIOError("CAN trace not open")
+        if self._offset is None:
+            assert self.first_ts is not None
+            self._offset = now - self.lead_s - self.first_ts
+        upto = now - self._offset
+        frame = self.receiver.frame
+        msg = self._next
+        while msg is not None and msg.timestamp <= upto:
+            self.frames_read += 1
+            t = msg.timestamp + self._offset
+            self.last_ts = msg.timestamp
+            if not msg.is_error_frame and not msg.is_remote_frame:
+                fid = msg.arbitration_id
+                if fid in self._ids:
+                    frame(fid, msg.data, msg.dlc, t)
+                elif fid == self._cmd_id:
+                    self._recorded_command(msg, t)
+            msg = self._pull()
+        self._next = msg
+        if msg is None and not self.finished:
+            self.finished = True
+            if self.on_end is not None:
+                self.on_end()
+        return self.receiver.sample(now)
+
+    def _recorded_command(self, msg: can.Message, t: float) -> None:
+        status, values = self._cmd_codec.decode(msg.arbitration_id, msg.data, msg.dlc)
+        if status == OK and values is not None:
+            v = values.get(self._cmd_signal)
+            if isinstance(v, (int, float)):
+                self.recorded_t.append(t)
+                self.recorded_angle.append(float(v))
+
+    @property
+    def next_frame_s(self) -> float | None:
+        """Clock time at which the next frame of the trace falls due (None before the first
+        ``read()`` and at the end): an event-driven replay can jump its clock there."""
+        if self._offset is None or self._next is None:
+            return None
+        return self._next.timestamp + self._offset
+
+    @property
+    def duration_s(self) -> float | None:
+        """Trace time taken so far (last frame minus first), s."""
+        if self.first_ts is None or self.last_ts is None:
+            return None
+        return self.last_ts - self.first_ts
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        d: dict[str, int | float | str] = {
+            "trace": self.path,
+            "frames_read": self.frames_read,
+            "finished": int(self.finished),
+        }
+        d.update(self.codec.stats_dict())
+        return d
+
+
+def trace_duration_s(path: str | os.PathLike[str]) -> float:
+    """Time from the first to the last frame of a trace, s (reads the whole file once)."""
+    first = last = None
+    try:
+        with can.LogReader(os.fspath(path)) as reader:
+            for msg in reader:
+                if first is None:
+                    first = msg.timestamp
+                last = msg.timestamp
+    except Exception as exc:
+        raise HalInitError(f"cannot read CAN trace {os.fspath(path)!r}: {exc}") from exc
+    if first is None or last is None:
+        raise HalInitError(f"CAN trace {os.fspath(path)!r} holds no frames")
+    return last - first
+
+
+class RecordingDrive(RheostatDrive):
+    """A rheostat drive that only records the commanded angles (for replays).
+
+    ``feedback()`` reports MISSING, so the trace's measured angle stays in the sample.
+    """
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self.t_s = array("d")
+        self.angle_deg = array("d")
+
+    def command_angle(self, angle_deg: float) -> None:
+        a = float(angle_deg)
+        if math.isnan(a):
+            raise HalIOError("rheostat command is NaN")
+        self.t_s.append(self.clock.now())
+        self.angle_deg.append(a)
+
+    def feedback(self) -> tuple[float, Health]:
+        return (math.nan, Health.MISSING)
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        n = len(self.angle_deg)
+        return {"commands": n, "last_angle_deg": self.angle_deg[-1] if n else math.nan}

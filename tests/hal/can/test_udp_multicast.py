@@ -1,0 +1,66 @@
+"""Node <-> backend over python-can's udp_multicast on loopback: two bus objects, the same
+frames as between the bench's two processes (needs msgpack)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from hal.base import HalInitError, VirtualClock
+from hal.can.backend import create
+from hal.can.node import SeatCanNode
+from hal.registry import BuildContext
+
+from .conftest import make_params
+from .test_backend import VALUES
+
+pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
+
+
+def _wait(predicate, attempts: int = 2000):
+    """Poll ``predicate`` up to ``attempts`` times, 1 ms apart (delivery, not speed, is tested)."""
+    for _ in range(attempts):
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.001)
+    return predicate()
+
+
+def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
+    pid = os.getpid()
+    params = make_params(
+        interface="udp_multicast",
+        channel=f"239.74.163.{100 + pid % 100}",
+        bus_options=(f"port={44000 + pid % 1000}",),
+    )
+    clock = VirtualClock(1.0)
+    ctx = BuildContext(clock=clock)
+    sensors = create("sensors", params, ctx)
+    drive = create("rheostat", params, ctx)
+    node = SeatCanNode(params)
+    try:
+        try:
+            node.open()
+            sensors.open()
+            drive.open()
+        except HalInitError as exc:
+            pytest.skip(f"this machine refuses IPv4 multicast on loopback: {exc}")
+        node.publish(**VALUES)
+        if node.send_failures:
+            pytest.skip(f"multicast send refused: {node.diagnostics()['last_error']}")
+        sample = _wait(lambda: (s := sensors.read()).healthy and s)
+        assert sample, f"no frames arrived: {sensors.diagnostics()}"
+        assert sample.deflection_m == pytest.approx(VALUES["deflection_m"], abs=1e-5)
+        assert sample.rheostat_angle_deg == pytest.approx(VALUES["rheostat_angle_deg"], abs=0.01)
+        drive.command_angle(77.7)
+        got = _wait(node.poll_command)
+        assert got == pytest.approx(77.7, abs=0.005)
+        d = sensors.diagnostics()
+        assert d["LASER_DEFLECTION.corrupted"] == 0 and d["bus_state"] == "active"
+    finally:
+        drive.close()
+        sensors.close()
+        node.close()
