@@ -55,8 +55,21 @@ def param(
         choices: allowed values for a string parameter.
         live: True when the value may be changed on a running daemon at a cycle boundary
             (hot reload); False when a restart is needed.
+
+    A float parameter accepts an infinite value (``.inf``) only when its default is infinite
+    (``duration_s: .inf`` meaning forever); anywhere else infinity is an error, since the code
+    behind a finite default computes with it (``int(rotate_mb * 1e6)``).
     """
-    meta = {"unit": unit, "doc": doc, "lo": lo, "hi": hi, "choices": choices, "live": live}
+    infinite = isinstance(default, float) and math.isinf(default)
+    meta = {
+        "unit": unit,
+        "doc": doc,
+        "lo": lo,
+        "hi": hi,
+        "choices": choices,
+        "live": live,
+        "infinite": infinite,
+    }
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
     if dataclasses.is_dataclass(default) and not isinstance(default, type):
@@ -124,17 +137,32 @@ def _check_bounds(key: str, x: float, meta: Mapping[str, Any]) -> None:
         raise ConfigError(key, f"{x!r} is above the maximum {hi}{u}")
 
 
+#: Largest magnitude of a whole-number parameter (a 64-bit signed integer).
+MAX_INT = 2**63 - 1
+
+
 def _number(key: str, value: Any, kind: type, meta: Mapping[str, Any]) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(key, f"expected a number, got {_describe(value)}")
+    if isinstance(value, int) and abs(value) > MAX_INT:
+        digits = len(str(abs(value)))
+        raise ConfigError(key, f"number too large ({digits} digits)")
+    if isinstance(value, float) and math.isnan(value):
+        raise ConfigError(key, "expected a number, got NaN")
+    if (
+        isinstance(value, float)
+        and math.isinf(value)
+        and not (kind is float and meta.get("infinite"))
+    ):
+        raise ConfigError(
+            key, "expected a finite number, got infinity (or a number too large for a float)"
+        )
     if kind is int:
         if isinstance(value, float) and not value.is_integer():
             raise ConfigError(key, f"expected a whole number, got {value!r}")
         value = int(value)
     else:
         value = float(value)
-        if math.isnan(value):
-            raise ConfigError(key, "expected a number, got NaN")
     _check_bounds(key, value, meta)
     return value
 
@@ -287,14 +315,149 @@ def render(obj: Any, indent: int = 0) -> str:
 
 
 # --- YAML files -----------------------------------------------------------------------------
+#: Largest config file read (bytes): a config is a few kB; a bigger file is a mistake.
+MAX_FILE_BYTES = 1_000_000
+#: Deepest nesting of mappings and lists accepted (the schema needs 5).
+MAX_DEPTH = 32
+
+
 class _StrictLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key given twice in one mapping (YAML keeps the last)."""
+    """SafeLoader for config files, reading numbers as a person means them.
+
+    * A key given twice in one mapping is an error (YAML keeps the last silently).
+    * Mapping keys must be plain text (``? [a, b]: 1`` or ``on: 1``, which YAML 1.1 reads as the
+      boolean True, are errors).
+    * Numbers are YAML 1.2 decimals: ``1e-3`` and ``5E+2`` are numbers (PyYAML's YAML 1.1 reads
+      them as strings), ``.inf`` and ``.nan`` are floats. Plain scalars that YAML 1.1 reads in
+      a base or form a person would not mean are refused rather than guessed: ``0100`` (octal
+      64), ``1:40`` (sexagesimal 100), ``0x1F``, ``0b11``, ``0o17``, ``1_000``; quote them for a
+      string, write them as decimals for a number.
+    * Nesting deeper than :data:`MAX_DEPTH` is refused before it can exhaust the recursion.
+    """
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # depth guard
+        depth = getattr(self, "_depth", 0)
+        if depth > MAX_DEPTH:
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"nesting deeper than {MAX_DEPTH} levels",
+                self.peek_event().start_mark,
+            )
+        self._depth = depth + 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth = depth
+
+
+class _KeyedError(yaml.constructor.ConstructorError):
+    """A constructor error that knows the dotted key of the value it is about."""
+
+    def __init__(self, loader: yaml.SafeLoader, node: yaml.Node, problem: str) -> None:
+        super().__init__(None, None, problem, node.start_mark)
+        self.key = _key_of(loader, node)
+
+
+def _key_of(loader: yaml.SafeLoader, node: yaml.Node) -> str:
+    return getattr(loader, "_keys", {}).get(id(node), "")
+
+
+def _note_key(loader: yaml.SafeLoader, node: yaml.Node, key: str) -> None:
+    keys = loader.__dict__.setdefault("_keys", {})
+    keys[id(node)] = key
+
+
+_AMBIGUOUS_TAG = "tag:regenctl,2026:ambiguous-number"
+_INT_RE = re.compile(r"^[-+]?(?:0|[1-9][0-9]*)$")
+_FLOAT_RE = re.compile(
+    r"^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+|[0-9]+)(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
+)
+#: What YAML 1.1 reads as a number in a surprising base or form (checked before the above).
+_AMBIGUOUS_RE = re.compile(
+    r"^[-+]?(?:"
+    r"0[0-9_]+"  # leading zero: octal in YAML 1.1 (0100 = 64)
+    r"|0[xX][0-9a-fA-F_]*|0[bB][01_]*|0[oO][0-7_]*"  # other bases
+    r"|[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?"  # sexagesimal (1:40 = 100)
+    r"|[0-9_.]*_[0-9_.]*(?:[eE][-+]?[0-9]+)?"  # digit separators (1_000)
+    r")$"
+)
+
+_StrictLoader.yaml_implicit_resolvers = {
+    ch: [
+        (tag, rx)
+        for tag, rx in lst
+        if tag not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")
+    ]
+    for ch, lst in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+for _ch in "-+0123456789.":
+    _lst = _StrictLoader.yaml_implicit_resolvers.setdefault(_ch, [])
+    _lst[:0] = [
+        (_AMBIGUOUS_TAG, _AMBIGUOUS_RE),
+        ("tag:yaml.org,2002:int", _INT_RE),
+        ("tag:yaml.org,2002:float", _FLOAT_RE),
+    ]
+
+
+def _ambiguous(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    text = str(loader.construct_scalar(node))
+    body = text.lstrip("+-")
+    if ":" in body:
+        how = "YAML 1.1 reads it as base-60 minutes:seconds"
+    elif "_" in body:
+        how = "YAML 1.1 drops the underscores"
+    elif body[:2].lower() in ("0x", "0b", "0o"):
+        how = "it is not a decimal number"
+    else:
+        how = "YAML 1.1 reads a leading zero as octal"
+    raise _KeyedError(
+        loader,
+        node,
+        f"{text!r} is ambiguous ({how}): write a plain decimal number, or quote it for text",
+    )
+
+
+def _int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    text = loader.construct_scalar(node)
+    if len(text) > 40:
+        raise _KeyedError(loader, node, f"number too large ({len(text)} digits)")
+    return int(text)
+
+
+def _float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> float:
+    text = str(loader.construct_scalar(node))
+    low = text.lower()
+    if low.endswith(".inf"):
+        return -math.inf if low.startswith("-") else math.inf
+    if low == ".nan":
+        return math.nan
+    if len(text) > 400:
+        raise _KeyedError(loader, node, f"number too long ({len(text)} characters)")
+    return float(text)  # 1e400 gives inf: refused by the schema where inf is not allowed
 
 
 def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
-    seen: dict[object, int] = {}
-    for key_node, _value in node.value:
+    seen: dict[str, int] = {}
+    here = _key_of(loader, node)
+    for key_node, value_node in node.value:
+        if not isinstance(key_node, yaml.ScalarNode):
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                "a mapping key must be plain text, not a list or mapping",
+                key_node.start_mark,
+            )
         key = loader.construct_object(key_node)
+        if not isinstance(key, str):
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"a mapping key must be text, got {_describe(key)} (from "
+                f"{key_node.value!r}; quote it)",
+                key_node.start_mark,
+            )
         if key in seen:
             raise yaml.constructor.ConstructorError(
                 None,
@@ -303,40 +466,83 @@ def _mapping_without_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode)
                 key_node.start_mark,
             )
         seen[key] = key_node.start_mark.line + 1
+        _note_key(loader, value_node, f"{here}.{key}" if here else key)
     return loader.construct_mapping(node)
+
+
+def _sequence(loader: yaml.SafeLoader, node: yaml.SequenceNode) -> list:
+    here = _key_of(loader, node)
+    for i, item in enumerate(node.value):
+        _note_key(loader, item, f"{here}[{i}]")
+    return loader.construct_sequence(node)
 
 
 _StrictLoader.add_constructor(
     yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates
 )
-# YAML 1.1 (PyYAML) reads 1e-3 or 5E+2 as strings; YAML 1.2 and every engineer read numbers.
-_StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_SEQUENCE_TAG, _sequence)
+_StrictLoader.add_constructor(_AMBIGUOUS_TAG, _ambiguous)
+_StrictLoader.add_constructor("tag:yaml.org,2002:int", _int)
+_StrictLoader.add_constructor("tag:yaml.org,2002:float", _float)
+
+
+def _read_text(source: str) -> str:
+    """The file's text; refuses what is not a regular file (without blocking on a FIFO)."""
+    import stat
+
+    try:
+        fd = os.open(source, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise ConfigError("", "no such file", source) from None
+    except OSError as exc:
+        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError("", "is a directory, not a config file", source)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError("", "not a regular file (a FIFO, socket or device)", source)
+        if st.st_size > MAX_FILE_BYTES:
+            raise ConfigError("", f"{st.st_size} bytes: too large for a config file", source)
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as f:
+        try:
+            raw = f.read(MAX_FILE_BYTES + 1)
+        except OSError as exc:
+            raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError("", "too large for a config file", source)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"not UTF-8 text (byte {exc.start})", source) from None
 
 
 def load_yaml(path: str | os.PathLike[str]) -> Any:
     """Read one YAML document strictly; ConfigError (``<file>: <what>``) on any problem.
 
-    A key given twice is an error (YAML keeps the last silently); ``1e-3`` reads as a number.
+    A key given twice is an error (YAML keeps the last silently); ``1e-3`` reads as a number;
+    numbers YAML 1.1 would read in a surprising base (``0100``, ``1:40``) are refused; the file
+    must be a regular file (a FIFO or device is refused without blocking) of at most
+    :data:`MAX_FILE_BYTES`, nested at most :data:`MAX_DEPTH` deep. See :class:`_StrictLoader`.
     """
     source = os.fspath(path)
+    text = _read_text(source)
     try:
-        with open(source, encoding="utf-8") as f:
-            return yaml.load(f, Loader=_StrictLoader)  # a SafeLoader subclass
-    except FileNotFoundError:
-        raise ConfigError("", "no such file", source) from None
-    except OSError as exc:
-        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError("", f"not UTF-8 text (byte {exc.start})", source) from None
+        return yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        if isinstance(exc, _KeyedError) and exc.key:
+            raise ConfigError(exc.key, f"{problem} ({where.rstrip(': ')})", source) from None
         raise ConfigError("", f"invalid YAML: {where}{problem}", source) from None
+    except RecursionError:
+        raise ConfigError("", "invalid YAML: nested too deeply", source) from None
+    except (ValueError, OverflowError) as exc:  # a scalar the constructors could not read
+        raise ConfigError("", f"invalid YAML: {exc}", source) from None
 
 
 def load_section(cls: type, path: str | os.PathLike[str], key: str = "") -> Any:

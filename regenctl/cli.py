@@ -35,12 +35,68 @@ def _parsed(what: str, parse: Any, text: Any, *args: Any) -> Any:
         raise UsageError(f"{what}: {exc}" if what else str(exc)) from None
 
 
+#: Longest --duration / --settle accepted, s (30 days): beyond it a typo, not a run.
+MAX_DURATION_S = 30 * 86400.0
+#: Largest --seed (a 64-bit signed integer, as a config's seed).
+MAX_SEED = 2**63 - 1
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors on one line, in the config errors' form (``error: --opt: what``)."""
+
+    def error(self, message: str) -> Any:  # type: ignore[override]
+        text = " ".join(message.split())
+        if text.startswith("argument "):
+            text = text[len("argument ") :]
+            opt, sep, rest = text.partition(": ")
+            text = f"{opt.split('/')[-1]}: {rest}" if sep else text
+        self.exit(2, f"error: {text} (see {self.prog} --help)\n")
+
+
+def _err(text: str) -> None:
+    """One line on standard error. A dead or full standard error (a log reader gone) must not
+    change what a command does: the line is dropped and stderr is replaced by /dev/null at the
+    Python level (descriptor 2 stays, so the event log still counts its own losses)."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        import os
+
+        sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - replaces stderr for good
+
+
+def _check_law_bounds(cfg: Any, law: Any, spec: str) -> None:
+    """A law from the command line obeys the bounds its config keys have (control.gains,
+    control.skyhook_c_ns_m, control.fixed_ohm within the model's resistance range)."""
+    import dataclasses
+
+    from hal.params import ConfigError, check
+    from regenctl.control.laws import HInfinityLaw, SkyhookLaw
+
+    changes: dict[str, Any] = {}
+    if isinstance(law, HInfinityLaw):
+        changes["gains"] = tuple(law.gains)
+    elif isinstance(law, SkyhookLaw):
+        changes["skyhook_c_ns_m"] = law.c_sky_ns_m
+    elif getattr(law, "fixed_re_ohm", None) is not None:
+        changes["fixed_ohm"] = law.fixed_re_ohm
+    if not changes:
+        return
+    try:
+        check(dataclasses.replace(cfg.control, **changes), "control")
+    except ConfigError as exc:
+        raise UsageError(f"--controller: {spec!r}: {exc.key}: {exc.message}") from None
+    except (ValueError, TypeError) as exc:
+        raise UsageError(f"--controller: {spec!r}: {exc}") from None
+
+
 def _check_run_args(args: argparse.Namespace, cfg: Any) -> None:
     """Reject what the config makes invalid: a law out of range, a run shorter than a cycle."""
     from regenctl import app
 
     if getattr(args, "controller", None):
-        _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
+        law = _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
+        _check_law_bounds(cfg, law, args.controller)
     if args.duration is not None and args.duration < cfg.period_s:
         raise UsageError(
             f"--duration: {args.duration:g} s is shorter than one control period "
@@ -53,8 +109,8 @@ def _seed(text: str) -> int:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    if v < 0 or v > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected a whole number in [0, 2**63 - 1], got {text!r}")
     return v
 
 
@@ -67,6 +123,8 @@ def _nonnegative_seconds(text: str) -> float:
         ) from None
     if not (v >= 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected seconds (a number >= 0), got {text!r}")
+    if v > MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(f"{v:g} s is above the maximum {MAX_DURATION_S:g} s")
     return v
 
 
@@ -77,11 +135,13 @@ def _positive_seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected seconds (a number > 0), got {text!r}") from None
     if not (v > 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected seconds (a number > 0), got {text!r}")
+    if v > MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(f"{v:g} s is above the maximum {MAX_DURATION_S:g} s")
     return v
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="regenctl",
         description="H-infinity controller daemon for an energy-regenerative seat suspension",
     )
@@ -197,14 +257,13 @@ def _load(path: str | None):
         if os.path.exists(DEFAULT_CONFIG):
             path = DEFAULT_CONFIG
         else:
-            print(
+            _err(
                 f"warning: no --config given and no {DEFAULT_CONFIG} in {os.getcwd()}: "
-                "using the built-in defaults",
-                file=sys.stderr,
+                "using the built-in defaults"
             )
     cfg = load_config(path)
     for text in cfg.warnings():
-        print(f"warning: {path or 'built-in defaults'}: {text}", file=sys.stderr)
+        _err(f"warning: {path or 'built-in defaults'}: {text}")
     return cfg
 
 
@@ -229,10 +288,12 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from regenctl import app
+    from regenctl.config import check_paths
     from regenctl.log import configure
 
     cfg = _load(args.config)
     _check_run_args(args, cfg)
+    check_paths(cfg, args.config or "", args.telemetry)
     log = configure(cfg.logging.level, cfg.logging.format, cfg.logging.path)
     result = app.run_realtime(cfg, log, args.duration, args.telemetry, args.controller)
     summary = result.as_dict()
@@ -281,10 +342,9 @@ def _telemetry_status(result: Any) -> int:
     """Exit status of a run: 1 (with an error line) when telemetry lost rows, else 0."""
     lost = result.telemetry_rows_lost
     if lost:
-        print(
+        _err(
             f"error: telemetry: {lost} of {result.cycles} rows did not reach the file "
-            "(see the telemetry_error events)",
-            file=sys.stderr,
+            "(see the telemetry_error events)"
         )
         return 1
     return 0
@@ -331,7 +391,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     controllers = _parsed("--controllers", report.parse_controllers, args.controllers)
     for spec in controllers:
         if spec != "best-fixed":
-            _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
+            law = _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
+            try:
+                _check_law_bounds(cfg, law, spec)
+            except UsageError as exc:
+                raise UsageError(
+                    f"--controllers: {str(exc).removeprefix('--controller: ')}"
+                ) from None
     dwells = _parsed("--dwells", _frequencies, args.dwells) if args.dwells else None
     if args.plots:
         import os
@@ -379,9 +445,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
-    from regenctl.config import load_config, render
+    from regenctl.config import check_paths, load_config, render
 
     cfg = load_config(args.file)
+    check_paths(cfg, args.file)
     print(f"# {args.file}: valid. Effective configuration (defaults filled in).")
     print("# (live) marks the keys a running daemon can take over at a cycle boundary;")
     print("# the SIGHUP reload that will apply them is not built yet: restart to change any key.")
@@ -393,7 +460,10 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``regenctl`` console script; returns the exit status."""
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # a usage error (one line, printed) or --help
+        return exc.code if isinstance(exc.code, int) else 2
     from hal.base import HalError
     from hal.params import ConfigError
 
@@ -407,16 +477,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return handlers[args.command](args)
     except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _err(f"error: {exc}")
         return 2
     except HalError as exc:
         if isinstance(exc, ValueError):  # a bad input file (e.g. a replay CSV), not the hardware
-            print(f"error: {exc}", file=sys.stderr)
+            _err(f"error: {exc}")
             return 2
-        print(f"error: hardware: {exc}", file=sys.stderr)
+        _err(f"error: hardware: {exc}")
         return 3
     except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _err(f"error: {exc}")
         return 2
     except OSError as exc:
         if isinstance(exc, BrokenPipeError):  # `regenctl ... | head`: the reader left
@@ -425,7 +495,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 1
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        _err(f"error: {where}{exc.strerror or exc}")
         return 2
     except KeyboardInterrupt:
         return 130

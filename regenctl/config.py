@@ -35,6 +35,7 @@ __all__ = [
     "LoggingConfig",
     "LoopConfig",
     "RheostatConfig",
+    "check_paths",
     "live_keys",
     "load_config",
     "parse_config",
@@ -233,3 +234,32 @@ def load_config(path: str | os.PathLike[str] | None) -> Config:
         return Config()
     source = os.fspath(path)
     return parse_config(load_yaml(source), source)
+
+
+def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None) -> None:
+    """Raise ConfigError (``<file>: <key>: <what>``) when a file the daemon writes is unusable.
+
+    The telemetry CSV (when enabled; ``telemetry_path`` is a command-line override, ``""``
+    disabling it) and the log file (when set) must be regular files that can be created or
+    appended to: a directory, a FIFO or device, a parent that is a file, or a place this
+    process cannot write is refused here, so ``check-config`` and ``run`` agree (relative paths
+    are taken from the current directory, as the daemon would). Nothing is created.
+    """
+    from regenctl.telemetry import check_writable_file
+
+    checks: list[tuple[str, str]] = []
+    if telemetry_path is not None:
+        if telemetry_path:
+            checks.append(("--telemetry", telemetry_path))
+    elif cfg.telemetry.enabled:
+        checks.append(("telemetry.path", cfg.telemetry.path))
+    if cfg.logging.path:
+        checks.append(("logging.path", cfg.logging.path))
+    for key, path in checks:
+        try:
+            check_writable_file(path, "the path")
+        except OSError as exc:
+            what = exc.strerror or str(exc)
+            raise ConfigError(
+                key, f"{path!r}: {what}", source if key != "--telemetry" else ""
+            ) from None
