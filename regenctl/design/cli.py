@@ -153,11 +153,13 @@ def _check_lines(check: Any) -> list[str]:
         if math.isfinite(check.sweep_peak_rad_s)
         else "at infinite frequency (D11)"
     )
-    return [
+    lines = [
         f"  closed-loop poles        {_poles_text(check.poles)} 1/s ({state})",
         f"  H-inf norm (Hamiltonian) {norm}",
-        f"  peak of a sweep          {check.sweep_peak:.6g} {where}",
     ]
+    if check.stable:  # an unstable loop's sweep peak is no norm
+        lines.append(f"  peak of a sweep          {check.sweep_peak:.6g} {where}")
+    return lines
 
 
 def _config_path(path: str | None) -> str | None:

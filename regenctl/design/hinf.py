@@ -169,22 +169,28 @@ class GainCheck:
             f"the linear closed loop with K = [{k1:g}, {k2:g}] is unstable: pole(s) {poles} 1/s",
         ]
         if k1 > model.k0:
-            lines.append(
-                f"  K1 = {k1:g} N/m exceeds the spring k0 = {model.k0:g} N/m: u = K X cancels "
-                f"the spring (net stiffness {model.k0 - k1:g} N/m) and the seat would drift away "
-                f"if the device could push"
-            )
+            lines += [
+                f"  K1 = {k1:g} N/m exceeds k0 = {model.k0:g} N/m: as a linear force, u = K X "
+                "would cancel the spring",
+                f"  (net stiffness {model.k0 - k1:g} N/m) and let the seat drift away.",
+            ]
+        lo, hi = model.r_min, model.r_max
+        k_band = sorted((model.stiffness(lo), model.stiffness(hi)))
+        c_band = sorted((model.damping(lo), model.damping(hi)))
         lines += [
-            "  it cannot: the rheostat only dissipates. Eq. 21-24 clip u to the passive band "
-            "between u_lim1 = 0 (50 Ohm)",
-            "  and u_lim2 (0 Ohm), so the force realised is always the passive one, "
-            "-dk(Re) h - dc(Re) h' with Re in [0, 50] Ohm:",
-            "  the realised closed loop is the passive seat with a variable damping. Its "
-            "stored energy (m h'^2 + ks h^2 + L i^2",
-            "  + Jm omega^2) / 2 can only fall while the floor is still, since every Re >= 0 "
-            "dissipates i^2 (Ri + Re) >= 0,",
-            "  so no resistance sequence destabilises it: the unstable linear design only asks "
-            "for forces the device cannot give.",
+            "  The device cannot push: the rheostat only dissipates. Eq. 21-24 clip u to the "
+            "passive band",
+            f"  between u_lim1 = 0 ({hi:g} Ohm) and u_lim2 ({lo:g} Ohm); the force realised is "
+            "-dk(Re) h - dc(Re) h'",
+            f"  with Re in [{lo:g}, {hi:g}] Ohm, so the realised closed loop is the passive seat "
+            "with variable damping",
+            f"  (k(Re) {k_band[0]:.0f}..{k_band[1]:.0f} N/m, c(Re) {c_band[0]:.0f}.."
+            f"{c_band[1]:.0f} N s/m). On the device (Eq. 1-10) its stored energy",
+            "  (m h'^2 + ks h^2 + L i^2 + Jm omega^2) / 2 can only fall while the floor is still, "
+            "because",
+            "  every Re >= 0 dissipates i^2 (Ri + Re): no resistance sequence can destabilise it. "
+            "The",
+            "  unstable linear design only asks for forces the device cannot give.",
         ]
         return "\n".join(lines)
 

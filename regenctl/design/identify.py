@@ -514,17 +514,23 @@ class Report:
 
     def text(self) -> str:
         out: list[str] = []
+        fit_rms = self.integrated.rms_n if self.integrated else {}
         if self.tests:
             out.append("Equivalent stiffness and damping per test (first harmonic, whole cycles)")
             out.append(
                 f"  {'test':<28} {'Re Ohm':>7} {'A mm':>6} {'f Hz':>6} {'k_eq N/m':>9} "
-                f"{'c_eq N s/m':>10} {'c_energy':>9} {'bias N':>8}"
+                f"{'c_eq N s/m':>10} {'c_energy':>9} {'bias N':>8} {'fit rms N':>9}"
             )
-            for t in sorted(self.tests, key=lambda r: (r.amplitude_m, r.freq_hz, r.re_ohm)):
+            order = sorted(
+                self.tests,
+                key=lambda r: (round(r.amplitude_m, 4), round(r.freq_hz, 2), r.re_ohm),
+            )
+            for t in order:
+                rms = f"{fit_rms[t.name]:9.2f}" if t.name in fit_rms else f"{'-':>9}"
                 out.append(
                     f"  {t.name:<28} {t.re_ohm:>7.3g} {t.amplitude_m * 1000:>6.2f} "
                     f"{t.freq_hz:>6.3f} {t.k_eq:>9.1f} {t.c_eq:>10.2f} {t.c_energy:>9.2f} "
-                    f"{t.bias_n:>8.2f}"
+                    f"{t.bias_n:>8.2f} {rms}"
                 )
         if self.table2:
             t2 = self.table2
@@ -555,9 +561,8 @@ class Report:
                 f"  ke = kT {v['ke_vspr']:.4f} V s/rad   Ri {v['ri_ohm']:.3f} Ohm   f0 "
                 f"{v['f0_n']:.2f} N   ks {v['ks_npm']:.1f} N/m   f_b {v['bias_n']:.2f} N",
                 "  held: " + ", ".join(f"{k} {x:g}" for k, x in fit.held.items()),
-                f"  fit quality: R^2 {fit.r2:.5f}; rms residual / std of the force: worst "
-                f"{worst:.3%}, per test "
-                + ", ".join(f"{k} {x:.2f} N" for k, x in sorted(fit.rms_n.items())),
+                f"  fit quality: R^2 {fit.r2:.5f}; rms residual / std of the measured force: "
+                f"worst test {worst:.2%} (per test: the table's last column)",
             ]
         elif self.integrated_note:
             out += ["", f"Integrated model: not fitted: {self.integrated_note}"]
@@ -567,7 +572,8 @@ class Report:
                 f"Rheostat rate limit ({r.name}): {r.rate_deg_s:.1f} deg/s",
                 *(
                     f"  step {s.from_deg:.1f} -> {s.to_deg:.1f} deg at {s.t_command_s:.3f} s: "
-                    f"{s.rate_deg_s:.1f} deg/s, dead time {s.dead_time_s * 1000:.1f} ms"
+                    f"{s.rate_deg_s:.1f} deg/s, dead time "
+                    f"{round(s.dead_time_s * 1000, 1) + 0.0:.1f} ms"
                     for s in r.steps
                 ),
             ]

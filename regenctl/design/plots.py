@@ -63,15 +63,28 @@ def write_identify_plots(report: Report, records: list[Record], directory: str) 
             colour = f"C{j % 10}"
             mask = rec.t >= t.t0_s
             text = label.format(re=t.re_ohm, f=round(t.freq_hz, 2), a=round(t.amplitude_m * 1e3, 1))
-            ax.plot(rec.h[mask] * 1e3, rec.force[mask], color=colour, lw=1.0, label=f"{text} meas.")
+            ax.plot(
+                rec.h[mask] * 1e3,
+                rec.force[mask],
+                color=colour,
+                lw=1.0,
+                alpha=0.55,
+                label=text,
+            )
             if t.name in fitted:
                 m, f_model = fitted[t.name]
                 ax.plot(
-                    rec.h[m] * 1e3, f_model[m], color=colour, lw=1.2, ls="--", label=f"{text} fit"
+                    rec.h[m] * 1e3,
+                    f_model[m],
+                    color="k",
+                    lw=0.8,
+                    ls="--",
+                    zorder=3,
+                    label="integrated model" if j == 0 else None,
                 )
         first = group[0]
         ax.set_title(
-            f"{title} (measured solid, integrated model dashed); "
+            f"{title} (measured colour, integrated model black dashed); "
             + {
                 "resistance": f"{first.amplitude_m * 1e3:.3g} mm, {first.freq_hz:.3g} Hz",
                 "frequency": f"Re {first.re_ohm:g} Ohm, {first.amplitude_m * 1e3:.3g} mm",

@@ -33,8 +33,8 @@ def test_sim_yaml_round_trip_changes_only_the_gains_line(tmp_path) -> None:
     after = path.read_text()
     changed = _changed_lines(before, after)
     assert len(changed) == 2, changed
-    old = [line for line in before.splitlines() if line.lstrip().startswith("gains:")][0]
-    new = [line for line in after.splitlines() if line.lstrip().startswith("gains:")][0]
+    old = next(line for line in before.splitlines() if line.lstrip().startswith("gains:"))
+    new = next(line for line in after.splitlines() if line.lstrip().startswith("gains:"))
     assert new.startswith("  gains: [2852.85, -198.085]")
     # the trailing comment stays (in its column, or one space after a longer value)
     assert new.index("#") == max(old.index("#"), len("  gains: [2852.85, -198.085] "))

@@ -42,7 +42,7 @@ def test_paper_gain_is_linearly_unstable_with_a_slow_pole_near_plus_0_13() -> No
     assert unstable[0].real == pytest.approx(0.1339, abs=1e-3)
     text = c.unstable_warning(SeatModel())
     assert "+0.1339" in text
-    assert "cancels the spring" in text
+    assert "would cancel the spring" in text
     assert "dissipat" in text and "passive" in text
 
 
