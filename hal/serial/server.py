@@ -22,6 +22,7 @@ import tty
 from collections.abc import Callable
 from typing import Any
 
+from hal.base import WallClock
 from hal.serial.protocol import (
     REPLY_LEN,
     REPLY_SOF,
@@ -151,6 +152,7 @@ class RheostatServer:
         self.target_deg: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._clock = WallClock(spin_s=0.0, timer_slack_ns=None)
         if isinstance(port, int):
             self._fd: int | None = port
         elif hasattr(port, "fileno") and not hasattr(port, "in_waiting"):
@@ -200,6 +202,9 @@ class RheostatServer:
             self.port.write(data)
 
     def _serve(self) -> None:
+        # sleeps to absolute times with 1 ns timer slack (for this thread), never spinning: the
+        # thread shares its process's GIL with the plant's loop (bench) or the driver (tests)
+        self._clock = WallClock(spin_s=0.0, timer_slack_ns=1)
         while not self._stop.is_set():
             try:
                 data = self._read()
@@ -224,10 +229,11 @@ class RheostatServer:
             self.on_request(req, t_rx)
         if self.mute:
             return
-        bt = self.byte_time_s
+        bt = self.byte_time_s or 0.0
+        clock = self._clock
         if bt:
             # the request's last byte lands REQUEST_LEN byte times after its first
-            _sleep_until(t_rx + REQUEST_LEN * bt)
+            clock.sleep_until(t_rx + REQUEST_LEN * bt)
         extra = 0
         if req.cmd == Command.SET_ANGLE:
             self.set_angle(req.angle_deg)
@@ -240,9 +246,9 @@ class RheostatServer:
         frame = encode_reply(req.seq, req.cmd, angle, target, int(status) | extra, self.rx_errors)
         if self.corrupt is not None:
             frame = self.corrupt(frame)
-        delay = (REPLY_LEN * bt if bt else 0.0) + self.extra_delay_s
+        delay = (REQUEST_LEN + REPLY_LEN) * bt + self.extra_delay_s
         if delay > 0:
-            _sleep_until(time.monotonic() + delay)
+            clock.sleep_until(t_rx + delay)  # absolute: the time taken above is not added
         try:
             self._write(frame)
             self.replies += 1
@@ -250,12 +256,3 @@ class RheostatServer:
             self.io_errors += 1
             if self.log is not None:
                 self.log.warning("rheostat_server_write_error", error=str(exc))
-
-
-def _sleep_until(t: float) -> None:
-    """Sleep to ``t`` (monotonic). No spinning: the thread shares its process's GIL (with the
-    plant's loop on the bench, with the driver in tests), and a spinning thread holds it for
-    up to the switch interval."""
-    left = t - time.monotonic()
-    if left > 0:
-        time.sleep(left)

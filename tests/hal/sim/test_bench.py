@@ -1,0 +1,199 @@
+"""The bench's plant process (hal.sim.bench), in-process: python-can ``virtual`` for CAN, a pty
+for serial, and the daemon's own HAL backends (CAN sensors, serial or CAN rheostat) as the other
+side. No timed assertions: the plant runs on a thread for a fixed wall time and the checks are on
+what it recorded.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hal.base import HalInitError, Health, WallClock
+from hal.can.params import CanParams
+from hal.params import ConfigError
+from hal.registry import BuildContext, create
+from hal.serial.params import SerialParams
+from hal.sim.bench import (
+    RECORD_COLUMNS,
+    REQUEST_COLUMNS,
+    BenchPlant,
+    PlantParams,
+    daemon_grid,
+    load_plant,
+    requests_path,
+)
+from hal.sim.params import SimSeatParams
+
+ROOT = Path(__file__).resolve().parents[3]
+DBC = str(ROOT / "config" / "seat.dbc")
+_n = itertools.count()
+
+
+def _can() -> CanParams:
+    return CanParams(
+        interface="virtual", channel=f"bench-{os.getpid()}-{next(_n)}", bitrate=0, dbc=DBC
+    )
+
+
+def _run_in_thread(plant: BenchPlant, duration_s: float) -> tuple[threading.Thread, dict]:
+    out: dict = {}
+
+    def body() -> None:
+        out.update(plant.run(duration_s))
+
+    t = threading.Thread(target=body, daemon=True)
+    t.start()
+    return t, out
+
+
+def _read_csv(path: str) -> list[dict[str, float]]:
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _wait(cond, timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
+    from hal.serial.backend import SerialRheostatDrive
+
+    link = os.fspath(tmp_path / "rheostat")
+    record = os.fspath(tmp_path / "plant.csv")
+    plant = BenchPlant(
+        SimSeatParams(seed=3),
+        _can(),
+        SerialParams(url=link),
+        PlantParams(record_path=record),
+    )
+    plant.open()
+    thread, summary = _run_in_thread(plant, 1.5)
+    drive = SerialRheostatDrive(SerialParams(url=link, open_probe_timeout_s=1.0))
+    try:
+        drive.open()  # its probe is a READ: it must not start the plant
+        assert drive.feedback() == (pytest.approx(100.0), Health.OK)  # initial 50 Ohm
+        time.sleep(0.1)
+        assert plant.seat.plant_time_s == 0.0  # held while no command came
+        sent = []
+        for angle in [40.0] * 20 + [20.0] * 20:
+            try:
+                drive.command_angle(angle)
+                sent.append(angle)
+            except Exception:  # a VM stall may time an exchange out; the next one goes
+                pass
+            time.sleep(0.01)
+        assert sent, drive.diagnostics()
+        assert plant.seat.plant_time_s > 0.0
+    finally:
+        drive.close()
+        thread.join(timeout=10)
+        plant.close()
+    rows = _read_csv(record)
+    assert list(rows[0]) == list(RECORD_COLUMNS)
+    assert summary["record_rows"] == len(rows) > 50
+    started = [r for r in rows if not math.isnan(r["plant_t_s"])]
+    held = [r for r in rows if math.isnan(r["plant_t_s"])]
+    assert held and started and rows.index(started[0]) == len(held)  # held, then running
+    assert all(b["plant_t_s"] > a["plant_t_s"] for a, b in itertools.pairwise(started))
+    # the plant's commanded resistance is the daemon's command (2 deg per Ohm) ...
+    cmds = {r["angle_cmd_deg"] for r in started}
+    assert {40.0, 20.0} <= cmds
+    for r in started:
+        assert r["re_cmd_ohm"] == pytest.approx(r["angle_cmd_deg"] / 2.0)
+    # ... and the rheostat got there (600 deg/s: 80 deg in well under the 0.2 s given)
+    assert rows[-1]["angle_deg"] == pytest.approx(20.0, abs=0.01)
+    assert rows[-1]["re_ohm"] == pytest.approx(10.0, abs=0.01)
+    req = _read_csv(requests_path(record))
+    assert list(req[0]) == list(REQUEST_COLUMNS)
+    assert [r["angle_deg"] for r in req][-1] == pytest.approx(20.0)
+    assert len(req) >= len(sent)
+
+
+def test_sensor_frames_reach_the_daemons_can_backend(tmp_path):
+    can = _can()
+    plant = BenchPlant(
+        SimSeatParams(seed=4), can, SerialParams(url=os.fspath(tmp_path / "r")), PlantParams()
+    )
+    plant.open()
+    thread, summary = _run_in_thread(plant, 0.6)
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    sensors = create("sensors", "can", can, ctx)
+    sensors.open()
+    try:
+        assert _wait(lambda: sensors.read().channel_health("deflection") == Health.OK)
+        s = sensors.read()
+        with plant._lock:
+            truth = plant.seat.truth
+        # at rest at the equilibrium (held): deflection near 0, the angle at 50 Ohm
+        assert s.channel_health("seat_acc") == Health.OK
+        assert abs(s.deflection_m - truth.h) < 1e-3
+        assert s.rheostat_angle_deg == pytest.approx(100.0, abs=0.5)
+    finally:
+        sensors.close()
+        thread.join(timeout=10)
+        plant.close()
+    assert summary["can_published"] > 0 and summary["commands"] == 0
+
+
+def test_rheostat_on_can_takes_commands_from_the_bus(tmp_path):
+    can = _can()
+    record = os.fspath(tmp_path / "plant.csv")
+    plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams(record_path=record))
+    plant.open()
+    thread, _summary = _run_in_thread(plant, 1.0)
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    drive = create("rheostat", "can", can, ctx)
+    drive.open()
+    try:
+        for _ in range(30):
+            drive.command_angle(30.0)
+            time.sleep(0.01)
+    finally:
+        drive.close()
+        thread.join(timeout=10)
+        plant.close()
+    rows = _read_csv(record)
+    assert rows[-1]["angle_cmd_deg"] == pytest.approx(30.0, abs=0.01)
+    assert rows[-1]["angle_deg"] == pytest.approx(30.0, abs=0.01)
+    assert not os.path.exists(requests_path(record))  # no serial line, no serial log
+
+
+def test_bench_config_loads_for_the_plant(tmp_path):
+    text = (ROOT / "config" / "bench.yaml").read_text()
+    cfg = tmp_path / "bench.yaml"
+    cfg.write_text(text.replace("rate_hz: 100", "rate_hz: 50"))
+    plant = load_plant(cfg, record_path=os.fspath(tmp_path / "p.csv"))
+    assert plant.serial is not None and plant.serial.url.startswith("/")
+    assert plant.can.interface == "udp_multicast"
+    assert plant.plant.period_s == pytest.approx(0.02)
+    assert plant.sim.excitation.kind == "random" and plant.sim.seed == 2
+
+
+def test_plant_refuses_configs_it_cannot_serve(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("hal:\n  sensors: sim\n  rheostat: sim\n")
+    with pytest.raises(HalInitError, match="sensors"):
+        load_plant(cfg)
+    cfg.write_text("hal:\n  sensors: can\n  rheostat: serial\n  serial:\n    url: 'loop://'\n")
+    plant = load_plant(cfg)
+    plant = dataclasses.replace(plant.plant)  # the params themselves are fine
+    bad = BenchPlant(SimSeatParams(), _can(), SerialParams(url="loop://"), plant)
+    with pytest.raises(HalInitError, match="pty"):
+        bad.open()
+    cfg.write_text("loop:\n  rate_hz: fast\n")
+    with pytest.raises(ConfigError, match="rate_hz"):
+        daemon_grid(cfg)
