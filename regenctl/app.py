@@ -5,8 +5,9 @@ The HAL comes from :mod:`hal.registry`: ``hal.sensors`` and ``hal.rheostat`` nam
 interfaces of :mod:`hal.base` and names no backend. The CLI calls these; tests and tools may
 too. Two ways to run the same loop:
 
-* :func:`run_realtime`: wall clock, the daemon (``regenctl run``), with signals for a clean stop,
-  optional SCHED_FIFO for the control thread and a smaller GIL switch interval.
+* :func:`run_realtime`: wall clock, the daemon (``regenctl run``); the service concerns (signals,
+  sd_notify and watchdog, SIGHUP reload, status socket, real-time setup) are
+  :mod:`regenctl.daemon`'s, which this module composes with the loop.
 * :func:`simulate`: virtual clock, as fast as it goes, with the simulated seat recording its true
   state at the plant's internal rate for evaluation (``regenctl simulate``).
 """
@@ -15,9 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import signal
-import sys
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -42,12 +40,9 @@ from regenctl.control.laws import (
     SkyhookLaw,
     parse_controller,
 )
-from regenctl.loop import ControlLoop, LoopResult
+from regenctl.loop import ControlLoop, FaultDetection, LiveChange, LoopResult
 from regenctl.telemetry import TelemetryWriter, replace_path
 
-#: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
-#: (Python's default is 5 ms) when the control thread wakes.
-SWITCH_INTERVAL_S = 0.0005
 #: Length of a simulation whose excitation is endless (random road, sine), s.
 DEFAULT_SIM_DURATION_S = 60.0
 
@@ -85,6 +80,33 @@ def build_controller(cfg: Config, law: Law) -> Controller:
         rheostat_rate_limit_deg_s=c.rheostat.rate_limit_deg_s,
         deg_per_ohm=c.rheostat.deg_per_ohm,
         fail_safe_ohm=c.fail_safe_ohm,
+        end_stop=c.end_stop,
+    )
+
+
+def build_detection(cfg: Config, realtime: bool) -> FaultDetection:
+    """The loop's own fault detection from ``loop.detect`` (overrun storms on a wall clock only:
+    in virtual time an overrun is the host's, not the seat's)."""
+    d = cfg.loop.detect
+    return FaultDetection(
+        stuck_cycles=d.stuck_cycles,
+        tracking_tol_deg=d.tracking_tol_deg,
+        tracking_cycles=d.tracking_cycles,
+        storm_window=d.storm_window_cycles if realtime else 0,
+        storm_overruns=d.storm_overruns,
+    )
+
+
+def build_live_change(cfg: Config, done: Any = None) -> LiveChange:
+    """Every live key of ``cfg`` (:func:`hal.params.live_keys`) as one :class:`LiveChange`:
+    the law with its gains, the fail-safe resistance, end-stop protection, fault detection
+    (the log level is the caller's: ``done`` may set it)."""
+    return LiveChange(
+        law=build_law(cfg),
+        fail_safe_ohm=cfg.control.fail_safe_ohm,
+        end_stop=cfg.control.end_stop,
+        detection=build_detection(cfg, realtime=True),
+        done=done,
     )
 
 
@@ -152,6 +174,7 @@ def build_loop(
         fault_log_interval_s=cfg.loop.fault_log_interval_s,
         stats_interval_s=cfg.loop.stats_interval_s if realtime else 0.0,
         progress=progress,
+        detection=build_detection(cfg, realtime),
     )
 
 
@@ -180,15 +203,13 @@ def _execute(
     return result
 
 
-def _realtime_setup(priority: int, log: Any) -> None:
-    """SCHED_FIFO for the calling (control) thread only; the writer thread stays normal."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        log.info("realtime", policy="SCHED_FIFO", priority=priority)
-    except (OSError, AttributeError) as exc:
-        log.warning("realtime_unavailable", priority=priority, error=str(exc))
+def set_log_level(level: str) -> None:
+    """Change the event log's level on the fly (``logging.level`` is live)."""
+    import structlog
+
+    from regenctl.log import _LEVELS
+
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(_LEVELS[level]))
 
 
 def run_realtime(
@@ -197,8 +218,16 @@ def run_realtime(
     duration_s: float | None = None,
     telemetry_path: str | None = None,
     controller_spec: str | None = None,
+    config_path: str | None = None,
 ) -> LoopResult:
-    """Run the daemon's loop on the wall clock until ``duration_s`` or SIGINT/SIGTERM."""
+    """Run the daemon on the wall clock until ``duration_s`` or SIGINT/SIGTERM.
+
+    The loop is built here; :class:`regenctl.daemon.Daemon` adds sd_notify, the watchdog, the
+    SIGHUP reload of ``config_path``, the status socket and the real-time setup around it.
+    """
+    from regenctl.config import load_config
+    from regenctl.daemon import Daemon
+
     clock = WallClock(spin_s=cfg.loop.spin_s)
     sensors, drive = build_hal(cfg, clock, log=log)
     law = build_law(cfg, controller_spec)
@@ -206,18 +235,16 @@ def run_realtime(
     tcfg = replace_path(cfg.telemetry, telemetry_path)
     telemetry = TelemetryWriter(tcfg) if tcfg.enabled else None
     loop = build_loop(cfg, sensors, drive, controller, clock, telemetry, log, realtime=True)
-
-    def _stop(signum: int, _frame: Any) -> None:
-        log.info("signal", signal=signal.Signals(signum).name)
-        loop.request_stop()
-
-    in_main = threading.current_thread() is threading.main_thread()
-    old = {}
-    if in_main:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            old[s] = signal.signal(s, _stop)
-    old_switch = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    daemon = Daemon(
+        cfg,
+        loop,
+        log,
+        config_path=config_path,
+        load=load_config,
+        make_change=build_live_change,
+        set_log_level=set_log_level,
+        law_spec=law.spec(),
+    )
     log.info(
         "start",
         mode="realtime",
@@ -226,18 +253,14 @@ def run_realtime(
         law=law.spec(),
         rate_hz=cfg.loop.rate_hz,
         telemetry=str(telemetry.path) if telemetry else None,
+        config=config_path,
         pid=os.getpid(),
     )
     log.info("config", **to_plain(cfg))
     for text in cfg.warnings():
         log.warning("config_warning", detail=text)
-    try:
-        _realtime_setup(cfg.loop.realtime_priority, log)
+    with daemon.attached():
         result = _execute(loop, telemetry, duration_s)
-    finally:
-        sys.setswitchinterval(old_switch)
-        for s, h in old.items():
-            signal.signal(s, h)
     if telemetry is not None and telemetry.error is not None:
         log.error("telemetry_error", error=str(telemetry.error))
     return result

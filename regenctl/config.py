@@ -2,7 +2,8 @@
 
 Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl check-config``)::
 
-    loop:       rate, time-grid phase, wake-up spin, real-time priority, fault/stats intervals
+    loop:       rate, time-grid phase, wake-up spin, real-time setup (priority, CPU, memory
+                lock), fault/stats intervals, the faults the loop detects (``loop.detect``)
     control:    law and its gains (live), fail-safe resistance, rheostat limits as the controller
                 knows them, the controller's seat model (Table 2) and the estimator
     hal:        which backend serves the sensors and which the rheostat, and each backend's own
@@ -10,6 +11,7 @@ Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl
                 ``serial``), see :mod:`hal.config` and :mod:`hal.registry`
     telemetry:  CSV path, rotation, flush interval, batch size
     logging:    level, format, destination
+    daemon:     status socket, watchdog (``regenctl.daemon``)
 
 Every key has a type, unit, default, bounds and a description, declared once next to the code
 that uses it (``hal.params.param``); unknown keys are rejected; an error names the file, the key
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 
 from hal.config import HalConfig
 from hal.params import ConfigError, build, live_keys, load_yaml, param, render, section, to_plain
+from regenctl.control.controller import EndStopParams
 from regenctl.control.estimator import EstimatorParams
 from regenctl.control.model import SeatModel
 from regenctl.telemetry import TelemetryConfig
@@ -42,6 +45,36 @@ __all__ = [
     "render",
     "to_plain",
 ]
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Faults the loop detects itself (``regenctl.loop.FaultDetection``); 0 switches one off."""
+
+    stuck_cycles: int = param(
+        50,
+        lo=0,
+        hi=100000,
+        live=True,
+        doc="a channel reporting OK with a bit-identical value this many cycles is frozen",
+    )
+    tracking_tol_deg: float = param(
+        3.0,
+        unit="deg",
+        lo=0.0,
+        hi=360.0,
+        live=True,
+        doc="largest |measured - commanded| rheostat angle; keep it below one rate-limit step",
+    )
+    tracking_cycles: int = param(
+        5, lo=1, hi=100000, live=True, doc="cycles the angle error lasts before it is a fault"
+    )
+    storm_window_cycles: int = param(
+        100, lo=0, hi=100000, live=True, doc="cycles over which overruns are counted"
+    )
+    storm_overruns: int = param(
+        10, lo=1, hi=100000, live=True, doc="overrun cycles in the window that make a storm"
+    )
 
 
 @dataclass(frozen=True)
@@ -72,12 +105,17 @@ class LoopConfig:
     realtime_priority: int = param(
         0, lo=0, hi=99, doc="SCHED_FIFO priority of the control thread; 0 keeps normal scheduling"
     )
+    cpu: int = param(
+        -1, lo=-1, hi=4095, doc="CPU the daemon is pinned to (sched_setaffinity); -1 = any"
+    )
+    lock_memory: bool = param(True, doc="mlockall: keep the daemon's pages in RAM (no page faults)")
     fault_log_interval_s: float = param(
         5.0, unit="s", lo=0.1, hi=3600.0, doc="an ongoing fault is logged at most this often"
     )
     stats_interval_s: float = param(
         1.0, unit="s", lo=0.0, hi=3600.0, doc="stats line period; 0 disables it"
     )
+    detect: DetectConfig = section(DetectConfig, doc="faults the loop detects itself")
 
 
 @dataclass(frozen=True)
@@ -127,6 +165,7 @@ class ControlConfig:
         doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
     )
     rheostat: RheostatConfig = section(RheostatConfig, doc="rheostat limits")
+    end_stop: EndStopParams = section(EndStopParams, doc="end-stop protection")
     model: SeatModel = section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)")
     estimator: EstimatorParams = section(EstimatorParams, doc="state estimator")
 
@@ -151,6 +190,21 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class DaemonConfig:
+    """The service around the loop (``regenctl.daemon``)."""
+
+    status_socket: str = param(
+        "",
+        doc="Unix socket of `regenctl status`; empty: status.sock in $RUNTIME_DIRECTORY "
+        "(systemd), else in $XDG_RUNTIME_DIR/regenctl, else /tmp/regenctl-<uid>",
+    )
+    status_max_clients: int = param(
+        8, lo=0, hi=256, doc="status connections served at once (0: no status socket)"
+    )
+    watchdog: bool = param(True, doc="send WATCHDOG=1 when systemd asks for it (WatchdogSec=)")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration."""
 
@@ -159,6 +213,7 @@ class Config:
     hal: HalConfig = section(HalConfig)
     telemetry: TelemetryConfig = section(TelemetryConfig)
     logging: LoggingConfig = section(LoggingConfig)
+    daemon: DaemonConfig = section(DaemonConfig)
 
     @property
     def period_s(self) -> float:

@@ -21,8 +21,29 @@ Faults never stop the loop:
   and the next cycle commands again;
 * an exception inside the controller: fail-safe command.
 
+Detected by the loop itself (:class:`FaultDetection`, off unless configured; each leads to the
+fail-safe command in the cycle it is detected, where it threatens control, and clears by itself
+when the condition is gone):
+
+* ``rheostat_tracking``: the healthy measured rheostat angle stays more than ``tracking_tol_deg``
+  away from the previous command for ``tracking_cycles`` cycles (motor stuck or stalled);
+* ``overrun_storm``: ``storm_overruns`` or more overrun cycles (work finished after the next
+  deadline, or periods skipped) among the last ``storm_window`` cycles;
+* ``frozen_sensor``: a channel reporting OK whose value has not changed by a single bit for
+  ``stuck_cycles`` cycles (a stuck-at sensor: noise alone moves a live one); fail-safe for the
+  control channels, an event only for current, voltage and rheostat angle;
+* ``aux_channel``: current, voltage or rheostat angle unhealthy or not finite (event and count;
+  control goes on).
+
 Each kind is logged when it starts, while it lasts and when it clears, at most once every
-``fault_log_interval_s`` (see :class:`FaultLog`). Telemetry still gets its row.
+``fault_log_interval_s`` (see :class:`FaultLog`). Telemetry still gets its row; the row's
+``fault`` column holds the first code of :data:`FAULT_NAMES` that applied.
+
+Seams for the daemon (:mod:`regenctl.daemon`), none of which costs the cycle more than a
+function call: ``after_cycle(snapshot)`` after every cycle, ``after_stats(stats)`` after every
+stats line, :attr:`ControlLoop.snapshot` / :attr:`ControlLoop.stats` (immutable
+:class:`LoopSnapshot` / :class:`StatsSnapshot`, replaced by one assignment, readable from any
+thread), and :meth:`ControlLoop.apply`, the one path for a live change, at a cycle boundary.
 """
 
 from __future__ import annotations
@@ -33,7 +54,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from math import isfinite
-from typing import Any
+from typing import Any, NamedTuple
 
 from hal.base import (
     CHANNEL_INDEX,
@@ -66,7 +87,119 @@ FAULT_NONE = 0
 FAULT_READ = 1
 FAULT_SAMPLE = 2
 FAULT_WRITE = 3
+FAULT_RHEOSTAT = 4
+FAULT_OVERRUN = 5
+FAULT_FROZEN = 6
+FAULT_AUX = 7
+#: The telemetry ``fault`` column's codes.
+FAULT_NAMES: dict[int, str] = {
+    FAULT_READ: "read_error",
+    FAULT_SAMPLE: "unhealthy_sample",
+    FAULT_WRITE: "write_error",
+    FAULT_RHEOSTAT: "rheostat_tracking",
+    FAULT_OVERRUN: "overrun_storm",
+    FAULT_FROZEN: "frozen_sensor",
+    FAULT_AUX: "aux_channel",
+}
 _NAN = float("nan")
+_AUX_MASK = _ALL_MASK & ~_CONTROL_MASK
+_ANGLE_BIT = 1 << CHANNEL_INDEX["rheostat_angle"]
+_ALL_BAD: tuple[Health, ...] = (Health.MISSING,) * len(CHANNELS)
+
+
+class FaultDetection(NamedTuple):
+    """Thresholds of the faults the loop detects itself (0 switches a detection off).
+
+    Attributes:
+        stuck_cycles: a channel reporting OK with a bit-identical value for this many cycles
+            is frozen (0: off).
+        tracking_tol_deg: largest healthy |measured - previous commanded| rheostat angle, deg
+            (0: off).
+        tracking_cycles: cycles the angle error must last to be a rheostat fault.
+        storm_window: cycles over which overruns are counted (0: off).
+        storm_overruns: overrun cycles within the window that make a storm.
+    """
+
+    stuck_cycles: int = 0
+    tracking_tol_deg: float = 0.0
+    tracking_cycles: int = 5
+    storm_window: int = 0
+    storm_overruns: int = 10
+
+
+class LiveChange(NamedTuple):
+    """One live change, applied by the loop thread at a cycle boundary (:meth:`ControlLoop.apply`).
+
+    Any field left None is kept. ``law``, ``fail_safe_ohm`` and ``end_stop`` go to the
+    controller's :meth:`~regenctl.control.controller.Controller.apply_live`; ``controller``
+    replaces the controller whole; ``done`` is called (in the loop thread, after the change) with
+    the loop, e.g. to log and to tell systemd the reload is over.
+    """
+
+    law: Any = None
+    fail_safe_ohm: float | None = None
+    end_stop: Any = None
+    detection: FaultDetection | None = None
+    controller: Any = None
+    done: Callable[[Any], None] | None = None
+
+
+class LoopSnapshot(NamedTuple):
+    """The loop's state after one cycle (immutable: read it from any thread).
+
+    Attributes:
+        t_s: the cycle's deadline on the loop clock, s.
+        cycle: grid index of the cycle.
+        cycles: cycles run so far.
+        missed_deadlines: grid periods skipped so far.
+        overruns: cycles whose work ended after the next deadline, so far.
+        fail_safe_cycles: cycles that commanded the fail-safe resistance, so far.
+        branch: the mapping branch of the cycle (:class:`~regenctl.control.mapping.Branch`).
+        health: per-channel health codes (:data:`hal.base.CHANNELS` order), ints.
+        fault: the row's fault code (:data:`FAULT_NAMES`), 0 when none.
+        active_faults: the fault kinds active after the cycle.
+        u_n: the law's force, N (NaN when none was asked).
+        re_cmd_ohm: resistance wanted, Ohm.
+        re_at_angle_ohm: resistance at the commanded angle, Ohm.
+        angle_cmd_deg, angle_meas_deg: commanded and measured rheostat angle, deg.
+        power_w: harvested power Ue Ie of the cycle, W (NaN when not measured).
+        energy_j: harvested energy since the start, the sum of P * period over the cycles, J.
+        storm: True while an overrun storm is active.
+    """
+
+    t_s: float
+    cycle: int
+    cycles: int
+    missed_deadlines: int
+    overruns: int
+    fail_safe_cycles: int
+    branch: int
+    health: tuple[int, ...]
+    fault: int
+    active_faults: tuple[str, ...]
+    u_n: float
+    re_cmd_ohm: float
+    re_at_angle_ohm: float
+    angle_cmd_deg: float
+    angle_meas_deg: float
+    power_w: float
+    energy_j: float
+    storm: bool
+
+
+class StatsSnapshot(NamedTuple):
+    """The last stats window (made in the loop thread at each stats line; immutable).
+
+    ``timing`` holds the window percentiles, us, per phase (lateness, read, compute, write,
+    record); ``faults`` the count of cycles per fault kind since the start.
+    """
+
+    t_s: float
+    cycles: int
+    missed: int
+    overruns: int
+    timing: dict[str, dict[str, float]]
+    faults: dict[str, int]
 
 
 def health_mask(sample: Sample) -> int:
@@ -171,6 +304,8 @@ class LoopResult:
     wall_s: float = 0.0
     faults: dict[str, int] = field(default_factory=dict)
     fail_safe_cycles: int = 0
+    overruns: int = 0
+    energy_j: float = 0.0
     telemetry_rows: int | None = None
     telemetry_rows_lost: int | None = None
     timing: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -190,6 +325,8 @@ class LoopResult:
             "real_time_factor": round(self.real_time_factor, 2),
             "faults": dict(self.faults),
             "fail_safe_cycles": self.fail_safe_cycles,
+            "overruns": self.overruns,
+            "energy_j": round(self.energy_j, 6),
             "telemetry_rows": self.telemetry_rows,
             "telemetry_rows_lost": self.telemetry_rows_lost,
             "timing": self.timing,
@@ -218,6 +355,10 @@ class ControlLoop:
         stats_interval_s: float = 1.0,
         progress: Callable[[float, float | None], None] | None = None,
         progress_interval_s: float = 10.0,
+        detection: FaultDetection | None = None,
+        after_cycle: Callable[[LoopSnapshot], None] | None = None,
+        after_stats: Callable[[StatsSnapshot], None] | None = None,
+        overrun_log_interval_s: float = 1.0,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
@@ -239,17 +380,55 @@ class ControlLoop:
         self.compute_time = DurationStats(window)
         self.write_time = DurationStats(window)
         self.record_time = DurationStats(window)
+        self.detection = detection or FaultDetection()
+        self.after_cycle = after_cycle
+        self.after_stats = after_stats
+        self.overrun_log_interval_s = overrun_log_interval_s
+        #: The state after the last cycle (None before the first); see :class:`LoopSnapshot`.
+        self.snapshot: LoopSnapshot | None = None
+        #: The last stats window (None before the first stats line).
+        self.stats: StatsSnapshot | None = None
         self._stop = False
-        self._pending: Any = None
+        self._pending: LiveChange | None = None
 
     # -- control ---------------------------------------------------------------------------
     def request_stop(self) -> None:
         """Ask the loop to stop after the current cycle (safe from a signal handler)."""
         self._stop = True
 
+    def apply(self, change: LiveChange) -> None:
+        """Apply ``change`` at the next cycle boundary, in the loop thread (the one live path).
+
+        Safe from any thread; a second change before the boundary replaces the first, so a
+        caller passes the whole new live state, not a delta of a delta.
+        """
+        self._pending = change
+
     def swap_controller(self, controller: Any) -> None:
-        """Replace the controller at the next cycle boundary (hot reload)."""
-        self._pending = controller
+        """Replace the controller at the next cycle boundary (a :class:`LiveChange`)."""
+        self.apply(LiveChange(controller=controller))
+
+    def _apply_pending(self) -> Any:
+        """Apply the pending :class:`LiveChange`; return the controller to use."""
+        change = self._pending
+        self._pending = None
+        if change is None:
+            return self.controller
+        if change.controller is not None:
+            self.controller = change.controller
+        if (
+            change.law is not None
+            or change.fail_safe_ohm is not None
+            or change.end_stop is not None
+        ):
+            self.controller.apply_live(
+                law=change.law, fail_safe_ohm=change.fail_safe_ohm, end_stop=change.end_stop
+            )
+        if change.detection is not None:
+            self.detection = change.detection
+        if change.done is not None:
+            change.done(self)
+        return self.controller
 
     def park(self, timeout_s: float = 0.5, tolerance_deg: float = 1.0) -> bool | None:
         """Leave the rheostat at the fail-safe resistance (on stop, fatal error and close).
@@ -337,13 +516,34 @@ class ControlLoop:
         next_progress = self.progress_interval_s if progress is not None else math.inf
         k = 0
         wall0 = perf()
+        # fault detection state (FaultDetection); the thresholds are re-read after a change
+        det = self.detection
+        prev_vals = [_NAN] * len(CHANNELS)
+        same = [0] * len(CHANNELS)
+        last_cmd = _NAN  # the angle commanded last cycle (NaN: none, or its write failed)
+        track_bad = 0
+        ring = bytearray(max(1, det.storm_window))
+        ring_sum = 0
+        storm = False
+        overruns_since_log = 0
+        next_overrun_log = -math.inf
+        realtime = clock.realtime
+        energy = 0.0
+        after_cycle = self.after_cycle
         if self.log is not None:
             self.log.info("loop_start", period_s=period, t0_s=round(t0, 6), realtime=clock.realtime)
         try:
             while not self._stop and (n_periods is None or k < n_periods):
                 if self._pending is not None:
-                    controller = self.controller = self._pending
-                    self._pending = None
+                    controller = self._apply_pending()
+                    if self.detection is not det:
+                        det = self.detection
+                        ring = bytearray(max(1, det.storm_window))
+                        ring_sum = 0
+                        storm = False
+                        track_bad = 0
+                        same = [0] * len(CHANNELS)
+                    after_cycle = self.after_cycle
                 deadline = t0 + k * period
                 woke = clock.sleep_until(deadline)
                 late = woke - deadline
@@ -389,11 +589,45 @@ class ControlLoop:
                         and isfinite(sample.rheostat_angle_deg)
                     ):
                         mask |= _nonfinite_mask(sample)
+                    # faults the loop detects itself (each off while its threshold is 0)
+                    frozen = 0
+                    if det.stuck_cycles:
+                        vals = (
+                            sample.deflection_m,
+                            sample.seat_acc_mps2,
+                            sample.base_acc_mps2,
+                            sample.current_a,
+                            sample.voltage_v,
+                            sample.rheostat_angle_deg,
+                        )
+                        health = sample.health
+                        for i in range(len(vals)):
+                            v = vals[i]
+                            if v == prev_vals[i] and not health[i]:
+                                same[i] += 1
+                                if same[i] >= det.stuck_cycles:
+                                    frozen |= 1 << i
+                            else:
+                                same[i] = 0
+                                prev_vals[i] = v
+                    rheostat_bad = False
+                    if det.tracking_tol_deg and not mask & _ANGLE_BIT and last_cmd == last_cmd:
+                        if abs(sample.rheostat_angle_deg - last_cmd) > det.tracking_tol_deg:
+                            track_bad += 1
+                            rheostat_bad = track_bad >= det.tracking_cycles
+                        else:
+                            track_bad = 0
+                    else:
+                        track_bad = 0
                     try:
                         # The controller decides what an unhealthy channel means (fail safe
                         # at once, or coast for control.estimator.max_coast_s): one estimator
-                        # update per cycle, never two.
-                        cmd = controller.step(sample)
+                        # update per cycle, never two. A fault the loop detected that threatens
+                        # control overrides it: the fail-safe command, in this cycle.
+                        if rheostat_bad or storm or frozen & _CONTROL_MASK:
+                            cmd = controller.fail_safe(sample)
+                        else:
+                            cmd = controller.step(sample)
                     except Exception as exc:  # a controller bug must not stop it
                         faults.raise_(
                             "controller_error", deadline, error=f"{type(exc).__name__}: {exc}"
@@ -404,9 +638,32 @@ class ControlLoop:
                         faults.raise_("unhealthy_sample", deadline, channels=_names(mask))
                     elif "unhealthy_sample" in faults.active:
                         faults.clear("unhealthy_sample", deadline)
+                    if rheostat_bad:
+                        fault = fault or FAULT_RHEOSTAT
+                        faults.raise_(
+                            "rheostat_tracking",
+                            deadline,
+                            measured_deg=round(sample.rheostat_angle_deg, 3),
+                            commanded_deg=round(last_cmd, 3),
+                        )
+                    elif "rheostat_tracking" in faults.active:
+                        faults.clear("rheostat_tracking", deadline)
+                    if storm:
+                        fault = fault or FAULT_OVERRUN
+                    if frozen:
+                        fault = fault or FAULT_FROZEN
+                        faults.raise_("frozen_sensor", deadline, channels=_names(frozen))
+                    elif "frozen_sensor" in faults.active:
+                        faults.clear("frozen_sensor", deadline)
+                    if mask & _AUX_MASK:
+                        fault = fault or FAULT_AUX
+                        faults.raise_("aux_channel", deadline, channels=_names(mask & _AUX_MASK))
+                    elif "aux_channel" in faults.active:
+                        faults.clear("aux_channel", deadline)
                 else:
                     mask = _ALL_MASK
                     cmd = controller.fail_safe(None)
+                    track_bad = 0
                 if cmd.branch == Branch.FAIL_SAFE:
                     res.fail_safe_cycles += 1
                 p2 = perf()
@@ -414,21 +671,26 @@ class ControlLoop:
                 # command
                 try:
                     self.rheostat.command_angle(cmd.angle_cmd_deg)
+                    last_cmd = cmd.angle_cmd_deg
                     if "write_error" in faults.active:
                         faults.clear("write_error", deadline)
                 except Exception as exc:  # any HAL failure: report, go on
+                    last_cmd = _NAN
                     fault = fault or FAULT_WRITE
                     faults.raise_("write_error", deadline, error=f"{type(exc).__name__}: {exc}")
                 p3 = perf()
 
                 # record
+                if sample is not None:
+                    cur, volt = sample.current_a, sample.voltage_v
+                    ang = sample.rheostat_angle_deg
+                    sa, ba = sample.seat_acc_mps2, sample.base_acc_mps2
+                else:
+                    cur = volt = ang = sa = ba = _NAN
+                power = cur * volt
+                if power == power and not mask & _AUX_MASK:
+                    energy += power * period
                 if telemetry is not None:
-                    if sample is not None:
-                        cur, volt = sample.current_a, sample.voltage_v
-                        ang = sample.rheostat_angle_deg
-                        sa, ba = sample.seat_acc_mps2, sample.base_acc_mps2
-                    else:
-                        cur = volt = ang = sa = ba = _NAN
                     telemetry.record(
                         (
                             deadline,
@@ -446,7 +708,7 @@ class ControlLoop:
                             ang,
                             cur,
                             volt,
-                            cur * volt,
+                            power,
                             mask,
                             fault,
                             late * 1e6,
@@ -465,19 +727,72 @@ class ControlLoop:
                             error=str(telemetry.error),
                             rows_dropped=telemetry.rows_dropped,
                         )
-                self.record_time.add(perf() - p3)
+                p4 = perf()
+                self.record_time.add(p4 - p3)
+                # overruns: the cycle's work ended after the next deadline (wall clock only)
+                over = realtime and late + (p4 - p0) >= period
+                if over:
+                    res.overruns += 1
+                    overruns_since_log += 1
+                    if deadline >= next_overrun_log and self.log is not None:
+                        next_overrun_log = deadline + self.overrun_log_interval_s
+                        self.log.warning(
+                            "overrun",
+                            t_s=round(deadline, 4),
+                            overruns=overruns_since_log,
+                            lateness_us=round(late * 1e6, 1),
+                            read_us=round((p1 - p0) * 1e6, 1),
+                            compute_us=round((p2 - p1) * 1e6, 1),
+                            write_us=round((p3 - p2) * 1e6, 1),
+                            record_us=round((p4 - p3) * 1e6, 1),
+                        )
+                        overruns_since_log = 0
+                if det.storm_window:
+                    o = 1 if over or missed else 0
+                    i = res.cycles % det.storm_window
+                    ring_sum += o - ring[i]
+                    ring[i] = o
+                    if ring_sum >= det.storm_overruns:
+                        storm = True
+                        faults.raise_("overrun_storm", deadline, overruns=ring_sum)
+                    elif storm:
+                        storm = False
+                        faults.clear("overrun_storm", deadline)
                 self.lateness.add(late)
                 self.read_time.add(p1 - p0)
                 self.compute_time.add(p2 - p1)
                 self.write_time.add(p3 - p2)
                 res.cycles += 1
+                snap = LoopSnapshot(
+                    deadline,
+                    k,
+                    res.cycles,
+                    res.missed_deadlines,
+                    res.overruns,
+                    res.fail_safe_cycles,
+                    cmd.branch,
+                    sample.health if sample is not None else _ALL_BAD,
+                    fault,
+                    tuple(faults.active) if faults.active else (),
+                    cmd.u_n,
+                    cmd.re_cmd_ohm,
+                    cmd.re_at_angle_ohm,
+                    cmd.angle_cmd_deg,
+                    ang,
+                    power,
+                    energy,
+                    storm,
+                )
+                self.snapshot = snap
+                if after_cycle is not None:
+                    after_cycle(snap)
                 stats_cycles += 1
                 k += 1
                 if k * period >= next_progress:
                     progress(k * period, total_s)
                     next_progress += self.progress_interval_s
                 if t0 + k * period >= next_stats - 1e-6 * period:  # next cycle opens a window
-                    self._stats_line(deadline, stats_cycles, stats_missed)
+                    self._stats_line(deadline, stats_cycles, stats_missed, res.overruns)
                     stats_cycles = stats_missed = 0
                     next_stats += self.stats_interval_s * max(
                         1, math.ceil((deadline - next_stats) / self.stats_interval_s)
@@ -488,6 +803,7 @@ class ControlLoop:
             res.periods = k
             res.duration_s = k * period
             res.faults = dict(faults.counts)
+            res.energy_j = energy
             res.timing = {
                 "lateness": self.lateness.summary_us(),
                 "read": self.read_time.summary_us(),
@@ -504,8 +820,9 @@ class ControlLoop:
                 )
         return res
 
-    def _stats_line(self, now: float, cycles: int, missed: int) -> None:
-        """The 1 Hz stats event: counts and exact window percentiles since the last line."""
+    def _stats_line(self, now: float, cycles: int, missed: int, overruns: int = 0) -> None:
+        """The 1 Hz stats event: counts and exact window percentiles since the last line; also
+        the :attr:`stats` snapshot and the ``after_stats`` hook."""
         lat = window_summary_us(self.lateness.take_recent())
         comp = window_summary_us(self.compute_time.take_recent())
         rd = window_summary_us(self.read_time.take_recent())
@@ -524,3 +841,13 @@ class ControlLoop:
                 record=rec,
                 active_faults=sorted(self.faults.active),
             )
+        self.stats = StatsSnapshot(
+            now,
+            cycles,
+            missed,
+            overruns,
+            {"lateness": lat, "read": rd, "compute": comp, "write": wr, "record": rec},
+            dict(self.faults.counts),
+        )
+        if self.after_stats is not None:
+            self.after_stats(self.stats)

@@ -19,16 +19,26 @@ What an unhealthy sample does (:meth:`Controller.step` never raises on sensor tr
   at most one rate-limit step from where the rheostat actually is); otherwise the last command
   does.
 
-Law changes (:meth:`Controller.swap_law`, :meth:`Controller.set_gains`) may come from another
-thread (hot reload): they are stored and take effect at the start of the next cycle.
+Live changes have one path, :meth:`Controller.apply_live` (law, fail-safe resistance, end-stop
+protection; :meth:`Controller.swap_law` and :meth:`Controller.set_gains` are short forms of it).
+They may come from another thread (hot reload): they are stored and take effect at the start of
+the next cycle, all together.
+
+End-stop protection (:class:`EndStopParams`, off unless enabled): inside ``zone_m`` of either
+end of the stroke, moving toward that end (h' pointing outward), a fixed or force law's
+resistance is replaced by ``r_min`` (the hardest the seat can be, Eq. 11-12) so the seat
+stiffens before it hits the stop; outside the zones nothing changes. The fail-safe is kept as it
+is (no trustworthy estimate then).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 from hal.base import CHANNEL_INDEX, Health, Sample
+from hal.params import param
 from regenctl.control.estimator import EstimatorParams, StateEstimator
 from regenctl.control.laws import HInfinityLaw, Law
 from regenctl.control.mapping import AngleRateLimiter, Branch, force_at_resistance, map_force
@@ -40,6 +50,41 @@ _ANGLE = CHANNEL_INDEX["rheostat_angle"]
 _OK = Health.OK
 _FIXED = int(Branch.FIXED)
 _FAIL_SAFE = int(Branch.FAIL_SAFE)
+_HARD_LIMIT = int(Branch.HARD_LIMIT)
+
+
+@dataclass(frozen=True)
+class EndStopParams:
+    """End-stop protection: go hard near the stroke ends when moving toward them (live)."""
+
+    enabled: bool = param(False, live=True, doc="stiffen the seat near the stroke ends")
+    lo_m: float = param(
+        -0.06, unit="m", lo=-0.5, hi=0.0, live=True, doc="lower end of the stroke, h (m)"
+    )
+    hi_m: float = param(
+        0.06, unit="m", lo=0.0, hi=0.5, live=True, doc="upper end of the stroke, h (m)"
+    )
+    zone_m: float = param(
+        0.012,
+        unit="m",
+        lo=0.0,
+        hi=0.25,
+        live=True,
+        doc="distance from each end inside which an outward motion gets r_min",
+    )
+
+    def __post_init__(self) -> None:
+        if not self.lo_m + self.zone_m < self.hi_m - self.zone_m:
+            raise ValueError(
+                f"end-stop zones overlap: lo_m {self.lo_m:g} + zone_m {self.zone_m:g} must be "
+                f"below hi_m {self.hi_m:g} - zone_m"
+            )
+
+
+class _Live(NamedTuple):
+    law: Law | None
+    fail_safe_ohm: float | None
+    end_stop: EndStopParams | None
 
 
 class Command(NamedTuple):
@@ -98,6 +143,7 @@ class Controller:
         rheostat_rate_limit_deg_s: float,
         deg_per_ohm: float = 2.0,
         fail_safe_ohm: float = 5.0,
+        end_stop: EndStopParams | None = None,
     ) -> None:
         if not deg_per_ohm > 0.0:
             raise ValueError(f"deg_per_ohm must be > 0, got {deg_per_ohm}")
@@ -117,16 +163,45 @@ class Controller:
             model.r_max * deg_per_ohm,
         )
         self._law = law
-        self._pending: Law | None = None
+        self._pending: _Live | None = None
+        self.end_stop = end_stop or EndStopParams()
+        self._zone_lo = self._zone_hi = 0.0
+        self._set_end_stop(self.end_stop)
+        #: Cycles in which end-stop protection replaced the law's resistance.
+        self.end_stop_cycles = 0
 
     @property
     def law(self) -> Law:
         """The law in use (a pending swap shows after the next cycle)."""
         return self._law
 
+    def apply_live(
+        self,
+        law: Law | None = None,
+        fail_safe_ohm: float | None = None,
+        end_stop: EndStopParams | None = None,
+    ) -> None:
+        """The one path for a live change: from the start of the next cycle, all together.
+
+        Any argument left None is kept (a pending change not yet applied keeps its other
+        parts). Safe to call from another thread.
+
+        Raises:
+            ValueError: a fail-safe resistance outside [r_min, r_max]; nothing is changed.
+        """
+        m = self.model
+        if fail_safe_ohm is not None and not m.r_min <= fail_safe_ohm <= m.r_max:
+            raise ValueError(f"fail_safe_ohm {fail_safe_ohm} outside [{m.r_min}, {m.r_max}] Ohm")
+        old = self._pending
+        if old is not None:
+            law = law if law is not None else old.law
+            fail_safe_ohm = fail_safe_ohm if fail_safe_ohm is not None else old.fail_safe_ohm
+            end_stop = end_stop if end_stop is not None else old.end_stop
+        self._pending = _Live(law, fail_safe_ohm, end_stop)
+
     def swap_law(self, law: Law) -> None:
-        """Use ``law`` from the start of the next cycle (safe to call from another thread)."""
-        self._pending = law
+        """Use ``law`` from the start of the next cycle (:meth:`apply_live`)."""
+        self.apply_live(law=law)
 
     def set_gains(self, k1: float, k2: float) -> None:
         """New H-infinity gains K = [k1, k2] from the next cycle.
@@ -134,7 +209,8 @@ class Controller:
         Raises:
             ValueError: when the law in use (or pending) is not an :class:`HInfinityLaw`.
         """
-        current = self._pending or self._law
+        pending = self._pending
+        current = pending.law if pending is not None and pending.law is not None else self._law
         if not isinstance(current, HInfinityLaw):
             raise ValueError(f"set_gains needs an H-infinity law, the law is {current!r}")
         self.swap_law(HInfinityLaw((k1, k2)))
@@ -145,11 +221,35 @@ class Controller:
         self.estimator.reset()
         self.limiter.reset()
 
+    def _set_end_stop(self, p: EndStopParams) -> None:
+        self.end_stop = p
+        if p.enabled:
+            self._zone_lo, self._zone_hi = p.lo_m + p.zone_m, p.hi_m - p.zone_m
+        else:
+            self._zone_lo, self._zone_hi = -math.inf, math.inf
+
     def _apply_pending(self) -> None:
         pending = self._pending
         if pending is not None:
-            self._law = pending
             self._pending = None
+            if pending.law is not None:
+                self._law = pending.law
+            if pending.fail_safe_ohm is not None:
+                self.fail_safe_ohm = float(pending.fail_safe_ohm)
+            if pending.end_stop is not None:
+                self._set_end_stop(pending.end_stop)
+
+    def _guard(self, re: float, branch: int) -> tuple[float, int]:
+        """End-stop protection: r_min (branch HARD_LIMIT) when moving outward in a zone."""
+        est = self.estimator
+        h = est.h_m
+        if self._zone_lo < h < self._zone_hi or not est.initialised:
+            return re, branch
+        hd = est.h_dot_mps
+        if (h >= self._zone_hi and hd > 0.0) or (h <= self._zone_lo and hd < 0.0):
+            self.end_stop_cycles += 1
+            return self.model.r_min, _HARD_LIMIT
+        return re, branch
 
     def _seed(self, sample: Sample | None) -> float | None:
         """The measured angle, when it is healthy, finite and inside the rheostat's travel
@@ -207,7 +307,8 @@ class Controller:
         m = self.model
         if fixed is not None:
             re = min(max(fixed, m.r_min), m.r_max)
-            return self._finish(re, _FIXED, _NAN, seed)
+            re, branch = self._guard(re, _FIXED)
+            return self._finish(re, branch, _NAN, seed)
         if not est.valid:
             return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
         h = est.h_m
@@ -221,7 +322,10 @@ class Controller:
         if hint is None and self.limiter.last_deg is not None:
             hint = self.limiter.last_deg / self.deg_per_ohm
         res = map_force(u, h, hd, m, hint)
-        return self._finish(res.re_ohm, res.branch, u, seed, res.u_lim2, res.force_at_re)
+        re, branch = self._guard(res.re_ohm, res.branch)
+        if branch is not res.branch:  # protection took over: F(re) of the mapping is not it
+            return self._finish(re, branch, u, seed, res.u_lim2)
+        return self._finish(re, branch, u, seed, res.u_lim2, res.force_at_re)
 
     def fail_safe(self, sample: Sample | None = None) -> Command:
         """Command the fail-safe resistance (rate-limited), keeping the estimator consistent.

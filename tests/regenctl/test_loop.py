@@ -10,7 +10,7 @@ import pytest
 
 from hal.base import ALL_OK, CHANNEL_INDEX, HalIOError, Health, Sample, VirtualClock
 from regenctl.control.mapping import Branch
-from regenctl.loop import FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
+from regenctl.loop import FAULT_AUX, FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
 
 
 class EventLog:
@@ -203,7 +203,8 @@ def test_unhealthy_control_channel_goes_fail_safe_other_channel_does_not():
     loop, _s, _r, ctl, rec = make_loop(plan=plan)
     loop.run(0.1)
     assert rec.rows[5][17] == FAULT_SAMPLE and rec.rows[5][9] == Branch.FAIL_SAFE
-    assert rec.rows[6][17] == 0 and rec.rows[6][9] == 0  # current is logged, control goes on
+    # current: its own fault code (an event and a count), control goes on
+    assert rec.rows[6][17] == FAULT_AUX and rec.rows[6][9] == 0
     assert rec.rows[5][16] == 1 << CHANNEL_INDEX["seat_acc"]
     assert rec.rows[6][16] == 1 << CHANNEL_INDEX["current"]
     assert ctl.fail_safes == 0  # the controller decided; the loop did not call it twice
@@ -360,7 +361,8 @@ def test_non_finite_value_on_any_channel_sets_its_health_bit():
     loop.run(0.1)
     row = rec.rows[2]
     assert row[16] == (1 << CHANNEL_INDEX["current"]) | (1 << CHANNEL_INDEX["voltage"])
-    assert row[17] == 0  # not a control channel: control goes on, the row says what was bad
+    assert row[17] == FAULT_AUX  # not a control channel: control goes on, the row says what
+    assert row[9] == 0
 
 
 def test_real_controller_gets_one_estimator_update_per_cycle_through_faults(monkeypatch):
