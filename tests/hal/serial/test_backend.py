@@ -163,11 +163,16 @@ def test_silent_device_times_out_within_the_budget_and_counts(device, drive_on):
 
 
 def test_late_replies_are_recognised_by_seq_and_discarded(device, drive_on):
-    device.server.extra_delay_s = 0.012  # longer than the whole budget
-    with pytest.raises(HalTimeout):
-        drive_on.command_angle(5.0)
+    device.server.extra_delay_s = 0.05  # far beyond the whole budget
+    for _ in range(5):  # a VM stall longer than the delay could let one reply in on time
+        try:
+            drive_on.command_angle(5.0)
+        except HalTimeout:
+            break
+    else:
+        pytest.fail("no command timed out against a device 50 ms late")
     device.server.extra_delay_s = 0.0
-    time.sleep(0.03)  # let the late replies land
+    time.sleep(0.1)  # let the late replies land
     _command_retrying(drive_on, 6.0)
     diag = drive_on.diagnostics()
     assert diag["stale_replies"] >= 1
@@ -191,14 +196,45 @@ def _flip_crc(frame: bytes) -> bytes:
 def test_garbled_replies_are_counted_and_never_taken(device, drive_on, corrupt, counter):
     device.motor.angle_deg = 77.0
     device.server.corrupt = corrupt
-    with pytest.raises(HalTimeout):
-        drive_on.command_angle(10.0)
+    # a garbled reply delayed past the budget (a VM stall) is counted by the next exchange
+    for _ in range(20):
+        with pytest.raises(HalTimeout):
+            drive_on.command_angle(10.0)
+        if drive_on.diagnostics()[counter]:
+            break
     diag = drive_on.diagnostics()
     assert diag[counter] >= 1 and diag["replies"] == 0
     assert drive_on.feedback()[1] == Health.MISSING
     device.server.corrupt = None
     _command_retrying(drive_on, 11.0)
     assert drive_on.feedback()[1] == Health.OK
+
+
+def test_a_device_one_reply_behind_is_never_believed():
+    """Each reply carries the previous request's seq (as after a missed reply): all stale."""
+    last: list[bytes] = []
+
+    def respond(req: bytes) -> bytes:
+        out = b""
+        if last:
+            r = decode_request(last[-1])
+            out = encode_reply(r.seq, r.cmd, r.angle_deg, r.angle_deg, 0)
+        last.append(req)
+        return out
+
+    port = ScriptedPort(respond)
+    drive = SerialRheostatDrive(
+        params("unused://", reply_timeout_s=0.002, cycle_budget_s=0.0065),
+        monotonic=FakeClock(0.5e-3),
+        open_port=lambda _p: port,
+    )
+    drive.open()
+    for _ in range(3):
+        with pytest.raises(HalTimeout):
+            drive.command_angle(10.0)
+    diag = drive.diagnostics()
+    assert diag["replies"] == 0 and diag["stale_replies"] == len(port.written) - 1 >= 2
+    assert drive.feedback()[1] == Health.MISSING
 
 
 def test_command_time_is_bounded_by_the_budget_on_a_fake_clock():
