@@ -20,11 +20,11 @@ Three steps, each from the records of :mod:`regenctl.design.records`:
 
    with g = 2 rg / sqrt(L0^2 - (h0 + h)^2) (Eq. 1, 3) and the current from L di/dt = ke g h' -
    (Ri + Re) i (Eq. 4-5) solved exactly for a shaft speed linear between samples. h' and h''
-   come from a Savitzky-Golay filter of the measured deflection; sgn is smoothed over 0.5 % of
-   the peak rate. L, Jm, rg, L0 and h0 are held at the config's values (geometry and
-   nameplate data, not identifiable from these tests: the inductance's lag and the rotor's
-   inertia are a few percent of the force). Each test's residuals are weighted by 1/sqrt(rows)
-   so every test counts the same.
+   come from a cubic Savitzky-Golay filter of the measured deflection (over 1/10 of a period);
+   sgn is smoothed over 0.5 % of the peak rate. L, Jm, rg, L0 and h0 are held at the config's
+   values (geometry and nameplate data, not identifiable from these tests: the inductance's lag
+   and the rotor's inertia are a few percent of the force). Each test's residuals are weighted
+   by 1/sqrt(rows) so every test counts the same.
 
 A rheostat step test gives the motor's rate limit: the slope of the angle between 10 % and
 90 % of each step (least squares), and the dead time before it moves.
@@ -286,13 +286,13 @@ class IntegratedFit:
         }
 
 
-def _derivatives(rec: ForceRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Smoothed h, h', h'' of a record (Savitzky-Golay, a window of ~1/25 of the shortest
-    plausible period, at least 7 samples)."""
+def _derivatives(rec: ForceRecord, freq_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smoothed h, h', h'' of a record: a cubic Savitzky-Golay filter over about 1/10 of a
+    period (5 to 51 samples); a cubic over a tenth of a period passes the fundamental."""
     from scipy.signal import savgol_filter
 
-    n = len(rec.t)
-    win = max(7, min(51, (n // 20) | 1))
+    per_period = 1.0 / (freq_hz * rec.dt_s)
+    win = int(min(51, max(5, round(per_period / 10.0)))) | 1
     dt = rec.dt_s
     h = savgol_filter(rec.h, win, 3)
     v = savgol_filter(rec.h, win, 3, deriv=1, delta=dt)
@@ -305,7 +305,7 @@ class _ForceModel:
 
     def __init__(self, rec: ForceRecord, test: TestResult, known: Any) -> None:
         self.rec = rec
-        h, v, a = _derivatives(rec)
+        h, v, a = _derivatives(rec, test.freq_hz)
         big_h = known.h0_m + h
         s2 = known.l0_m**2 - big_h**2
         if np.any(s2 <= 0.0):

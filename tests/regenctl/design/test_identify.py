@@ -143,3 +143,17 @@ def test_one_cycle_is_too_short(tmp_path) -> None:
     records.write_force_csv(path, t, h, f, 5.0)
     with pytest.raises(identify.IdentifyError, match="whole cycles"):
         identify.identify([records.read_record(path)])
+
+
+def test_a_200_hz_record_still_gives_the_damping_within_5_percent(tmp_path) -> None:
+    # the derivative filter scales with the sample rate: a tenth of a period, not 51 samples
+    tests = ((0.0, 0.02, 2.0), (5.0, 0.02, 3.0), (10.0, 0.02, 2.0), (50.0, 0.02, 2.0))
+    records.generate(tmp_path, SimSeatParams(), tests=tests, seed=2, sample_hz=200.0)
+    report = identify.identify(records.read_many([str(tmp_path)]), known=TABLE1)
+    for t in report.tests:
+        _, c_true = _true_coefficients(TABLE1, t.re_ohm, t.amplitude_m, t.freq_hz)
+        assert t.c_eq == pytest.approx(c_true, rel=0.05), t.name
+    v = report.integrated.values
+    assert v["ke_vspr"] == pytest.approx(TABLE1.ke_vspr, rel=0.05)
+    assert v["ri_ohm"] == pytest.approx(TABLE1.ri_ohm, rel=0.10)
+    assert report.rates[0].rate_deg_s == pytest.approx(600.0, rel=0.10)
