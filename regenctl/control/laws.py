@@ -7,13 +7,18 @@ bypasses the mapping. Laws are small immutable objects, so swapping one in at a 
 a single assignment.
 
 Command-line forms (:func:`parse_controller`): ``hinf``, ``hinf:k1,k2``, ``skyhook``,
-``skyhook:<c N s/m>``, ``fixed:<Ohm>``.
+``skyhook:<c N s/m>``, ``fixed:<Ohm>``, ``lq``, ``lq:q=<1/s^4>,rho=<->,energy=<0..1>,harvest=<Ohm>``
+(the Wk-shaped clipped-optimal LQ law of :mod:`regenctl.control.lq`; any subset of its keys).
 """
 
 from __future__ import annotations
 
 import abc
 import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from regenctl.control.model import SeatModel
 
 #: The paper's H-infinity gain K = [4600, -600] (Eq. 18, Section 4.1): N/m and N s/m.
 PAPER_GAINS: tuple[float, float] = (4600.0, -600.0)
@@ -22,7 +27,10 @@ PAPER_GAINS: tuple[float, float] = (4600.0, -600.0)
 #: close to on-off skyhook; a baseline, not a tuned design.
 DEFAULT_SKYHOOK_NS_M: float = 1500.0
 
-_FORMS = "expected one of: 'hinf', 'hinf:<k1>,<k2>', 'skyhook', 'skyhook:<c N s/m>', 'fixed:<Ohm>'"
+_FORMS = (
+    "expected one of: 'hinf', 'hinf:<k1>,<k2>', 'skyhook', 'skyhook:<c N s/m>', 'fixed:<Ohm>', "
+    "'lq', 'lq:q=<1/s^4>,rho=<weight>,energy=<0..1>,harvest=<Ohm>'"
+)
 
 
 class Law(abc.ABC):
@@ -35,6 +43,10 @@ class Law(abc.ABC):
     __slots__ = ()
 
     fixed_re_ohm: float | None = None
+
+    def reset(self) -> None:  # noqa: B027 (a hook: stateless laws have nothing to forget)
+        """Forget any internal state (a law with a filter, e.g. LQ, clears it). The controller
+        calls it when it resets and when the law is swapped in. Stateless laws: nothing."""
 
     @abc.abstractmethod
     def force(self, x1_m: float, x2_mps: float, h_dot_mps: float) -> float:
@@ -158,12 +170,14 @@ def _numbers(text: str, args: str, count: int) -> list[float]:
     return values
 
 
-def parse_controller(text: str) -> Law:
+def parse_controller(text: str, model: SeatModel | None = None, period_s: float = 0.01) -> Law:
     """Parse a command-line controller form into a :class:`Law`.
 
     Forms: ``hinf`` (the paper's K = [4600, -600]), ``hinf:k1,k2``, ``skyhook`` (c =
-    :data:`DEFAULT_SKYHOOK_NS_M`), ``skyhook:<c N s/m>``, ``fixed:<Ohm>``. Case and surrounding
-    spaces are ignored.
+    :data:`DEFAULT_SKYHOOK_NS_M`), ``skyhook:<c N s/m>``, ``fixed:<Ohm>``, ``lq`` and
+    ``lq:q=..,rho=..,energy=..,harvest=..`` (:mod:`regenctl.control.lq`). Case and surrounding
+    spaces are ignored. ``model`` (default Table 2) and ``period_s`` (s) are what a
+    model-based law (LQ) is designed for; the other laws ignore them.
 
     Raises:
         ValueError: naming the expected forms, on anything else.
@@ -185,6 +199,12 @@ def parse_controller(text: str) -> Law:
         if name == "fixed" and sep:
             (re,) = _numbers(text, args, 1)
             return FixedResistanceLaw(re)
+        if name in ("lq", "plan"):
+            from regenctl.control.lq import LQLaw, LQParams, PlannedLQLaw, parse_lq_params
+
+            params = parse_lq_params(args) if sep else LQParams()
+            cls = LQLaw if name == "lq" else PlannedLQLaw
+            return cls(params, model, period_s)
     except ValueError as exc:
         if str(exc).startswith("bad controller"):
             raise
