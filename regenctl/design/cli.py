@@ -126,9 +126,12 @@ def _poles_text(poles: Any) -> str:
     out = []
     for p in poles:
         if abs(p.imag) < 1e-9 * max(1.0, abs(p.real)):
-            out.append(f"{p.real:.4g}")
+            out.append(f"{p.real:.4g} 1/s")
         elif p.imag > 0:
-            out.append(f"{p.real:.4g} +- {p.imag:.4g}j")
+            wn = abs(p)
+            out.append(
+                f"{p.real:.4g} +- {p.imag:.4g}j 1/s (wn {wn:.3g} rad/s, zeta {-p.real / wn:.3g})"
+            )
     return ", ".join(out)
 
 
@@ -154,7 +157,7 @@ def _check_lines(check: Any) -> list[str]:
         else "at infinite frequency (D11)"
     )
     lines = [
-        f"  closed-loop poles        {_poles_text(check.poles)} 1/s ({state})",
+        f"  closed-loop poles        {_poles_text(check.poles)}: {state}",
         f"  H-inf norm (Hamiltonian) {norm}",
     ]
     if check.stable:  # an unstable loop's sweep peak is no norm
