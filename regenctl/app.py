@@ -274,6 +274,9 @@ class SimulationResult:
     truth: dict[str, Any]
     end_stop_hits: int
     law: str
+    #: with ``simulate(stream_truth=True)``: the run's figures computed on the fly
+    #: (:class:`regenctl.evaluation.runs.TruthAccumulator`); ``truth`` is then empty
+    truth_stream: Any = None
 
 
 def simulate(
@@ -284,8 +287,14 @@ def simulate(
     controller_spec: str | None = None,
     telemetry_path: str | None = None,
     progress: Any = None,
+    stream_truth: bool = False,
 ) -> SimulationResult:
     """Run the same loop in virtual time on the simulated seat; record the seat's truth.
+
+    With ``stream_truth`` the true record is not kept: a
+    :class:`regenctl.evaluation.runs.TruthAccumulator` takes it block by block and computes the
+    run's figures on the fly (``result.truth_stream``), so memory stays flat over hours of
+    simulated time (the whole record is 150 kB per simulated second).
 
     The seat is the config's ``hal.sim`` section, whatever backends the daemon would use (a
     bench config simulates the seat its plant process would run). ``excitation`` (excitation
@@ -301,6 +310,12 @@ def simulate(
         cfg, clock, log=log, record_truth=True, options={"sim.excitation": excitation}
     )
     seat: Any = drive  # the simulated seat: its truth record and end-stop count
+    stream = None
+    if stream_truth:
+        from regenctl.evaluation.runs import TruthAccumulator
+
+        stream = TruthAccumulator(cfg.hal.sim.dt_s)
+        seat.stream_truth(stream)
     if duration_s is None:
         natural = seat.excitation_duration_s
         duration_s = float(natural) if natural else DEFAULT_SIM_DURATION_S
@@ -315,9 +330,10 @@ def simulate(
     result = _execute(loop, telemetry, duration_s)
     return SimulationResult(
         loop=result,
-        truth=seat.truth_record(),
+        truth={} if stream is not None else seat.truth_record(),
         end_stop_hits=seat.end_stop_hits,
         law=law.spec(),
+        truth_stream=stream,
     )
 
 

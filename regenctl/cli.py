@@ -110,7 +110,9 @@ def _seed(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
     if v < 0 or v > MAX_SEED:
-        raise argparse.ArgumentTypeError(f"expected a whole number in [0, 2**63 - 1], got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected a whole number >= 0 (at most 2**63 - 1), got {text!r}"
+        )
     return v
 
 
@@ -321,6 +323,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         controller_spec=args.controller,
         telemetry_path=args.telemetry or None,
         progress=_sim_progress(),
+        stream_truth=True,  # flat memory over hours; exact figures up to 10 simulated min
     )
     if sys.stderr.isatty():
         print(file=sys.stderr)

@@ -15,6 +15,7 @@ blocks ahead of use (it does not depend on the seat); its sample ``j`` is the fl
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -40,6 +41,8 @@ if TYPE_CHECKING:
 EXCITATION_BLOCK = 1000
 #: Rows added to the truth record when it is full (at least; it doubles).
 RECORD_CHUNK = 65536
+#: Rows per block handed to a truth sink (:meth:`SimulatedSeat.stream_truth`): 1.2 MB.
+STREAM_BLOCK = 8192
 #: Fraction of a step forgiven when counting whole steps up to now (absorbs the rounding of a
 #: virtual clock advanced by 0.01 s many times; 1 us at a 1 ms step).
 _STEP_EPS = 1e-3
@@ -81,7 +84,9 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         excitation: floor motion at the step ``params.dt_s``.
         clock: the clock the plant follows (``VirtualClock`` or ``WallClock``).
         record_truth: keep every internal step's true outputs for :meth:`truth_record`
-            (1 kHz data for ISO 2631 evaluation; about 150 kB per simulated second).
+            (1 kHz data for ISO 2631 evaluation; about 150 kB per simulated second, so 2 GB
+            for 4 simulated hours). For long runs, :meth:`stream_truth` hands the rows to a
+            sink in blocks instead, and memory stays flat.
     """
 
     def __init__(
@@ -117,6 +122,42 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._zv = self._vv = self._av = np.zeros(0)
         self._ex_pos = 0
         self._ex_n = 0
+        self._sink: Callable[[np.ndarray], None] | None = None
+        self._sink_rows = STREAM_BLOCK
+        self._sent = 0  # next step index (row) not yet handed to the sink
+
+    def stream_truth(
+        self, sink: Callable[[np.ndarray], None] | None, block_rows: int = STREAM_BLOCK
+    ) -> None:
+        """Hand the true record to ``sink`` in blocks instead of keeping it (bounded memory).
+
+        ``sink(rows)`` receives consecutive blocks of at most ``block_rows`` rows (a float64
+        array of shape ``(n, len(OUT_COLUMNS))``, columns as ``OUT_COLUMNS``, row 0 of the first
+        block = plant time 0), each exactly once, in order; the last block is handed over by
+        :meth:`flush_truth` (called by :meth:`close`). The seat keeps a ring of
+        ``2 * block_rows`` rows, whatever the run's length. Needs ``record_truth=True``; call it
+        before :meth:`open`. ``None`` returns to keeping the whole record.
+        """
+        if not self._record:
+            raise RuntimeError("stream_truth() needs SimulatedSeat(record_truth=True)")
+        if self._open:
+            raise RuntimeError("stream_truth() must be called before open()")
+        if block_rows < 1:
+            raise ValueError(f"block_rows must be >= 1, got {block_rows}")
+        self._sink = sink
+        self._sink_rows = int(block_rows)
+
+    def flush_truth(self) -> None:
+        """Hand the rows not yet given to the truth sink over now (nothing without a sink)."""
+        if self._sink is None:
+            return
+        cap = self._out.shape[0]
+        while self._sent <= self._steps:
+            stop = min(self._steps + 1, self._sent + self._sink_rows)
+            idx = np.arange(self._sent, stop) % cap
+            block = self._out[idx]
+            self._sent = stop
+            self._sink(block)
 
     # --- lifecycle --------------------------------------------------------------------------
     def open(self) -> None:
@@ -133,15 +174,22 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._state = new_state(self.params, zv_acc0=float(self._av[0]))
         row0 = initial_row(self.params, self._state, self._zv[0], self._vv[0], self._av[0])
         self._ex_pos = 1
-        rows = RECORD_CHUNK if self._record else self._ring_rows
+        if self._record and self._sink is not None:
+            rows = max(2 * self._sink_rows, 2 * self._ring_rows)
+        else:
+            rows = RECORD_CHUNK if self._record else self._ring_rows
         self._out = np.zeros((rows, N_OUT))
+        self._sent = 0
         self._out[0] = row0
         self._sensors.reset(row0)
         self._t_open = self._clock.now()
         self._open = True
 
     def close(self) -> None:
-        """Stop; the truth record stays available. Safe to call twice."""
+        """Stop; the truth record stays available (or is handed to the sink). Safe to call
+        twice."""
+        if self._open:
+            self.flush_truth()
         self._open = False
 
     # --- plant ------------------------------------------------------------------------------
@@ -179,7 +227,15 @@ class SimulatedSeat(SensorSource, RheostatDrive):
                 self._fetch()
                 avail = self._ex_n
             m = n if n < avail else avail
-            if self._record and self._steps + m + 1 > self._out.shape[0]:
+            if self._sink is not None:
+                # rows are overwritten in a ring: hand over what the next m steps would
+                # overwrite (the sensors' delay ring is far shorter than half the ring)
+                half = self._out.shape[0] // 2
+                if m > half:
+                    m = half
+                if self._steps + m - self._sent >= half:
+                    self.flush_truth()
+            elif self._record and self._steps + m + 1 > self._out.shape[0]:
                 self._grow(self._steps + m + 1)
             self._kernel(
                 m,
@@ -258,5 +314,7 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         columns named as ``OUT_COLUMNS``. Needs ``record_truth=True``."""
         if not self._record:
             raise RuntimeError("truth_record() needs SimulatedSeat(record_truth=True)")
+        if self._sink is not None:
+            raise RuntimeError("the truth record is streamed to a sink (stream_truth)")
         n = self._steps + 1
         return {name: self._out[:n, j].copy() for j, name in enumerate(OUT_COLUMNS)}

@@ -1,12 +1,46 @@
-"""Figures of one simulated run, from the seat's true record at the plant's internal rate."""
+"""Figures of one simulated run, from the seat's true record at the plant's internal rate.
+
+Two ways to get them: from the whole record (:func:`run_metrics`, :func:`iso_metrics`), or on
+the fly from blocks of it (:class:`TruthAccumulator`, a sink for
+:meth:`hal.sim.seat.SimulatedSeat.stream_truth`), whose memory does not grow with the run:
+a 1 kHz record is about 150 kB per simulated second, 2 GB for four hours. The accumulator keeps
+the columns it needs for the first ``exact_s`` seconds and, for a run that ends within them,
+gives exactly the figures of the whole-record functions (same code). A longer run is
+evaluated in one pass: sums, maxima and the ISO 2631-1 Wk weighting as the causal IIR filter
+(:func:`regenctl.evaluation.iso2631.weighting_sos`, applied block by block with its state
+carried over), MTVV from a 1 s running RMS carried across blocks, VDV from the fourth-power
+sum. The mean removed before weighting is the mean of the first ``exact_s`` seconds (the
+whole-record method removes the whole record's). The output then says
+``iso_weighting: iir-streamed``.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from regenctl.evaluation.iso2631 import ride_metrics, rms
+from regenctl.evaluation.iso2631 import (
+    MTVV_INTEGRATION_S,
+    ride_metrics,
+    rms,
+    weighting_sos,
+)
+
+#: Columns of the true record the figures use.
+TRUTH_COLUMNS: tuple[str, ...] = (
+    "t",
+    "zs_acc",
+    "zv_acc",
+    "h",
+    "zs",
+    "power",
+    "load_current",
+    "re_ohm",
+)
+#: Seconds of simulated time evaluated exactly (whole-record code) before streaming takes over.
+EXACT_S = 600.0
 
 
 def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
@@ -67,10 +101,183 @@ def simulation_summary(sim: Any) -> dict[str, Any]:
         "fail_safe_cycles": loop.fail_safe_cycles,
         "faults": loop.faults,
     }
-    out.update(run_metrics(sim.truth))
-    out.update(iso_metrics(sim.truth))
+    stream = getattr(sim, "truth_stream", None)
+    if stream is not None:  # a long run evaluated on the fly (TruthAccumulator)
+        out.update(stream.run_metrics())
+        out.update(stream.iso_metrics())
+    else:
+        out.update(run_metrics(sim.truth))
+        out.update(iso_metrics(sim.truth))
     out["compute_us"] = loop.timing.get("compute", {})
     if loop.telemetry_rows is not None:
         out["telemetry_rows"] = loop.telemetry_rows
         out["telemetry_rows_lost"] = loop.telemetry_rows_lost
     return out
+
+
+class _Weighted:
+    """One acceleration through the Wk IIR filter, block by block: sum of squares, of fourth
+    powers, peak and the 1 s running RMS's maximum (ISO 2631-1 Eq. 1, 3, 4)."""
+
+    def __init__(self, sos: np.ndarray, fs_hz: float, mean: float) -> None:
+        import scipy.signal
+
+        self._sosfilt = scipy.signal.sosfilt
+        self.sos = sos
+        self.fs = fs_hz
+        self.mean = mean
+        self.zi = np.zeros((sos.shape[0], 2))
+        self.n = 0
+        self.sum2 = 0.0
+        self.sum4 = 0.0
+        self.peak = 0.0
+        self.mtvv = 0.0
+        self.win = max(1, round(MTVV_INTEGRATION_S * fs_hz))
+        self._tail = np.zeros(self.win - 1)  # the last win - 1 squared samples (0 at rest)
+
+    def add(self, x: np.ndarray) -> None:
+        aw, self.zi = self._sosfilt(self.sos, x - self.mean, zi=self.zi)
+        a2 = aw * aw
+        self.n += aw.size
+        self.sum2 += float(np.sum(a2))
+        self.sum4 += float(np.sum(a2 * a2))
+        self.peak = max(self.peak, float(np.max(np.abs(aw))))
+        ext = np.concatenate([self._tail, a2])
+        c = np.concatenate([[0.0], np.cumsum(ext)])
+        w = self.win
+        window = c[w:] - c[:-w] if ext.size >= w else c[-1:] - c[:1]
+        self.mtvv = max(self.mtvv, float(np.sqrt(max(float(np.max(window)), 0.0) / w)))
+        self._tail = ext[-(w - 1) :] if w > 1 else ext[:0]
+
+    @property
+    def a_w(self) -> float:
+        return math.sqrt(self.sum2 / self.n) if self.n else math.nan
+
+    @property
+    def vdv(self) -> float:
+        return (self.sum4 / self.fs) ** 0.25
+
+
+class TruthAccumulator:
+    """Sink for :meth:`hal.sim.seat.SimulatedSeat.stream_truth`: the run's figures in bounded
+    memory (see the module docstring).
+
+    Args:
+        dt_s: the plant's internal step, s (the record's sampling interval).
+        exact_s: seconds kept for the exact whole-record figures (default :data:`EXACT_S`).
+    """
+
+    def __init__(self, dt_s: float, exact_s: float | None = None) -> None:
+        from hal.sim.plant import OUT_COLUMNS
+
+        if exact_s is None:
+            exact_s = EXACT_S
+
+        self.dt_s = float(dt_s)
+        self.fs_hz = 1.0 / self.dt_s
+        self._cols = [OUT_COLUMNS.index(c) for c in TRUTH_COLUMNS]
+        self._exact_rows = max(2, round(exact_s * self.fs_hz))
+        self._kept: list[np.ndarray] = []
+        self._kept_rows = 0
+        self.rows = 0
+        self.streaming = False
+        self._seat: _Weighted | None = None
+        self._floor: _Weighted | None = None
+
+    def __call__(self, block: np.ndarray) -> None:
+        """Take the next block of the record (rows x ``OUT_COLUMNS``)."""
+        part = np.ascontiguousarray(block[:, self._cols])
+        self.rows += part.shape[0]
+        if not self.streaming:
+            self._kept.append(part)
+            self._kept_rows += part.shape[0]
+            if self._kept_rows <= self._exact_rows:
+                return
+            self._start_streaming()
+            return
+        self._add(part)
+
+    # -- streaming ---------------------------------------------------------------------------
+    def _start_streaming(self) -> None:
+        data = np.concatenate(self._kept)
+        self._kept = []
+        self.streaming = True
+        j = {c: i for i, c in enumerate(TRUTH_COLUMNS)}
+        sos = weighting_sos("Wk", self.fs_hz)  # needs fs >= 400 Hz (the plant's 1 kHz is)
+        prefix = data[: self._exact_rows]
+        self._seat = _Weighted(sos, self.fs_hz, float(np.mean(prefix[:, j["zs_acc"]])))
+        self._floor = _Weighted(sos, self.fs_hz, float(np.mean(prefix[:, j["zv_acc"]])))
+        self._n = 0
+        self._sq = dict.fromkeys(("zs_acc", "zv_acc", "power", "load_current"), 0.0)
+        self._absmax = dict.fromkeys(("zs_acc", "h", "zs", "load_current"), 0.0)
+        self._pmax = -math.inf
+        self._psum = 0.0
+        self._resum = 0.0
+        self._add(data)
+
+    def _add(self, part: np.ndarray) -> None:
+        j = {c: i for i, c in enumerate(TRUTH_COLUMNS)}
+        if not np.all(np.isfinite(part[:, 1:])):
+            raise ValueError("the true record contains NaN or infinite values")
+        self._n += part.shape[0]
+        for c in self._sq:
+            x = part[:, j[c]]
+            self._sq[c] += float(np.dot(x, x))
+        for c in self._absmax:
+            self._absmax[c] = max(self._absmax[c], float(np.max(np.abs(part[:, j[c]]))))
+        p = part[:, j["power"]]
+        self._pmax = max(self._pmax, float(np.max(p)))
+        self._psum += float(np.sum(p))
+        self._resum += float(np.sum(part[:, j["re_ohm"]]))
+        assert self._seat is not None and self._floor is not None
+        self._seat.add(part[:, j["zs_acc"]])
+        self._floor.add(part[:, j["zv_acc"]])
+
+    # -- results -----------------------------------------------------------------------------
+    def truth(self) -> dict[str, np.ndarray]:
+        """The kept record as columns (``TRUTH_COLUMNS``); only while not streaming."""
+        if self.streaming:
+            raise RuntimeError("the run was longer than exact_s: the record was not kept")
+        data = np.concatenate(self._kept) if self._kept else np.zeros((0, len(TRUTH_COLUMNS)))
+        return {c: data[:, i] for i, c in enumerate(TRUTH_COLUMNS)}
+
+    def run_metrics(self) -> dict[str, float]:
+        """:func:`run_metrics` of the whole run."""
+        if not self.streaming:
+            return run_metrics(self.truth())
+        if self._n < 2:
+            raise ValueError("the run recorded fewer than two plant steps")
+        n, sq, mx = self._n, self._sq, self._absmax
+        return {
+            "rms_seat_acc": round(math.sqrt(sq["zs_acc"] / n), 6),
+            "rms_floor_acc": round(math.sqrt(sq["zv_acc"] / n), 6),
+            "max_abs_seat_acc": round(mx["zs_acc"], 6),
+            "max_deflection_m": round(mx["h"], 6),
+            "max_seat_displacement_m": round(mx["zs"], 6),
+            "power_rms_w": round(math.sqrt(sq["power"] / n), 6),
+            "power_max_w": round(self._pmax, 6),
+            "energy_j": round(self._psum * self.dt_s, 6),
+            "current_rms_a": round(math.sqrt(sq["load_current"] / n), 6),
+            "current_max_a": round(mx["load_current"], 6),
+            "mean_re_ohm": round(self._resum / n, 4),
+        }
+
+    def iso_metrics(self) -> dict[str, Any]:
+        """:func:`iso_metrics` of the whole run (plus ``iso_weighting`` when streamed)."""
+        if not self.streaming:
+            return iso_metrics(self.truth())
+        seat, floor = self._seat, self._floor
+        assert seat is not None and floor is not None
+        fw, ffw = seat.a_w, floor.a_w
+        crest = seat.peak / fw if fw > 0 else math.inf
+        return {
+            "fw_rms_seat_acc": round(fw, 6),
+            "vdv_seat": round(seat.vdv, 6),
+            "mtvv_seat": round(seat.mtvv, 6),
+            "crest_factor": round(crest, 4),
+            "seat_ratio": round(fw / ffw, 6) if ffw > 0 else math.nan,
+            "vdv_ratio": round(seat.vdv / floor.vdv, 6) if floor.vdv > 0 else math.nan,
+            "fw_rms_floor_acc": round(ffw, 6),
+            "vdv_floor": round(floor.vdv, 6),
+            "iso_weighting": "iir-streamed",
+        }
