@@ -250,7 +250,7 @@ class StatusServer:
 
     The client need not send anything; whatever it sends is read and thrown away. The answer is
     rendered at most every :data:`STATUS_RENDER_INTERVAL_S` (a flood of connections gets the
-    cached one), sent without blocking, and a client that does not take it within
+    cached one), sent without blocking, and a client that takes none of it for
     :data:`STATUS_SEND_TIMEOUT_S` is dropped; beyond ``max_clients`` open connections a new one
     is closed at once. All of it runs in this server's own thread at normal priority.
     """
@@ -374,6 +374,7 @@ class StatusServer:
             self._drop(c)
             return
         st[0] = st[0][n:]
+        st[1] = time.monotonic()  # progress: the send timeout counts from here
         if not st[0]:
             self.served += 1
             with contextlib.suppress(OSError):

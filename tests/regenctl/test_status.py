@@ -1,0 +1,129 @@
+"""The status socket: permissions, one JSON answer per connection, and clients that misbehave
+(garbage, never reading, too many at once) do not stop it from answering the next one."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from regenctl import daemon as dmod
+from regenctl.daemon import StatusServer, read_status
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def server(tmp_path):
+    calls = []
+
+    def render():
+        calls.append(1)
+        return {"mode": "control", "n": len(calls)}
+
+    s = StatusServer(tmp_path / "run" / "status.sock", render, max_clients=4)
+    s.start()
+    yield s
+    s.stop()
+
+
+def test_answers_json_and_the_socket_is_0660(server):
+    assert read_status(server.path)["mode"] == "control"
+    assert stat.S_IMODE(os.stat(server.path).st_mode) == 0o660
+    assert stat.S_ISSOCK(os.stat(server.path).st_mode)
+
+
+def test_garbage_from_a_client_is_ignored(server):
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
+        c.settimeout(5)
+        c.connect(str(server.path))
+        c.sendall(b"\xff\x00GET / HTTP/1.1\r\n" * 1000)
+        data = b""
+        while chunk := c.recv(65536):
+            data += chunk
+    assert json.loads(data)["mode"] == "control"
+    assert read_status(server.path)["mode"] == "control"
+
+
+def test_idle_clients_do_not_hold_the_slots_and_the_next_client_is_served(server):
+    idle = []
+    for _ in range(6):  # more than max_clients, never reading nor closing
+        c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        c.connect(str(server.path))
+        idle.append(c)
+    extra = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    extra.settimeout(5)
+    extra.connect(str(server.path))
+    # the small answer fits the idle clients' buffers: they are served and their slots free up
+    assert read_status(server.path)["mode"] == "control"
+    for c in [*idle, extra]:
+        c.close()
+
+
+def test_a_client_that_never_reads_a_large_answer_is_dropped(tmp_path, monkeypatch):
+    monkeypatch.setattr(dmod, "STATUS_SEND_TIMEOUT_S", 0.2)
+    big = {"pad": "x" * 4_000_000}
+    s = StatusServer(tmp_path / "status.sock", lambda: big, max_clients=1)
+    s.start()
+    try:
+        stuck = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        stuck.connect(str(s.path))  # takes the only slot and never reads
+        doc = None
+        for _ in range(200):  # dropped after the send timeout; then this one is served
+            try:
+                doc = read_status(s.path, timeout_s=10)
+                break
+            except (OSError, ValueError):
+                time.sleep(0.05)
+        assert doc is not None and len(doc["pad"]) == 4_000_000
+        stuck.close()
+    finally:
+        s.stop()
+
+
+def test_stop_removes_the_socket_file(tmp_path):
+    s = StatusServer(tmp_path / "status.sock", lambda: {}, max_clients=1)
+    s.start()
+    s.stop()
+    assert not (tmp_path / "status.sock").exists()
+
+
+def test_status_client_prints_json_and_text(tmp_path):
+    s = StatusServer(
+        tmp_path / "status.sock",
+        lambda: {
+            "mode": "control",
+            "law": "hinf:4600.0,-600.0",
+            "health": {"deflection": "OK"},
+            "re_ohm": 12.5,
+            "power_w": 1.25,
+            "energy_j": 3.5,
+            "faults": {},
+            "realtime": {"policy": "SCHED_OTHER", "degraded": []},
+        },
+        max_clients=2,
+    )
+    s.start()
+    try:
+        run = [sys.executable, "-m", "regenctl.status", "--socket", str(s.path)]
+        out = subprocess.run([*run, "--json"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["re_ohm"] == 12.5
+        out = subprocess.run(run, capture_output=True, text=True, timeout=60)
+        assert "mode" in out.stdout and "12.5" in out.stdout and "hinf" in out.stdout
+    finally:
+        s.stop()
+    out = subprocess.run(
+        [sys.executable, "-m", "regenctl.status", "--socket", str(tmp_path / "none.sock")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 1 and out.stderr.startswith("error: ")
