@@ -120,6 +120,7 @@ class RheostatServer:
         log: a structlog-style logger, or None.
         on_request: called with each valid request and its arrival time (``time.monotonic()``),
             before it is carried out (the bench records command latency with it).
+        realtime_priority: SCHED_FIFO priority of the serving thread (0: normal scheduling).
 
     Fault knobs (for tests and the bench), changeable while serving: ``mute`` (read requests,
     answer none), ``corrupt`` (a function applied to each reply's bytes before sending),
@@ -134,8 +135,10 @@ class RheostatServer:
         byte_time_s: float | None = None,
         log: Any = None,
         on_request: Callable[[Request, float], None] | None = None,
+        realtime_priority: int = 0,
     ) -> None:
         self.port = port
+        self.realtime_priority = realtime_priority
         self.set_angle = set_angle
         self.get_state = get_state
         self.byte_time_s = byte_time_s
@@ -205,6 +208,8 @@ class RheostatServer:
         # sleeps to absolute times with 1 ns timer slack (for this thread), never spinning: the
         # thread shares its process's GIL with the plant's loop (bench) or the driver (tests)
         self._clock = WallClock(spin_s=0.0, timer_slack_ns=1)
+        if self.realtime_priority > 0:
+            set_fifo(self.realtime_priority, self.log, "rheostat-server")
         while not self._stop.is_set():
             try:
                 data = self._read()
@@ -256,3 +261,14 @@ class RheostatServer:
             self.io_errors += 1
             if self.log is not None:
                 self.log.warning("rheostat_server_write_error", error=str(exc))
+
+
+def set_fifo(priority: int, log: Any = None, who: str = "") -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread; False (logged) when refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        if log is not None:
+            log.warning("realtime_unavailable", thread=who, priority=priority, error=str(exc))
+        return False
+    return True

@@ -102,6 +102,9 @@ class PlantParams:
     angle_tolerance_deg: float = param(
         0.5, unit="deg", doc="rheostat within this of its target reports REACHED", lo=0.0
     )
+    realtime_priority: int = param(
+        0, doc="SCHED_FIFO priority of the publishing and serial threads (0: normal)", lo=0, hi=99
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.lead_s < self.period_s:
@@ -254,6 +257,7 @@ class BenchPlant:
             byte_time_s=bt,
             log=self.log,
             on_request=self._on_request,
+            realtime_priority=self.plant.realtime_priority,
         )
         self.server.start()
         if self.log is not None:
@@ -354,6 +358,10 @@ class BenchPlant:
         can_rheostat = self.serial is None
         deg_per_ohm = self.sim.rheostat.deg_per_ohm
         pending: list[Any] | None = None
+        if p.realtime_priority > 0:
+            from hal.serial.server import set_fifo
+
+            set_fifo(p.realtime_priority, self.log, "plant")
         if self.log is not None:
             self.log.info("plant_loop_start", period_s=period, phase_s=p.phase_s, lead_s=p.lead_s)
         while not self._stop.is_set():
@@ -494,7 +502,11 @@ def load_plant(
     opts = {"period_s": period, "phase_s": phase, **plant_overrides}
     if record_path is not None:
         opts["record_path"] = record_path
-    return BenchPlant(sim, can, ser, PlantParams(**opts), log=log)
+    try:
+        plant = PlantParams(**opts)
+    except ValueError as exc:
+        raise ConfigError("plant", str(exc), source) from None
+    return BenchPlant(sim, can, ser, plant, log=log)
 
 
 def run_plant(
@@ -546,6 +558,40 @@ class _PrintLog:
         self._emit("error", event, **kw)
 
 
+def add_plant_options(ap: argparse.ArgumentParser) -> None:
+    """The plant's own options, shared by ``regenctl plant`` and ``python -m hal.sim.bench``."""
+    ap.add_argument("--no-wait", action="store_true", help="start the plant at once")
+    ap.add_argument(
+        "--lead-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="publish this long before the daemon's deadline (default 0.0006)",
+    )
+    ap.add_argument("--no-line-delay", action="store_true", help="reply at once (no 8N1 line time)")
+    ap.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="SCHED_FIFO priority of the plant's threads (default 0: normal scheduling)",
+    )
+
+
+def plant_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """:class:`PlantParams` overrides from the options of :func:`add_plant_options`."""
+    out: dict[str, Any] = {}
+    if args.no_wait:
+        out["wait_for_command"] = False
+    if args.lead_s is not None:
+        out["lead_s"] = args.lead_s
+    if args.no_line_delay:
+        out["line_delay"] = False
+    if args.realtime_priority is not None:
+        out["realtime_priority"] = args.realtime_priority
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hal.sim.bench --config FILE [--duration S] [--record CSV]``."""
     ap = argparse.ArgumentParser(
@@ -554,17 +600,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--config", required=True, metavar="FILE")
     ap.add_argument("--duration", type=float, default=None, metavar="S")
     ap.add_argument("--record", default=None, metavar="CSV", help="write the plant's truth here")
-    ap.add_argument("--no-wait", action="store_true", help="start the plant at once")
+    add_plant_options(ap)
     args = ap.parse_args(argv)
     log = _PrintLog()
     try:
-        summary = run_plant(
-            args.config,
-            args.duration,
-            args.record,
-            log,
-            **({"wait_for_command": False} if args.no_wait else {}),
-        )
+        summary = run_plant(args.config, args.duration, args.record, log, **plant_overrides(args))
     except (ConfigError, HalInitError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
