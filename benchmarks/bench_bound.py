@@ -1,0 +1,90 @@
+"""The comfort bound on the standard random scenario: figures and wall time.
+
+For three plants (simplified without friction, integrated without friction, integrated with its
+60 N Coulomb friction) at two rheostat motor rates (default 600 deg/s = 300 Ohm/s at 2 deg/Ohm,
+the issue's slow rheostat and the config's default; and 100000 deg/s, in effect instant: 50 Ohm
+per 1 ms step), prints best fixed, the bound, its gain, both starts and the wall time of each
+(every cost evaluation is one forward and one adjoint pass over the 65 s record at 1 kHz).
+Figures only; nothing is asserted. The same numbers come from
+``regenctl bound --config config/sim.yaml --plant P [--no-friction] --rate-limit R``.
+
+    .venv/bin/python benchmarks/bench_bound.py [--duration 60] [--cases all|N,N,...] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+from hal.sim.excitation import parse_scenario
+from hal.sim.params import SimSeatParams
+from regenctl.evaluation.bound import BoundParams, compute_bound, sim_for
+from regenctl.evaluation.compare import STANDARD_RANDOM_SCENARIO, STANDARD_SEED
+
+#: (plant, friction on, rate limit deg/s)
+CASES: tuple[tuple[str, bool, float], ...] = (
+    ("simplified", False, 100000.0),
+    ("simplified", False, 600.0),
+    ("integrated", False, 100000.0),
+    ("integrated", False, 600.0),
+    ("integrated", True, 100000.0),
+    ("integrated", True, 600.0),
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="evaluated s (after 5 s)")
+    ap.add_argument("--cases", default="all", help="indices into CASES, comma-separated")
+    ap.add_argument("--maxiter", type=int, default=None)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    idx = range(len(CASES)) if args.cases == "all" else [int(c) for c in args.cases.split(",")]
+    exc = parse_scenario(STANDARD_RANDOM_SCENARIO)
+    params = BoundParams() if args.maxiter is None else BoundParams(maxiter=args.maxiter)
+    print(f"cpus available: {len(os.sched_getaffinity(0))}; numba threads not used")
+    rows = []
+    for i in idx:
+        plant, friction, rate = CASES[i]
+        sim = sim_for(
+            SimSeatParams(plant=plant, seed=STANDARD_SEED),
+            no_friction=not friction,
+            rate_limit_deg_s=rate,
+        )
+        t0 = time.perf_counter()
+        res = compute_bound(sim, exc, args.duration, 5.0, 0.01, params)
+        wall = time.perf_counter() - t0
+        d = res.to_dict()
+        rows.append(d)
+        cmd = (
+            f"regenctl bound --config config/sim.yaml --plant {plant}"
+            f"{'' if friction else ' --no-friction'} --rate-limit {rate:g}"
+            f" --duration {args.duration:g}"
+        )
+        if args.json:
+            print(json.dumps(d))
+        else:
+            print(f"[{i}] {cmd}")
+            print("    " + res.text().replace("\n", "\n    "))
+            print(f"    wall {wall:.1f} s")
+    if not args.json:
+        print()
+        print(
+            "| plant | f0 (N) | rheostat (Ohm/s) | best fixed (Ohm) | a_w best fixed | a_w bound |"
+            " gain | start best-fixed | start mid-range | wall (s) |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for d in rows:
+            s = {x["name"]: x["true_aw"] for x in d["starts"]}
+            print(
+                f"| {d['plant']} | {d['friction_n']:g} | {d['rate_limit_ohm_s']:g} | "
+                f"{d['best_fixed_ohm']:.2f} | {d['best_fixed_aw']:.4f} | {d['bound_aw']:.4f} | "
+                f"{d['gain_pct']:+.1f} % | {s.get('best-fixed', float('nan')):.4f} | "
+                f"{s.get('mid-range', float('nan')):.4f} | {d['wall_s']:.0f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
