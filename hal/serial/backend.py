@@ -264,30 +264,13 @@ class SerialRheostatDrive(RheostatDrive):
             "last_error": self._last_error,
         }
 
-    # --- shutdown helper --------------------------------------------------------------------
+    # --- state -------------------------------------------------------------------------------
     def at_target(self, target_deg: float | None = None) -> bool:
         """True when the newest fresh measured angle is within ``angle_tolerance_deg`` of
         ``target_deg`` (default: the target the device last reported)."""
         target = self._target if target_deg is None else target_deg
         angle, health = self.feedback()
         return health == Health.OK and abs(angle - target) <= self.params.angle_tolerance_deg
-
-    def move_and_wait(self, angle_deg: float, timeout_s: float) -> bool:
-        """Command ``angle_deg`` repeatedly until the device reports it within
-        ``angle_tolerance_deg`` or ``timeout_s`` passes; True if reached.
-
-        Blocks up to ``timeout_s`` (for the shutdown path, not for the cycle); never raises for
-        line errors (they are counted).
-        """
-        end = self._now() + timeout_s
-        while True:
-            with contextlib.suppress(HalIOError):
-                self.command_angle(angle_deg)
-                if self.at_target(angle_deg):
-                    return True
-            if self._now() >= end:
-                return False
-            time.sleep(min(0.01, max(0.0, end - self._now())))
 
     # --- internals --------------------------------------------------------------------------
     def _attach(self, port: Any) -> None:
