@@ -91,6 +91,7 @@ FAULT_RHEOSTAT = 4
 FAULT_OVERRUN = 5
 FAULT_FROZEN = 6
 FAULT_AUX = 7
+FAULT_CONTROLLER = 8
 #: The telemetry ``fault`` column's codes.
 FAULT_NAMES: dict[int, str] = {
     FAULT_READ: "read_error",
@@ -100,6 +101,7 @@ FAULT_NAMES: dict[int, str] = {
     FAULT_OVERRUN: "overrun_storm",
     FAULT_FROZEN: "frozen_sensor",
     FAULT_AUX: "aux_channel",
+    FAULT_CONTROLLER: "controller_error",
 }
 _NAN = float("nan")
 _AUX_MASK = _ALL_MASK & ~_CONTROL_MASK
@@ -628,10 +630,13 @@ class ControlLoop:
                             cmd = controller.fail_safe(sample)
                         else:
                             cmd = controller.step(sample)
+                        if "controller_error" in faults.active:
+                            faults.clear("controller_error", deadline)
                     except Exception as exc:  # a controller bug must not stop it
                         faults.raise_(
                             "controller_error", deadline, error=f"{type(exc).__name__}: {exc}"
                         )
+                        fault = FAULT_CONTROLLER
                         cmd = controller.fail_safe(None)
                     if mask & _CONTROL_MASK:
                         fault = FAULT_SAMPLE
