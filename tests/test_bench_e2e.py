@@ -181,6 +181,8 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
     assert sim.returncode == 0, sim.stderr[-3000:]
     a_bench = _analyze(tel, bench_cfg)
     a_sim = _analyze(sim_tel, sim_cfg)
+    # write errors are excluded from the evaluation (short gaps bridged): most of it remains
+    assert a_bench["segments"]["evaluated_s"] >= 0.75 * (DURATION_S - SETTLE_S), a_bench
     fw_bench, fw_sim = a_bench["ride"]["fw_rms"], a_sim["ride"]["fw_rms"]
     print(
         f"bench fw_rms {fw_bench:.4f} m/s^2, simulate {fw_sim:.4f} m/s^2 "
