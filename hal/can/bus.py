@@ -4,10 +4,13 @@
 
 * ``drain()`` reads with ``recv(timeout=0)`` until nothing is waiting (at most
   ``max_frames_per_read`` frames), so a cycle takes what has arrived and goes on;
-* ``send()`` waits at most ``send_timeout_s`` for room in the transmit queue;
+* ``send()`` waits at most ``send_timeout_s`` for room in the transmit queue; a failed send
+  (timeout, full queue) fails that frame only, ``send_errors_to_reopen`` in a row count as a
+  bus fault;
 * an error frame (not bus-off) is counted and logged once until a good frame arrives
   (``can_bus_error`` kind ``error_frame``, then ``can_bus_error_cleared``);
-* a ``can.CanError`` from either (bus-off, adapter unplugged, socket error), or an error frame
+* a ``can.CanError`` from a receive (bus-off, adapter unplugged, socket error), such a run of
+  failed sends, or an error frame
   reporting bus-off, starts an *episode*: it is logged once (``can_bus_error``), the bus is shut
   down, and every ``recovery_interval_s`` a helper thread tries to open a new one. The caller's
   next drain/send after a successful re-open picks it up (``can_bus_recovered`` is logged, with the
@@ -145,6 +148,8 @@ class CanLink:
         self.rx_filtered = 0
         self.tx_frames = 0
         self.tx_errors = 0
+        self.tx_timeouts = 0
+        self._tx_fail_run = 0
         self.bus_errors = 0
         self.error_frames = 0
         self.bus_off = 0
@@ -167,6 +172,7 @@ class CanLink:
 
     def _install(self, bus: can.BusABC) -> None:
         self.bus = bus
+        self._tx_fail_run = 0
         self._soft_filter = _filters_in_software(bus)
         self.state = STATE_ACTIVE
 
@@ -361,16 +367,18 @@ class CanLink:
         )
         try:
             bus.send(msg, timeout=self.params.send_timeout_s)
-        except can.CanError as exc:
+        except Exception as exc:  # can.CanError, or OSError from a driver
             self.tx_errors += 1
-            self.bus_errors += 1
-            self._fault("send", f"{type(exc).__name__}: {exc}")
+            self._tx_fail_run += 1
+            detail = f"{type(exc).__name__}: {exc}"
+            self.last_error = detail
+            if isinstance(exc, can.CanTimeoutError):
+                self.tx_timeouts += 1
+            if self._tx_fail_run >= self.params.send_errors_to_reopen:
+                self.bus_errors += 1
+                self._fault("send", f"{self._tx_fail_run} sends failed in a row, last {detail}")
             return False
-        except Exception as exc:
-            self.tx_errors += 1
-            self.bus_errors += 1
-            self._fault("send", f"{type(exc).__name__}: {exc}")
-            return False
+        self._tx_fail_run = 0
         self.tx_frames += 1
         if self._recorder is not None:
             self._recorder.put(msg)
@@ -395,6 +403,7 @@ class CanLink:
             "rx_filtered": self.rx_filtered,
             "tx_frames": self.tx_frames,
             "tx_errors": self.tx_errors,
+            "tx_timeouts": self.tx_timeouts,
             "bus_errors": self.bus_errors,
             "error_frames": self.error_frames,
             "bus_off": self.bus_off,

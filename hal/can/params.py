@@ -136,6 +136,13 @@ class CanParams:
         lo=0.0,
         hi=0.005,
     )
+    send_errors_to_reopen: int = param(
+        5,
+        doc="consecutive failed sends (timeouts, full queue) that count as a bus fault and "
+        "re-open the bus; fewer only fail that command",
+        lo=1,
+        hi=1000,
+    )
     max_frames_per_read: int = param(
         256,
         doc="most frames drained from the bus per cycle (a flood cannot hold the cycle)",

@@ -161,11 +161,16 @@ def test_no_reopen_before_the_recovery_interval(setup) -> None:
 def test_send_error_starts_an_episode_and_a_failed_reopen_retries(setup) -> None:
     factory, clock, log, sensors, drive, _tx = setup
     factory.bus.fail_send = True
-    with pytest.raises(HalIOError):
+    for _ in range(4):  # a few failed sends fail those commands only
+        with pytest.raises(HalIOError, match="bus active"):
+            drive.command_angle(20.0)
+    assert log.names().count("can_bus_error") == 0
+    with pytest.raises(HalIOError):  # the fifth in a row is a bus fault
         drive.command_angle(20.0)
-    with pytest.raises(HalIOError):
+    with pytest.raises(HalIOError, match="bus down"):
         drive.command_angle(20.0)
     assert log.names().count("can_bus_error") == 1
+    assert sensors.diagnostics()["tx_errors"] == 6
     factory.refuse = True  # the adapter is still gone at the first attempt
     _recover(factory, clock, sensors)
     assert sensors.diagnostics()["bus_state"] == "down"
@@ -177,6 +182,18 @@ def test_send_error_starts_an_episode_and_a_failed_reopen_retries(setup) -> None
     drive.command_angle(20.0)
     assert log.names().count("can_bus_error") == 1
     assert log.names().count("can_bus_recovered") == 1
+
+
+def test_a_send_that_fails_once_does_not_drop_the_bus(setup) -> None:
+    factory, _clock, log, sensors, drive, _tx = setup
+    factory.bus.fail_send = True
+    with pytest.raises(HalIOError):
+        drive.command_angle(20.0)
+    factory.bus.fail_send = False
+    for _ in range(10):
+        drive.command_angle(20.0)
+    assert len(factory.bus.sent) == 10 and len(factory.buses) == 1
+    assert sensors.diagnostics()["bus_state"] == "active" and "can_bus_error" not in log.names()
 
 
 def test_bus_off_error_frame_reopens_the_bus(setup) -> None:
