@@ -17,6 +17,7 @@ kept by the source in :attr:`TraceSensorSource.recorded_commands` for comparison
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 from array import array
@@ -213,3 +214,36 @@ class RecordingDrive(RheostatDrive):
     def diagnostics(self) -> dict[str, int | float | str]:
         n = len(self.angle_deg)
         return {"commands": n, "last_angle_deg": self.angle_deg[-1] if n else math.nan}
+
+
+def compare_commands(source: TraceSensorSource, drive: RecordingDrive) -> dict[str, float | int]:
+    """The replayed commands against the ones recorded in the trace.
+
+    Each replayed command is compared with the latest recorded ``RHEO_CMD`` at or before it (the
+    command the vehicle's rheostat was following then). Returns the counts, and the RMS and
+    largest absolute difference, deg (NaN when either side has no commands).
+    """
+    rec_t, rec_a = source.recorded_t, source.recorded_angle
+    out: dict[str, float | int] = {
+        "recorded_commands": len(rec_a),
+        "replayed_commands": len(drive.angle_deg),
+        "command_rms_diff_deg": math.nan,
+        "command_max_diff_deg": math.nan,
+    }
+    if not rec_a or not drive.angle_deg:
+        return out
+    sq = 0.0
+    worst = 0.0
+    n = 0
+    for t, a in zip(drive.t_s, drive.angle_deg, strict=True):
+        i = bisect.bisect_right(rec_t, t) - 1
+        if i < 0:
+            continue
+        d = abs(a - rec_a[i])
+        sq += d * d
+        worst = max(worst, d)
+        n += 1
+    if n:
+        out["command_rms_diff_deg"] = math.sqrt(sq / n)
+        out["command_max_diff_deg"] = worst
+    return out

@@ -10,7 +10,7 @@ import pytest
 
 from hal.base import HalInitError, Health, VirtualClock
 from hal.can.codec import FrameCodec
-from hal.can.replay import RecordingDrive, TraceSensorSource, trace_duration_s
+from hal.can.replay import RecordingDrive, TraceSensorSource, compare_commands, trace_duration_s
 
 from .conftest import DBC, make_params
 from .test_backend import Rig
@@ -113,6 +113,11 @@ def test_replay_steps_through_the_trace_in_trace_time(tmp_path: Path, suffix: st
     assert len(src.recorded_angle) == 94
     assert src.recorded_angle[0] == pytest.approx(40.0)
     assert len(drive.angle_deg) == 105 and drive.feedback()[1] == Health.MISSING
+    cmp = compare_commands(src, drive)
+    assert cmp["recorded_commands"] == 94 and cmp["replayed_commands"] == 105
+    # recorded 40 + (k % 10) deg against a constant 12 deg: every difference is 28..37 deg
+    assert 28.0 <= cmp["command_rms_diff_deg"] <= 37.0
+    assert cmp["command_max_diff_deg"] == pytest.approx(37.0, abs=0.01)
 
 
 def test_replay_of_a_missing_or_empty_trace_is_an_init_error(tmp_path: Path) -> None:

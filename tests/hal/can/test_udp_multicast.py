@@ -64,3 +64,67 @@ def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
         drive.close()
         sensors.close()
         node.close()
+
+
+def test_python_can_logger_records_the_bus_and_cantools_decodes_it(tmp_path) -> None:
+    """The README's outside-tool commands: ``python -m can.logger`` on the bench bus, then
+    ``cantools decode config/seat.dbc`` on its candump-format file."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pid = os.getpid()
+    group, port = f"239.74.163.{150 + pid % 50}", 46000 + pid % 1000
+    log_file = tmp_path / "bench.log"
+    logger = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "can.logger",
+            "-i",
+            "udp_multicast",
+            "-c",
+            group,
+            "--bus-kwargs",
+            f"port={port}",
+            "-f",
+            str(log_file),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        banner = ""
+        for _ in range(20):  # "Connected to ...", then "Can Logger (Started on ...)"
+            line = logger.stdout.readline()
+            banner += line
+            if "Started" in line or not line:
+                break
+        if "Started" not in banner:
+            pytest.skip(f"python -m can.logger could not listen on {group}: {banner.strip()}")
+        params = make_params(
+            interface="udp_multicast", channel=group, bus_options=(f"port={port}",)
+        )
+        with SeatCanNode(params) as node:
+            for k in range(5):
+                node.publish(**{**VALUES, "deflection_m": 0.001 * k})
+                time.sleep(0.01)
+        time.sleep(0.2)
+    finally:
+        logger.send_signal(signal.SIGINT)  # can.logger finishes its file on Ctrl-C
+        logger.communicate(timeout=30)
+    text = log_file.read_text()
+    assert text.count(" 110#") == 5 and text.count(" 140#") == 5
+    exe = Path(sys.executable).with_name("cantools")
+    out = subprocess.run(
+        [str(exe), "decode", "--single-line", str(Path(__file__).parents[3] / "config/seat.dbc")],
+        input=text,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    assert out.count("LASER_DEFLECTION(") == 5 and out.count("RHEO_STATUS(") == 5
+    assert "Deflection: 0.004 m" in out
