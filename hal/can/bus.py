@@ -16,6 +16,10 @@
   next drain/send after a successful re-open picks it up (``can_bus_recovered`` is logged, with the
   time it was down). While down, drains return nothing and sends fail at once.
 
+On socketcan the controller's own bus-off recovery is the kernel's: configure it with
+``ip link set can0 type can bitrate 500000 restart-ms 100``; re-opening the socket then finds a
+restarted controller. python-can's socketcan socket receives error frames (bus-off among them).
+
 Receive filters: the ids to accept are passed to python-can as ``can_filters`` when the interface
 filters in the kernel or hardware (it overrides ``BusABC._apply_filters``: socketcan, kvaser,
 vector, ...). For interfaces that filter in software (virtual, udp_multicast) the ids are
