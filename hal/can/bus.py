@@ -10,11 +10,12 @@
 * an error frame (not bus-off) is counted and logged once until a good frame arrives
   (``can_bus_error`` kind ``error_frame``, then ``can_bus_error_cleared``);
 * a ``can.CanError`` from a receive (bus-off, adapter unplugged, socket error), such a run of
-  failed sends, or an error frame
-  reporting bus-off, starts an *episode*: it is logged once (``can_bus_error``), the bus is shut
-  down, and every ``recovery_interval_s`` a helper thread tries to open a new one. The caller's
-  next drain/send after a successful re-open picks it up (``can_bus_recovered`` is logged, with the
-  time it was down). While down, drains return nothing and sends fail at once.
+  failed sends, or an error frame reporting bus-off, starts an *episode*: it is logged once
+  (``can_bus_error``), the bus is shut down, and every ``recovery_interval_s`` a helper thread
+  tries to open a new one. The caller's next drain/send after a successful re-open picks it up;
+  the episode ends (``can_bus_recovered``, with the time it was down) with the first frame
+  received or sent through the new bus, so an adapter that opens but fails again stays one
+  episode. While down, drains return nothing and sends fail at once.
 
 On socketcan the controller's own bus-off recovery is the kernel's: configure it with
 ``ip link set can0 type can bitrate 500000 restart-ms 100``; re-opening the socket then finds a
@@ -147,6 +148,7 @@ class CanLink:
         self._pending_error = ""
         self.last_error = ""
         self._error_frame_episode = False
+        self._recovering = False  # down, or re-opened with no frame through it yet
         # counters
         self.rx_frames = 0
         self.rx_filtered = 0
@@ -229,13 +231,16 @@ class CanLink:
         if self.state == STATE_DOWN:
             return
         now = self._now()
-        self.episodes += 1
-        self._down_since = now
         self._next_try = now + self.params.recovery_interval_s
         bus, self.bus = self.bus, None
         self.state = STATE_DOWN
         if bus is not None:
             self._shutdown_bus(bus)
+        if self._recovering:  # a re-opened bus that failed before any traffic: same episode
+            return
+        self.episodes += 1
+        self._down_since = now
+        self._recovering = True
         if self._log is not None:
             self._log.warning(
                 "can_bus_error",
@@ -263,14 +268,6 @@ class CanLink:
             if bus is not None:
                 self._install(bus)
                 self.reopens += 1
-                if self._log is not None:
-                    self._log.info(
-                        "can_bus_recovered",
-                        interface=self.params.interface,
-                        channel=self.params.channel,
-                        down_s=round(self._now() - self._down_since, 3),
-                        attempts=self.reopen_attempts,
-                    )
                 return
             self.last_error = self._pending_error
             self._next_try = self._now() + self.params.recovery_interval_s
@@ -279,6 +276,18 @@ class CanLink:
             self.reopen_attempts += 1
             self._reopen = threading.Thread(target=self._try_reopen, name="can-reopen", daemon=True)
             self._reopen.start()
+
+    def _recovered(self) -> None:
+        """The first frame through a re-opened bus ends the episode."""
+        self._recovering = False
+        if self._log is not None:
+            self._log.info(
+                "can_bus_recovered",
+                interface=self.params.interface,
+                channel=self.params.channel,
+                down_s=round(self._now() - self._down_since, 3),
+                attempts=self.reopen_attempts,
+            )
 
     def wait_reopen(self, timeout_s: float = 5.0) -> None:
         """Wait for a running re-open attempt to finish (for tests and orderly shutdown)."""
@@ -314,6 +323,8 @@ class CanLink:
                 break
             if msg is None:
                 break
+            if self._recovering:
+                self._recovered()
             msg.is_rx = True  # some interfaces (virtual) pass on the sender's flag
             if rec is not None:
                 rec.put(msg)
@@ -384,6 +395,8 @@ class CanLink:
             return False
         self._tx_fail_run = 0
         self.tx_frames += 1
+        if self._recovering:
+            self._recovered()
         if self._recorder is not None:
             self._recorder.put(msg)
         return True

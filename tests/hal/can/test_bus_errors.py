@@ -134,11 +134,12 @@ def test_receive_error_is_logged_once_and_the_bus_reopened(setup) -> None:
     assert sensors.diagnostics()["bus_state"] == "down"
     _recover(factory, clock, sensors)
     assert len(factory.buses) == 2
-    assert "can_bus_recovered" in log.names()
     assert sensors.diagnostics()["bus_state"] == "active"
+    assert "can_bus_recovered" not in log.names()  # not before a frame came through
     clock.advance(0.01)
     _feed(factory.bus, tx)
     assert sensors.read().healthy
+    assert log.names().count("can_bus_recovered") == 1
     drive.command_angle(10.0)
     assert len(factory.bus.sent) == 1
     d = sensors.diagnostics()
@@ -194,6 +195,24 @@ def test_a_send_that_fails_once_does_not_drop_the_bus(setup) -> None:
         drive.command_angle(20.0)
     assert len(factory.bus.sent) == 10 and len(factory.buses) == 1
     assert sensors.diagnostics()["bus_state"] == "active" and "can_bus_error" not in log.names()
+
+
+def test_a_reopened_bus_that_fails_again_is_the_same_episode(setup) -> None:
+    factory, clock, log, sensors, _drive, tx = setup
+    factory.bus.fail_recv = True
+    sensors.read()
+    for _ in range(3):  # each re-opened bus fails at once
+        _recover(factory, clock, sensors)
+        factory.bus.fail_recv = True
+        sensors.read()
+    assert len(factory.buses) == 4
+    assert log.names().count("can_bus_error") == 1
+    _recover(factory, clock, sensors)
+    _feed(factory.bus, tx)
+    assert sensors.read().healthy
+    d = sensors.diagnostics()
+    assert d["error_episodes"] == 1 and d["reopens"] == 4
+    assert log.names().count("can_bus_recovered") == 1
 
 
 def test_bus_off_error_frame_reopens_the_bus(setup) -> None:

@@ -1,0 +1,180 @@
+"""The control loop with its sensors and rheostat on CAN (python-can virtual, virtual time):
+a run of corrupted frames takes the control channels stale, the loop fails safe and logs it,
+then control resumes; the seat side receives every command."""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from hal.base import Health, VirtualClock
+from hal.can.backend import create
+from hal.can.node import SeatCanNode
+from hal.registry import BuildContext
+from regenctl import app
+from regenctl.config import Config
+from regenctl.control.mapping import Branch
+
+from .conftest import make_params
+from .test_bus_errors import RecordingLog
+
+PERIOD = 0.01
+
+
+def _publish(node: SeatCanNode, state: dict) -> None:
+    """The seat of these tests: a 1.5 Hz sine, an ideal rheostat at the last command."""
+    t = state["k"] * PERIOD
+    w = 2 * math.pi * 1.5
+    node.publish(
+        deflection_m=0.01 * math.sin(w * t),
+        seat_acc_mps2=-0.01 * w * w * math.sin(w * t),
+        base_acc_mps2=0.3 * math.sin(w * t),
+        current_a=0.1 + 0.05 * math.cos(w * t),
+        voltage_v=2.0 + math.cos(w * t),
+        rheostat_angle_deg=state["angle"],
+    )
+
+
+def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
+    cfg = Config()
+    params = make_params()
+    clock = VirtualClock(0.0)
+    log = RecordingLog()
+    ctx = BuildContext(clock=clock, period_s=PERIOD, log=log)
+    sensors = create("sensors", params, ctx)
+    drive = create("rheostat", params, ctx)
+    node = SeatCanNode(params)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    state = {"angle": 100.0, "k": 0}
+    snaps = []
+    commands = []
+
+    def publish() -> None:
+        _publish(node, state)
+
+    def after_cycle(snap) -> None:
+        snaps.append(snap)
+        cmd = node.poll_command()
+        if cmd is not None:
+            commands.append(cmd)
+            state["angle"] = cmd  # an ideal rheostat
+        state["k"] += 1
+        if state["k"] == 150:
+            node.inject("IMU_ACCEL", "corrupt", count=20)
+        publish()
+
+    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
+    loop.after_cycle = after_cycle
+    node.open()
+    sensors.open()
+    drive.open()
+    try:
+        publish()
+        result = loop.run(4.0)
+    finally:
+        drive.close()
+        sensors.close()
+        node.close()
+    assert result.cycles == 400 and result.missed_deadlines == 0
+    fault = [s for s in snaps[150:175] if s.branch == Branch.FAIL_SAFE]
+    assert len(fault) >= 15
+    assert all(s.health[1] == Health.STALE for s in fault)
+    before = snaps[50:150]
+    after = snaps[200:]
+    assert not any(s.branch == Branch.FAIL_SAFE for s in before + after)
+    assert all(not any(s.health) for s in after)
+    assert len(commands) == 400  # every cycle's command reached the seat side
+    assert sensors.diagnostics()["IMU_ACCEL.corrupted"] == 20
+    names = [e for _, e, _ in log.events]
+    assert "can_bus_error" not in names
+    events = [(e, kw) for _, e, kw in log.events if e.startswith("fault")]
+    assert [(e, kw["fault"]) for e, kw in events] == [
+        ("fault", "unhealthy_sample"),
+        ("fault_cleared", "unhealthy_sample"),
+    ]
+    assert events[0][1]["channels"] == ["seat_acc", "base_acc"]
+
+
+class FlakyVirtualBus(can.BusABC):
+    """A python-can virtual bus that can be made to fail like an unplugged adapter."""
+
+    fail = False  # class-wide: the re-opened bus fails too while set
+
+    def __init__(self, channel: str, **kwargs: object) -> None:
+        super().__init__(channel=channel)
+        self._bus = can.Bus(interface="virtual", channel=channel)
+
+    def _recv_internal(self, timeout):
+        if FlakyVirtualBus.fail:
+            raise can.CanOperationError("adapter unplugged (test)")
+        return self._bus.recv(timeout=timeout), False
+
+    def send(self, msg, timeout=None):
+        if FlakyVirtualBus.fail:
+            raise can.CanOperationError("adapter unplugged (test)")
+        self._bus.send(msg, timeout=timeout)
+
+    def shutdown(self):
+        self._bus.shutdown()
+        super().shutdown()
+
+
+def test_loop_rides_out_a_bus_failure_and_recovers_without_restart() -> None:
+    cfg = Config()
+    params = make_params(recovery_interval_s=0.2)
+    clock = VirtualClock(0.0)
+    log = RecordingLog()
+    ctx = BuildContext(
+        clock=clock,
+        period_s=PERIOD,
+        log=log,
+        options={"can.bus_factory": lambda interface, channel, **kw: FlakyVirtualBus(channel)},
+    )
+    sensors = create("sensors", params, ctx)
+    drive = create("rheostat", params, ctx)
+    node = SeatCanNode(params)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    state = {"angle": 100.0, "k": 0}
+    snaps = []
+
+    def after_cycle(snap) -> None:
+        snaps.append(snap)
+        cmd = node.poll_command()
+        if cmd is not None:
+            state["angle"] = cmd
+        state["k"] += 1
+        if state["k"] == 150:
+            FlakyVirtualBus.fail = True
+        if state["k"] == 200:
+            FlakyVirtualBus.fail = False
+        sensors.session.link.wait_reopen()  # a re-open attempt finishes within the cycle
+        _publish(node, state)
+
+    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
+    loop.after_cycle = after_cycle
+    FlakyVirtualBus.fail = False
+    node.open()
+    sensors.open()
+    drive.open()
+    try:
+        _publish(node, state)
+        result = loop.run(4.0)
+        d = sensors.diagnostics()
+    finally:
+        FlakyVirtualBus.fail = False
+        drive.close()
+        sensors.close()
+        node.close()
+    assert result.cycles == 400 and result.missed_deadlines == 0
+    down = snaps[152:195]
+    assert all(s.branch == Branch.FAIL_SAFE for s in down)
+    assert all(Health.STALE in s.health for s in down)
+    assert not any(s.branch == Branch.FAIL_SAFE for s in snaps[300:])
+    assert d["bus_state"] == "active" and d["error_episodes"] == 1
+    assert d["reopens"] >= 2  # re-opened while the adapter was still failing, then for good
+    names = [e for _, e, _ in log.events]
+    assert names.count("can_bus_error") == 1 and names.count("can_bus_recovered") == 1
+    assert result.faults.get("write_error", 0) >= 1 or any(
+        kw.get("fault") == "write_error" for _, e, kw in log.events
+    ), result.faults
