@@ -75,6 +75,8 @@ class TraceSensorSource(SensorSource):
         self.last_ts: float | None = None
         self.frames_read = 0
         self.finished = False
+        #: why the trace ended early (a damaged file), "" when it was read to its end
+        self.error = ""
         #: (clock time, angle deg) of the RHEO_CMD frames in the trace
         self.recorded_t = array("d")
         self.recorded_angle = array("d")
@@ -87,7 +89,8 @@ class TraceSensorSource(SensorSource):
             self._reader = can.LogReader(self.path)
             self._it = iter(self._reader)
             self._next = self._pull()
-        except HalIOError:
+        except HalInitError:
+            self.close()
             raise
         except Exception as exc:  # OSError, ValueError (unknown suffix), parse errors
             self.close()
@@ -98,13 +101,18 @@ class TraceSensorSource(SensorSource):
         self.first_ts = self._next.timestamp
 
     def _pull(self) -> can.Message | None:
+        """The next frame; None at the end. A file damaged part-way ends the trace there (the
+        reason is kept in :attr:`error`); damage before the first frame is an init error."""
         assert self._it is not None
         try:
             return next(self._it)
         except StopIteration:
             return None
-        except Exception as exc:  # a damaged file part-way through
-            raise HalIOError(f"CAN trace {self.path!r}: {exc}") from exc
+        except Exception as exc:
+            if self.first_ts is None:
+                raise HalInitError(f"cannot read CAN trace {self.path!r}: {exc}") from exc
+            self.error = f"{type(exc).__name__}: {exc}"
+            return None
 
     def close(self) -> None:
         reader, self._reader = self._reader, None
@@ -169,6 +177,7 @@ class TraceSensorSource(SensorSource):
             "trace": self.path,
             "frames_read": self.frames_read,
             "finished": int(self.finished),
+            "trace_error": self.error,
         }
         d.update(self.codec.stats_dict())
         return d

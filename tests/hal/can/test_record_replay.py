@@ -161,3 +161,23 @@ def test_live_recording_replays_to_the_same_values(tmp_path: Path) -> None:
     assert replayed == pytest.approx([*live, 0.0123], abs=1e-5)
     d = src.diagnostics()
     assert d["LASER_DEFLECTION.lost"] == 0 and d["LOAD_POWER.corrupted"] == 1
+
+
+def test_a_trace_damaged_part_way_ends_there_with_the_reason(tmp_path: Path) -> None:
+    path = tmp_path / "cut.asc"
+    _write_trace(path, _drive(1765830000.0, 30))
+    lines = path.read_text().splitlines(keepends=True)
+    body = [i for i, line in enumerate(lines) if " Rx " in line]
+    lines[body[60]] = " 0.601000 1  110 Rx d 4 ZZ\n"  # a garbled line part-way
+    path.write_text("".join(lines))
+    clock = VirtualClock()
+    ended = []
+    src = TraceSensorSource(path, make_params(), clock, on_end=lambda: ended.append(1))
+    src.open()
+    for _ in range(40):
+        src.read()
+        clock.advance(0.01)
+    src.close()
+    assert ended == [1] and src.finished
+    assert src.frames_read == 60  # the frames before the damage
+    assert "ZZ" in src.error and src.diagnostics()["trace_error"] == src.error
