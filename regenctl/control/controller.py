@@ -24,11 +24,14 @@ protection; :meth:`Controller.swap_law` and :meth:`Controller.set_gains` are sho
 They may come from another thread (hot reload): they are stored and take effect at the start of
 the next cycle, all together.
 
-End-stop protection (:class:`EndStopParams`, off unless enabled): inside ``zone_m`` of either
-end of the stroke, moving toward that end (h' pointing outward), a fixed or force law's
-resistance is replaced by ``r_min`` (the hardest the seat can be, Eq. 11-12) so the seat
-stiffens before it hits the stop; outside the zones nothing changes. The fail-safe is kept as it
-is (no trustworthy estimate then).
+End-stop protection (:class:`EndStopParams`, off unless enabled): while the seat moves toward an
+end of the stroke with enough energy to reach that end's zone (the last ``zone_m``), a fixed or
+force law's resistance is replaced by ``r_min`` (the hardest the seat can be, Eq. 11-12) so the
+seat stiffens before it hits the stop. The reach is the undamped swing amplitude
+A = sqrt(h^2 + (h'/w)^2), w = sqrt(k0 / m) (Eq. 11 at its softest): it acts early enough for the
+rheostat's travel (50 to 0 Ohm takes 170 ms at 600 deg/s), and a motion whose swing stays clear
+of the zones, the middle of the stroke, is never touched. The fail-safe is kept as it is (no
+trustworthy estimate then).
 """
 
 from __future__ import annotations
@@ -65,12 +68,12 @@ class EndStopParams:
         0.06, unit="m", lo=0.0, hi=0.5, live=True, doc="upper end of the stroke, h (m)"
     )
     zone_m: float = param(
-        0.012,
+        0.004,
         unit="m",
         lo=0.0,
         hi=0.25,
         live=True,
-        doc="distance from each end inside which an outward motion gets r_min",
+        doc="the last part of the stroke at each end a swing must not reach at the law's Re",
     )
 
     def __post_init__(self) -> None:
@@ -165,7 +168,7 @@ class Controller:
         self._law = law
         self._pending: _Live | None = None
         self.end_stop = end_stop or EndStopParams()
-        self._zone_lo = self._zone_hi = 0.0
+        self._reach2_lo = self._reach2_hi = self._reach2_min = self._inv_omega = 0.0
         self._set_end_stop(self.end_stop)
         #: Cycles in which end-stop protection replaced the law's resistance.
         self.end_stop_cycles = 0
@@ -223,10 +226,14 @@ class Controller:
 
     def _set_end_stop(self, p: EndStopParams) -> None:
         self.end_stop = p
+        m = self.model
+        self._inv_omega = math.sqrt(m.mass_kg / m.k0) if m.k0 > 0 else 0.0
         if p.enabled:
-            self._zone_lo, self._zone_hi = p.lo_m + p.zone_m, p.hi_m - p.zone_m
+            lo, hi = -(p.lo_m + p.zone_m), p.hi_m - p.zone_m  # distances from h = 0
+            self._reach2_lo, self._reach2_hi = lo * lo, hi * hi
         else:
-            self._zone_lo, self._zone_hi = -math.inf, math.inf
+            self._reach2_lo = self._reach2_hi = math.inf
+        self._reach2_min = min(self._reach2_lo, self._reach2_hi)
 
     def _apply_pending(self) -> None:
         pending = self._pending
@@ -240,13 +247,15 @@ class Controller:
                 self._set_end_stop(pending.end_stop)
 
     def _guard(self, re: float, branch: int) -> tuple[float, int]:
-        """End-stop protection: r_min (branch HARD_LIMIT) when moving outward in a zone."""
+        """End-stop protection: r_min (branch HARD_LIMIT) while the seat moves toward an end
+        with a swing amplitude that reaches that end's zone."""
         est = self.estimator
         h = est.h_m
-        if self._zone_lo < h < self._zone_hi or not est.initialised:
+        v = est.h_dot_mps * self._inv_omega
+        a2 = h * h + v * v  # squared swing amplitude, m^2 (NaN fails every test below)
+        if not a2 >= self._reach2_min or not est.initialised:
             return re, branch
-        hd = est.h_dot_mps
-        if (h >= self._zone_hi and hd > 0.0) or (h <= self._zone_lo and hd < 0.0):
+        if (v > 0.0 and a2 >= self._reach2_hi) or (v < 0.0 and a2 >= self._reach2_lo):
             self.end_stop_cycles += 1
             return self.model.r_min, _HARD_LIMIT
         return re, branch
