@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import os
 import select
 import socket
 import threading
@@ -116,6 +117,7 @@ class SerialRheostatDrive(RheostatDrive):
         self.reconnects = 0
         self.port_losses = 0
         self.open_failures = 0
+        self.writes_blocked = 0
         self.commands = 0
         self.commands_failed = 0
         self.fault_replies = 0
@@ -248,6 +250,7 @@ class SerialRheostatDrive(RheostatDrive):
             "port_losses": self.port_losses,
             "reconnects": self.reconnects,
             "open_failures": self.open_failures,
+            "writes_blocked": self.writes_blocked,
             "fault_replies": self.fault_replies,
             "stall_replies": self.stall_replies,
             "device_rx_errors": self._device_rx_errors,
@@ -275,7 +278,9 @@ class SerialRheostatDrive(RheostatDrive):
     # --- internals --------------------------------------------------------------------------
     def _attach(self, port: Any) -> None:
         self._port = port
-        self._fd = _fileno(port)
+        self._fd = fd = _fileno(port)
+        if fd is not None:
+            os.set_blocking(fd, False)  # pyserial opens ttys O_NONBLOCK; make sure of it
         self._scanner.flush()
         with contextlib.suppress(Exception):
             port.reset_input_buffer()
@@ -382,12 +387,10 @@ class SerialRheostatDrive(RheostatDrive):
         self._seq = seq = (self._seq + 1) & 0xFF
         frame = encode_request(seq, cmd, angle_deg)
         t_sent = self._now()
-        try:
-            port.write(frame)
-        except serial.SerialTimeoutException:
+        fd = self._fd
+        if not self._send(port, fd, frame):
             return None  # output blocked (device not reading): a timeout, not a lost port
         self.requests += 1
-        fd = self._fd
         while True:
             reply = self._drain(port, seq, cmd)
             if reply is not None:
@@ -404,6 +407,25 @@ class SerialRheostatDrive(RheostatDrive):
                 select.select([fd], [], [], left)
             else:
                 time.sleep(min(_POLL_S, left))  # in-process ports only (loop://)
+
+    def _send(self, port: Any, fd: int | None, frame: bytes) -> bool:
+        """Write one frame without ever waiting; False when the output is full.
+
+        With a descriptor (tty, pty, socket; non-blocking) one ``os.write``: pyserial's own
+        write with a timeout selects again after a complete write and may report a timeout for
+        data that went out. Ports without one (``loop://``) never block.
+        """
+        if fd is None:
+            port.write(frame)
+            return True
+        try:
+            n = os.write(fd, frame)
+        except BlockingIOError:
+            n = 0
+        if n == len(frame):
+            return True
+        self.writes_blocked += 1
+        return False
 
     def _drain(self, port: Any, seq: int | None, cmd: int = -1) -> Reply | None:
         """Read what is there; handle every complete frame; return the reply to request

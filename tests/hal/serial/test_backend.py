@@ -32,7 +32,7 @@ from hal.serial.protocol import (
     encode_reply,
     encode_request,
 )
-from hal.serial.server import RheostatServer, byte_time_s
+from hal.serial.server import RheostatServer, byte_time_s, open_pty_pair
 
 from .conftest import FakeClock, Motor, ScriptedPort, params, start_device
 
@@ -418,3 +418,29 @@ def test_the_device_counts_bad_requests_and_reports_them(device):
     (_sof, frame), *_ = FrameScanner({REPLY_SOF: REPLY_LEN}).feed(raw)
     reply = decode_reply(frame)
     assert reply.seq == 5 and reply.rx_errors == 3 == device.server.rx_errors
+
+
+def test_a_device_that_reads_nothing_blocks_no_command(tmp_path):
+    """The line's output buffer is full (the device stopped reading): never wait on the write."""
+    master, _slave = open_pty_pair(os.fspath(tmp_path / "rheostat"))
+    filler = os.open(master.link_path, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    try:
+        for chunk in (1024, 1):  # fill it to the last byte
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    os.write(filler, b"\0" * chunk)
+        drive = SerialRheostatDrive(params(master.link_path))
+        drive.open()
+        for _ in range(5):
+            t0 = time.monotonic()
+            with pytest.raises(HalTimeout):
+                drive.command_angle(10.0)
+            assert time.monotonic() - t0 < HANG_GUARD_S
+            if drive.diagnostics()["writes_blocked"]:
+                break
+        diag = drive.diagnostics()
+        assert diag["writes_blocked"] >= 1 and diag["connected"] == 1
+        drive.close()
+    finally:
+        os.close(filler)
+        master.close()
