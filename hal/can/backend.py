@@ -12,6 +12,11 @@ When both roles are on CAN they share one :class:`CanSession` (one bus, one set 
 through ``ctx.shared["can"]``. Freshness uses ``ctx.clock.now()`` (the loop's clock): a frame is
 stamped with the clock's time when it is drained.
 
+Latency: the drive records, for each command, the time from the receive timestamp of the newest
+sensor frame before it to the moment the command left (``rx_to_tx_p50_us``/``_p99_us`` in
+``diagnostics()``, over the last 4096 commands): the "sensor frame arrival -> command leaving"
+figure of the daemon's CAN path, read from a running daemon.
+
 Bus errors and bus-off never stop the loop: the link logs the episode once, re-opens the bus
 every ``recovery_interval_s`` from a helper thread, and meanwhile reads return stale channels and
 commands raise :class:`hal.base.HalIOError` (the loop records it and commands again next cycle).
@@ -20,6 +25,8 @@ commands raise :class:`hal.base.HalIOError` (the loop records it and commands ag
 from __future__ import annotations
 
 import math
+import time
+from array import array
 from typing import Any
 
 from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
@@ -65,6 +72,10 @@ class CanSession:
         self.cmd_lo = cmd_sig.minimum
         self.cmd_hi = cmd_sig.maximum
         self._users = 0
+        #: receive timestamp (msg.timestamp, s) of the newest sensor frame not yet followed by
+        #: a command; NaN once a command went out after it
+        self.rx_stamp = math.nan
+        self.latency = LatencyRing()
 
     def acquire(self) -> None:
         """Open the bus for one more user (the first opens it). Raises HalInitError."""
@@ -86,16 +97,66 @@ class CanSession:
             return
         now = self.clock.now()
         frame = self.receiver.frame
+        stamp = self.rx_stamp
         for msg in msgs:
             if not msg.is_error_frame:
                 frame(msg.arbitration_id, msg.data, msg.dlc, now)
+                if not stamp >= msg.timestamp:  # also when stamp is NaN
+                    stamp = msg.timestamp
+        self.rx_stamp = stamp
+
+    def sent_command(self) -> None:
+        """A command went out: record the time since the newest frame received before it."""
+        stamp = self.rx_stamp
+        if stamp == stamp:
+            self.rx_stamp = math.nan
+            self.latency.add(time.time() - stamp)
 
     def diagnostics(self) -> dict[str, int | float | str]:
         d = self.link.diagnostics()
         d.update(self.codec.stats_dict())
         st = self.receiver.rheostat_status
         d["rheostat_status"] = "none" if st is None else str(st)
+        d.update(self.latency.summary())
         return d
+
+
+class LatencyRing:
+    """The last ``size`` frame-arrival -> command-sent times, s, with percentiles on demand.
+
+    The arrival is the frame's receive timestamp from python-can (``Message.timestamp``: the
+    kernel's receive time on socketcan and udp_multicast, the send time on virtual), the
+    departure ``time.time()`` right after ``bus.send`` returned. Interfaces whose timestamps
+    are not on the wall clock (some vendors' hardware clocks) give values outside [0, 1) s,
+    which are counted as ``rx_to_tx_discarded`` instead.
+    """
+
+    def __init__(self, size: int = 4096) -> None:
+        self._buf = array("d", bytes(8 * size))
+        self._size = size
+        self._n = 0
+        self.discarded = 0
+
+    def add(self, dt_s: float) -> None:
+        if not 0.0 <= dt_s < 1.0:
+            self.discarded += 1
+            return
+        self._buf[self._n % self._size] = dt_s
+        self._n += 1
+
+    def summary(self) -> dict[str, int | float]:
+        """``rx_to_tx_n``, ``rx_to_tx_p50_us``, ``rx_to_tx_p99_us``, ``rx_to_tx_max_us`` over
+        the last ``size`` commands (NaN when none), ``rx_to_tx_discarded``."""
+        n = min(self._n, self._size)
+        xs = sorted(self._buf[:n])
+        out: dict[str, int | float] = {"rx_to_tx_n": self._n, "rx_to_tx_discarded": self.discarded}
+        if xs:
+            out["rx_to_tx_p50_us"] = round(xs[n // 2] * 1e6, 1)
+            out["rx_to_tx_p99_us"] = round(xs[min(n - 1, int(0.99 * n))] * 1e6, 1)
+            out["rx_to_tx_max_us"] = round(xs[-1] * 1e6, 1)
+        else:
+            out["rx_to_tx_p50_us"] = out["rx_to_tx_p99_us"] = out["rx_to_tx_max_us"] = math.nan
+        return out
 
 
 class CanSensorSource(SensorSource):
@@ -161,6 +222,7 @@ class CanRheostatDrive(RheostatDrive):
             raise HalIOError(
                 f"CAN rheostat command not sent (bus {s.link.state}: {s.link.last_error})"
             )
+        s.sent_command()
         self.commands_sent += 1
 
     def feedback(self) -> tuple[float, Health]:

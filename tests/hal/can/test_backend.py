@@ -222,3 +222,17 @@ def test_freshness_timeout_is_per_channel() -> None:
         assert s.channel_health("seat_acc") == Health.OK
     finally:
         r.close()
+
+
+def test_frame_arrival_to_command_latency_is_recorded(rig: Rig) -> None:
+    d = rig.drive.diagnostics()
+    assert d["rx_to_tx_n"] == 0 and math.isnan(d["rx_to_tx_p50_us"])
+    rig.drive.command_angle(10.0)  # no frame before it: nothing to measure
+    assert rig.drive.diagnostics()["rx_to_tx_n"] == 0
+    for _ in range(5):
+        rig.step()
+        rig.drive.command_angle(10.0)
+        rig.drive.command_angle(11.0)  # a second command after the same frames: not counted
+    d = rig.drive.diagnostics()
+    assert d["rx_to_tx_n"] == 5 and d["rx_to_tx_discarded"] == 0
+    assert 0.0 <= d["rx_to_tx_p50_us"] <= d["rx_to_tx_p99_us"] <= d["rx_to_tx_max_us"] < 1e6
