@@ -131,7 +131,7 @@ def _serial_rig(tmp_path: Path) -> Rig:
     server = RheostatServer(master, set_angle, lambda: (state["angle"], int(Status.REACHED)))
     server.start()
     clock = VirtualClock()
-    ctx = registry.BuildContext(clock, PERIOD)
+    ctx = registry.BuildContext(clock, 0.2)  # a slow loop, for the generous budget below
     sensors = registry.create("sensors", "sim", SimSeatParams(), ctx)
     # Generous reply timeouts: the contract is about behaviour, and a shared VM stalls for
     # tens of ms (the driver's timing is tested in tests/hal/serial).
