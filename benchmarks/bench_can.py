@@ -14,12 +14,15 @@ Prints figures, asserts nothing (speed goals live here, not in the unit tests).
    (the bench's end-to-end figure, with the controller and the loop's grid, is measured by the
    bench's own benchmark).
 
+Each part starts with ``gc.collect(); gc.freeze()``, as ``ControlLoop.run`` does.
+
 Usage: ``.venv/bin/python benchmarks/bench_can.py [--cycles N]``
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import multiprocessing as mp
 import os
 import select
@@ -70,6 +73,8 @@ def bench_codec(n: int) -> None:
     values = {"SeatAcc": 0.5, "BaseAcc": -0.4}
     enc, dec = [], []
     perf = time.perf_counter
+    gc.collect()
+    gc.freeze()
     for _ in range(n):
         t0 = perf()
         fid, data = tx.encode("IMU_ACCEL", values)
@@ -95,6 +100,8 @@ def bench_read(n: int) -> None:
     drive.open()
     reads, cmds, empty = [], [], []
     perf = time.perf_counter
+    gc.collect()
+    gc.freeze()  # as ControlLoop.run does: start-up objects are never scanned again
     try:
         for _ in range(n):
             node.publish(**VALUES)
@@ -124,6 +131,8 @@ def bench_read(n: int) -> None:
 def _seat_side(params: CanParams, cycles: int, out: Any, ready: Any) -> None:
     node = SeatCanNode(params)
     node.open()
+    gc.collect()
+    gc.freeze()
     ready.wait(10.0)
     lat: list[float] = []
     lost = 0
@@ -182,6 +191,8 @@ def bench_round_trip(cycles: int) -> None:
     fd = session.link.fileno()
     work: list[float] = []
     perf = time.perf_counter
+    gc.collect()
+    gc.freeze()
     try:
         ready.set()
         seen = status.valid
@@ -197,6 +208,7 @@ def bench_round_trip(cycles: int) -> None:
                 drive.command_angle(50.0)
                 work.append(perf() - t0)
         lat, lost = q.get(timeout=30.0)
+        diag = drive.diagnostics()
     finally:
         child.join(timeout=10.0)
         drive.close()
@@ -205,6 +217,11 @@ def bench_round_trip(cycles: int) -> None:
         _line("last sensor frame sent -> command received", lat)
     _line("daemon: read() + command_angle() on arrival", work)
     print(f"  commands not back within 8 ms: {lost} of {cycles}")
+    print(
+        "  drive.diagnostics(): frame rx timestamp -> command sent"
+        f"   p50 {diag['rx_to_tx_p50_us']:8.1f} us   p99 {diag['rx_to_tx_p99_us']:8.1f} us"
+        f"   max {diag['rx_to_tx_max_us']:9.1f} us   (last {min(diag['rx_to_tx_n'], 4096)})"
+    )
 
 
 def main() -> None:
