@@ -545,7 +545,7 @@ def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES
             bad |= ~fin
         if bad.any():
             i = first(bad)
-            raise fail(f"line {i}: {col} = {x[i - 2]!r} is not a whole number in [{lo}, {hi}]")
+            raise fail(f"line {i}: {col} = {x[i - 2]:.9g} is not a whole number in [{lo}, {hi}]")
     if n > 1:
         for col in ("t_s", "cycle"):
             back = np.diff(out[col]) <= 0

@@ -434,6 +434,19 @@ class RandomRoadExcitation(Excitation):
 
 
 # --- replay ---------------------------------------------------------------------------------
+#: Longest replay record accepted, s: it is resampled to the plant step and held in memory
+#: (about 80 bytes per sample at 1 kHz: 300 MB for an hour).
+MAX_REPLAY_S = 3600.0
+#: Largest replay file read, bytes.
+MAX_REPLAY_BYTES = 500_000_000
+#: Largest magnitude accepted for each quantity (SI): beyond is corrupt data, not a floor.
+REPLAY_LIMITS = {"time": 1e9, "displacement": 100.0, "acceleration": 1000.0}
+#: A step between time stamps longer than this many median steps (and than
+#: :data:`MAX_REPLAY_GAP_S`) is a gap in the record: interpolating across it would invent motion.
+MAX_REPLAY_GAP_STEPS = 10.0
+MAX_REPLAY_GAP_S = 0.1
+
+
 class ReplayError(HalInitError, ValueError):
     """A replay file cannot be used (missing, malformed, bad column, bad values)."""
 
@@ -505,21 +518,41 @@ class ReplayExcitation(Excitation):
         """Read (time s, values, quantity) from ``p.path``; checks every documented condition.
 
         Raises:
-            ReplayError: missing file, no header, missing column, too few rows, non-numeric
-                or NaN cell, non-monotonic time.
+            ReplayError: missing file, not a regular file (a directory, FIFO or device), larger
+                than :data:`MAX_REPLAY_BYTES`, no header, missing column, too few rows,
+                non-numeric or NaN cell, a repeated header, a value beyond
+                :data:`REPLAY_LIMITS`, non-monotonic time, a gap in time (see
+                :data:`MAX_REPLAY_GAP_STEPS`), a span longer than :data:`MAX_REPLAY_S`.
         """
+        import os
+        import stat
+
         path = Path(p.path)
         if not p.path:
             raise ReplayError("replay: no file given (expected replay:<path.csv>)")
-        if not path.is_file():
-            raise ReplayError(f"replay: {path}: no such file")
         try:
-            with path.open(newline="", encoding="utf-8") as fh:
+            st = os.stat(path)
+        except (FileNotFoundError, NotADirectoryError):
+            raise ReplayError(f"replay: {path}: no such file") from None
+        except OSError as exc:
+            raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO, socket or device"
+            raise ReplayError(f"replay: {path}: not a regular file ({kind})")
+        if st.st_size > MAX_REPLAY_BYTES:
+            raise ReplayError(
+                f"replay: {path}: {st.st_size} bytes, more than the {MAX_REPLAY_BYTES} read"
+            )
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # never blocks on a swapped-in FIFO
+            with open(fd, newline="", encoding="utf-8") as fh:
                 rows = list(csv.reader(fh))
         except UnicodeDecodeError as exc:
             raise ReplayError(f"replay: {path}: not UTF-8 text (byte {exc.start})") from None
         except OSError as exc:
             raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
+        except csv.Error as exc:
+            raise ReplayError(f"replay: {path}: not a CSV file: {exc}") from None
         if not rows:
             raise ReplayError(f"replay: {path}: empty file (expected a header row)")
         header = [h.strip() for h in rows[0]]
@@ -536,7 +569,12 @@ class ReplayExcitation(Excitation):
                 )
         it, iv = header.index(p.time_column), header.index(want[quantity])
         data = np.empty((len(rows) - 1, 2))
+        limits = (REPLAY_LIMITS["time"], REPLAY_LIMITS[quantity])
         for r, row in enumerate(rows[1:]):
+            if [c.strip() for c in row] == header:
+                raise ReplayError(
+                    f"replay: {path}: line {r + 2}: repeated header (two records joined?)"
+                )
             for j, (idx, col) in enumerate(((it, p.time_column), (iv, want[quantity]))):
                 try:
                     val = float(row[idx])
@@ -545,8 +583,13 @@ class ReplayExcitation(Excitation):
                 if not math.isfinite(val):
                     cell = row[idx] if idx < len(row) else "<missing>"
                     raise ReplayError(
-                        f"replay: {path}: line {r + 2}: column {col!r}: {cell!r} is not a "
+                        f"replay: {path}: line {r + 2}: column {col!r}: {cell[:40]!r} is not a "
                         "finite number"
+                    )
+                if abs(val) > limits[j]:
+                    raise ReplayError(
+                        f"replay: {path}: line {r + 2}: column {col!r}: {val:g} is out of "
+                        f"range (|x| <= {limits[j]:g} {'s' if j == 0 else quantity + ' SI'})"
                     )
                 data[r, j] = val
         if data.shape[0] < 2:
@@ -558,6 +601,20 @@ class ReplayExcitation(Excitation):
             raise ReplayError(
                 f"replay: {path}: time is not strictly increasing at line {r + 2} "
                 f"({t[r - 1]!r} then {t[r]!r})"
+            )
+        span = float(t[-1] - t[0])
+        if span > MAX_REPLAY_S:
+            raise ReplayError(
+                f"replay: {path}: the record spans {span:g} s, more than {MAX_REPLAY_S:g} s "
+                "(it is resampled to the plant step in memory); split it"
+            )
+        steps = np.diff(t)
+        median = float(np.median(steps))
+        gap = int(np.argmax(steps))
+        if steps[gap] > max(MAX_REPLAY_GAP_STEPS * median, MAX_REPLAY_GAP_S):
+            raise ReplayError(
+                f"replay: {path}: a gap of {steps[gap]:g} s in time at line {gap + 3} (the "
+                f"median step is {median:g} s): the record is not continuous"
             )
         return t, data[:, 1], quantity
 
