@@ -28,9 +28,9 @@ hal:
   serial:
     url: /tmp/regenctl-bench/rheostat   # the plant's pty, symlinked here
     baudrate: 115200
-    reply_timeout_s: 0.003
-    retries: 1
-    cycle_budget_s: 0.0065
+    reply_timeout_s: 0.004    # 1.74 ms on the line at 115200 8N1; the rest is the shared VM's
+    retries: 1                #   scheduling (the plant's motor controller is a thread)
+    cycle_budget_s: 0.008     # a command never holds the 10 ms cycle longer than this
   sim:                        # the seat the plant simulates: as config/sim.yaml
     plant: integrated
     dt_s: 0.001

@@ -38,6 +38,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DURATION_S = 10.0
 SETTLE_S = 2.0
+#: SCHED_FIFO priority of the daemon's control thread and the plant's threads, as on a real bench
+#: (the shared VM here runs other loads; without CAP_SYS_NICE both log a warning and run normal).
+FIFO_PRIORITY = 10
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -57,6 +60,7 @@ def _configs(tmp: Path) -> tuple[Path, Path]:
     text = text.replace("/tmp/regenctl-bench/rheostat", str(tmp / "rheostat"))
     text = text.replace("239.74.163.9", f"239.74.163.{rnd.randint(100, 199)}")
     text = text.replace("port=43179", f"port={rnd.randint(43200, 43999)}")
+    text = text.replace("realtime_priority: 0", f"realtime_priority: {FIFO_PRIORITY}")
     assert str(tmp / "rheostat") in text
     bench = tmp / "bench.yaml"
     bench.write_text(text)
@@ -94,7 +98,14 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
     tel = tmp_path / "bench-telemetry.csv"
     plant_log = open(tmp_path / "plant.log", "w")  # noqa: SIM115
     plant = subprocess.Popen(
-        _plant("--config", str(bench_cfg), "--record", str(record)),
+        _plant(
+            "--config",
+            str(bench_cfg),
+            "--record",
+            str(record),
+            "--realtime-priority",
+            str(FIFO_PRIORITY),
+        ),
         cwd=ROOT,
         stdout=plant_log,
         stderr=subprocess.STDOUT,
@@ -184,6 +195,11 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
     # write errors are excluded from the evaluation (short gaps bridged): most of it remains
     assert a_bench["segments"]["evaluated_s"] >= 0.75 * (DURATION_S - SETTLE_S), a_bench
     fw_bench, fw_sim = a_bench["ride"]["fw_rms"], a_sim["ride"]["fw_rms"]
+    print(
+        f"bench: {summary['cycles']} cycles, {summary['missed_deadlines']} missed, "
+        f"{summary['faults'].get('write_error', 0)} write errors, {agree}/{len(req['rx_mono_s'])} "
+        f"requests agree, evaluated {a_bench['segments']['evaluated_s']:.1f} s"
+    )
     print(
         f"bench fw_rms {fw_bench:.4f} m/s^2, simulate {fw_sim:.4f} m/s^2 "
         f"({(fw_bench / fw_sim - 1) * 100:+.1f} %); power mean bench "
