@@ -8,12 +8,22 @@ p99 well under 1 ms for every law at 100 Hz.
 2. The whole compute stage of the cycle (estimate + law + map) from the loop's own timing, in
    virtual time on the integrated plant (the standard random scenario), p50 / p99 / max.
 
-Usage: .venv/bin/python benchmarks/bench_laws.py [--calls N] [--seconds S]
+3. ``table``: the comparison table of docs/evaluation.md ("Laws beyond the paper"): three
+   plants (simplified without friction, integrated without friction, integrated with 60 N) at
+   the default rheostat (1500 deg/s) and the slow one (600 deg/s), on the standard random
+   scenario (seed 2, 60 s after 5 s): best fixed, the paper's H-infinity, the new laws with
+   their defaults, and the plan law with the parameters ``regenctl tune`` found for that row.
+
+4. ``tune``: the row-tuned plan laws of the table (``TUNED``), found again (about 2 minutes
+   per row on 2 cores).
+
+Usage: .venv/bin/python benchmarks/bench_laws.py [cost] [table] [tune] [--calls N] [--seconds S]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import time
 
@@ -71,13 +81,100 @@ def in_cycle(seconds: float) -> None:
         )
 
 
+#: The table's rows: (label, plant, friction N, rheostat deg/s).
+ROWS = (
+    ("simplified, f0 = 0", "simplified", 0.0, 1500.0),
+    ("integrated, f0 = 0", "integrated", 0.0, 1500.0),
+    ("integrated, f0 = 60 N", "integrated", 60.0, 1500.0),
+    ("simplified, f0 = 0, slow", "simplified", 0.0, 600.0),
+    ("integrated, f0 = 0, slow", "integrated", 0.0, 600.0),
+    ("integrated, f0 = 60 N, slow", "integrated", 60.0, 600.0),
+)
+#: Row-tuned plan laws: what ``tune`` (section ``tune`` of this script, the same search as
+#: ``regenctl tune --law plan``) found for each row.
+TUNED: dict[str, str] = {
+    "simplified, f0 = 0": "plan:q=731.9,rho=0.05062,horizon=11,tau=0.2641",
+    "integrated, f0 = 0": "plan:q=1196.0,rho=0.09177,horizon=13,tau=0.2086",
+    "integrated, f0 = 60 N": "plan:q=1056.0,rho=0.01,horizon=6,friction=60.0,tau=0.1904",
+    "simplified, f0 = 0, slow": "plan:q=541.2,rho=0.1247,horizon=14,tau=0.17",
+    "integrated, f0 = 0, slow": "plan:q=706.7,rho=0.04491,horizon=16,tau=0.1997",
+    "integrated, f0 = 60 N, slow": "plan:q=257.0,rho=0.01245,horizon=10,friction=60.0,tau=0.1664",
+}
+
+
+def row_config(plant: str, f0_n: float, rate_deg_s: float) -> Config:
+    """The default config with the plant, its friction and both rheostat rates replaced."""
+    cfg = app.with_overrides(Config(), plant=plant, seed=2)
+    sim = cfg.hal.sim
+    sim = dataclasses.replace(
+        sim,
+        integrated=dataclasses.replace(sim.integrated, f0_n=f0_n),
+        simplified=dataclasses.replace(sim.simplified, f0_n=f0_n),
+        rheostat=dataclasses.replace(sim.rheostat, rate_limit_deg_s=rate_deg_s),
+    )
+    ctl = dataclasses.replace(
+        cfg.control,
+        rheostat=dataclasses.replace(cfg.control.rheostat, rate_limit_deg_s=rate_deg_s),
+    )
+    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim), control=ctl)
+
+
+def table() -> None:
+    from hal.sim.excitation import parse_scenario
+    from regenctl.evaluation import compare
+
+    exc = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
+    print("3. standard random scenario, seat FW-RMS (m/s^2); % against best fixed\n")
+    head = "| row | best fixed (Ohm) | hinf | lq | plan | plan, tuned for the row |"
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    for label, plant, f0, rate in ROWS:
+        cfg = row_config(plant, f0, rate)
+        plan = "plan:friction=60" if f0 > 0 else "plan"
+        laws = ["hinf", "lq", plan]
+        tuned = TUNED.get(label)
+        if tuned:
+            laws.append(tuned)
+        c = compare.evaluate(cfg, exc, [*laws, "best-fixed"], 60.0, settle_s=5.0)
+        best = c.runs["best-fixed"].metrics["fw_rms"]
+        cells = [f"{best:.4f} ({c.best_fixed.re_ohm:.1f})"]
+        for name in laws:
+            v = c.runs[name].metrics["fw_rms"]
+            cells.append(f"{v:.4f} ({100 * (v - best) / best:+.1f}%)")
+        if not tuned:
+            cells.append("-")
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
+    for label, spec in TUNED.items():
+        print(f"- {label}: `{spec}`")
+
+
+def tune_rows() -> None:
+    """Tune the plan law on every row (16 + 2 x 8 candidates, all cores), print the specs."""
+    from hal.sim.excitation import parse_scenario
+    from regenctl import tune
+    from regenctl.evaluation import compare
+
+    exc = [parse_scenario(compare.STANDARD_RANDOM_SCENARIO)]
+    with tune.LocalExecutor() as ex:
+        for label, plant, f0, rate in ROWS:
+            fixed = {"friction": 60.0} if f0 > 0 else {}
+            r = tune.tune(row_config(plant, f0, rate), exc, "plan", fixed=fixed, executor=ex)
+            print(f"    {label!r}: {r.best.spec!r},  # {r.best.objective:.4f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sections", nargs="*", choices=("cost", "table", "tune"), default=["cost"])
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--seconds", type=float, default=30.0)
     args = ap.parse_args()
-    law_calls(args.calls)
-    in_cycle(args.seconds)
+    if "cost" in args.sections:
+        law_calls(args.calls)
+        in_cycle(args.seconds)
+    if "tune" in args.sections:
+        tune_rows()
+    if "table" in args.sections:
+        table()
 
 
 if __name__ == "__main__":

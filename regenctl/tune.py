@@ -602,7 +602,6 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="sweep the LQ energy knob 0..1 instead; print a_w against harvested power",
     )
     t.add_argument("--plot", metavar="PNG", default=None, help="trade-off plot (with --tradeoff)")
-    t.set_defaults(handler=run_cli)
     return t
 
 
@@ -615,7 +614,16 @@ def _scenarios(args: argparse.Namespace, cfg: Any) -> list[Any]:
 
 
 def run_cli(args: argparse.Namespace, cfg: Any) -> int:
-    """Handler of ``regenctl tune`` (``cfg``: the loaded config). Returns the exit code."""
+    """Handler of ``regenctl tune`` (``cfg``: the loaded config). Returns the exit code:
+    0 done, 1 no candidate met the bounds, 2 a bad argument."""
+    try:
+        return _run(args, cfg)
+    except ValueError as exc:
+        print(f"error: tune: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, cfg: Any) -> int:
     from regenctl import app
 
     cfg = app.with_overrides(cfg, plant=args.plant, seed=args.seed)

@@ -99,7 +99,7 @@ class LQParams:
         doc="[lead] anticipation: the force the closed-loop model wants this far ahead",
     )
     horizon: int = param(
-        8,
+        12,
         unit="periods",
         lo=1,
         hi=50,
@@ -115,7 +115,7 @@ class LQParams:
         doc="[friction] Coulomb friction the plan law predicts with (f_r of Eq. 8, 14)",
     )
     floor_tau_s: float = param(
-        0.0,
+        0.2,
         unit="s",
         lo=0.0,
         hi=10.0,
