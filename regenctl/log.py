@@ -194,14 +194,20 @@ atexit.register(shutdown)
 def open_log_file(path: str) -> int:
     """Open (create) ``path`` for appending as a log file and return its descriptor.
 
-    Raises OSError naming the file when it cannot be used (a directory, no permission, a
-    missing directory); a FIFO or device is refused as well (it could block).
+    Raises OSError naming the file when it cannot be used (a directory, no permission); a FIFO
+    or device is refused as well (it could block), except /dev/null and /dev/full. Missing
+    directories are created.
     """
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
     try:
         import stat
 
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
+        mode = os.fstat(fd).st_mode
+        null = stat.S_ISCHR(mode) and os.path.realpath(path) in ("/dev/null", "/dev/full")
+        if not (stat.S_ISREG(mode) or null):
             raise OSError(22, "not a regular file", path)
         os.set_blocking(fd, True)
     except BaseException:

@@ -1,0 +1,93 @@
+"""Peak memory (RSS) against run length: long runs must stay flat (issue 10).
+
+Each point runs in a fresh child process (so the peaks do not mix) and prints the child's peak
+resident set (``ru_maxrss``) after the run, with the wall time. Modes:
+
+  simulate   what ``regenctl simulate`` does: the loop in virtual time on the simulated seat,
+             the seat's 1 kHz true record streamed into the on-the-fly figures
+             (``app.simulate(stream_truth=True)`` + ``simulation_summary``).
+  kept       the same run keeping the whole true record (``stream_truth=False``, what
+             ``evaluate`` still does per run): the growth streaming removes, ~150 kB per s.
+  daemon     the daemon's loop (stats line and fault log on, telemetry CSV written, event log
+             to a file) on a virtual clock, so a day of operation takes minutes.
+
+Usage: .venv/bin/python benchmarks/bench_memory.py [--durations 60,600,1800]
+       [--modes simulate,kept,daemon] [--day]     (--day adds a 86400 s daemon point)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+CHILD = r"""
+import json, os, resource, sys, time
+mode, duration, tmp = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+from regenctl import app
+from regenctl.config import load_config
+cfg = load_config(os.path.join(sys.argv[4], "config", "sim.yaml"))
+t0 = time.perf_counter()
+if mode in ("simulate", "kept"):
+    from regenctl.evaluation.runs import simulation_summary
+    sim = app.simulate(cfg, duration_s=duration, stream_truth=(mode == "simulate"))
+    summary = simulation_summary(sim)
+    extra = {"fw_rms_seat_acc": summary["fw_rms_seat_acc"], "cycles": summary["cycles"]}
+else:
+    from hal.base import VirtualClock
+    from regenctl.log import configure, shutdown
+    from regenctl.telemetry import TelemetryWriter, replace_path
+    log = configure("info", "json", os.path.join(tmp, "events.log"))
+    clock = VirtualClock()
+    sensors, drive = app.build_hal(cfg, clock, log=log)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    tel = TelemetryWriter(replace_path(cfg.telemetry, os.path.join(tmp, "t.csv")))
+    loop = app.build_loop(cfg, sensors, drive, controller, clock, tel, log, realtime=True)
+    res = app._execute(loop, tel, duration)
+    shutdown()
+    extra = {"cycles": res.cycles, "telemetry_rows": res.telemetry_rows}
+wall = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+print(json.dumps({"peak_rss_mb": round(peak, 1), "wall_s": round(wall, 1), **extra}))
+"""
+
+
+def point(mode: str, duration: float) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, mode, str(duration), tmp, ROOT],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=tmp,
+        ).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--durations", default="60,600,1800", help="simulated seconds, comma list")
+    ap.add_argument("--modes", default="simulate,kept,daemon")
+    ap.add_argument("--day", action="store_true", help="add a 86400 s point for the daemon")
+    args = ap.parse_args()
+    durations = [float(x) for x in args.durations.split(",")]
+    print("| mode | simulated s | peak RSS MB | wall s | notes |")
+    print("|---|---:|---:|---:|---|")
+    for mode in args.modes.split(","):
+        ds = durations + ([86400.0] if args.day and mode == "daemon" else [])
+        for d in ds:
+            r = point(mode, d)
+            notes = ", ".join(
+                f"{k}={v}" for k, v in r.items() if k not in ("peak_rss_mb", "wall_s")
+            )
+            print(f"| {mode} | {d:g} | {r['peak_rss_mb']:.1f} | {r['wall_s']:.1f} | {notes} |")
+            sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
