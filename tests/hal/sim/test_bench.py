@@ -197,3 +197,23 @@ def test_plant_refuses_configs_it_cannot_serve(tmp_path):
     cfg.write_text("loop:\n  rate_hz: fast\n")
     with pytest.raises(ConfigError, match="rate_hz"):
         daemon_grid(cfg)
+
+
+def test_held_clock_stands_still_then_runs_on_from_where_it_stood():
+    from hal.sim.bench import HeldClock
+
+    class Wall:
+        t = 100.0
+
+        def now(self) -> float:
+            return self.t
+
+    wall = Wall()
+    clock = HeldClock(wall)  # type: ignore[arg-type]
+    wall.t = 105.0
+    assert clock.now() == 100.0 and not clock.running
+    assert clock.release() == 105.0
+    wall.t = 107.5
+    assert clock.now() == pytest.approx(102.5) and clock.running
+    clock.release()  # a second release changes nothing
+    assert clock.now() == pytest.approx(102.5)
