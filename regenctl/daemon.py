@@ -439,6 +439,7 @@ class Daemon:
         self.started_wall = time.time()
         self.ready = False
         self.stopping = False
+        self.stop_signal = ""
         self.reloads = {"requested": 0, "applied": 0, "rejected": 0}
         self.last_reload: dict[str, Any] = {}
         self.restart_pending: list[str] = []
@@ -489,14 +490,15 @@ class Daemon:
         return ", ".join(p for p in parts if p)
 
     # -- signals (main thread, between bytecodes of the loop) ------------------------------------
+    # A handler only sets flags and sends a datagram: logging from it could re-enter a write
+    # the main thread was in the middle of; the signal is logged by whoever acts on it.
     def _on_stop(self, signum: int, _frame: Any) -> None:
-        self.log.info("signal", signal=signal.Signals(signum).name)
+        self.stop_signal = signal.Signals(signum).name
         self.stopping = True
         self.notify.send("STOPPING=1")
         self.loop.request_stop()
 
     def _on_hup(self, signum: int, _frame: Any) -> None:
-        self.log.info("signal", signal="SIGHUP")
         self._reload_event.set()
 
     # -- reload (its own thread) ---------------------------------------------------------------
@@ -506,6 +508,7 @@ class Daemon:
             self._reload_event.clear()
             if self.stopping:
                 return
+            self.log.info("signal", signal="SIGHUP")
             self.reload()
 
     def reload(self) -> bool:
@@ -661,6 +664,8 @@ class Daemon:
         try:
             yield self
         finally:
+            if self.stop_signal:
+                self.log.info("signal", signal=self.stop_signal)
             self.stopping = True
             self.notify.send("STOPPING=1")
             sys.setswitchinterval(old_switch)
