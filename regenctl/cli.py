@@ -323,7 +323,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         controller_spec=args.controller,
         telemetry_path=args.telemetry or None,
         progress=_sim_progress(),
-        stream_truth=True,  # flat memory over hours; exact figures up to 10 simulated min
+        stream_truth=True,  # flat memory over hours; whole-record figures up to 120 s
     )
     if sys.stderr.isatty():
         print(file=sys.stderr)

@@ -298,7 +298,8 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
     disabling it) and the log file (when set) must be regular files that can be created or
     appended to: a directory, a FIFO or device, a parent that is a file, or a place this
     process cannot write is refused here, so ``check-config`` and ``run`` agree (relative paths
-    are taken from the current directory, as the daemon would). Nothing is created.
+    are taken from the current directory, as the daemon would). Nothing is created. A replay
+    floor record the simulated seat would read at start-up is read and checked too.
     """
     from regenctl.telemetry import check_writable_file
 
@@ -318,3 +319,12 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
             raise ConfigError(
                 key, f"{path!r}: {what}", source if key != "--telemetry" else ""
             ) from None
+    hal = cfg.hal
+    if "sim" in (hal.sensors, hal.rheostat) and hal.sim.excitation.kind == "replay":
+        from hal.sim.excitation import ReplayError, ReplayExcitation
+
+        try:  # the floor record is read at start-up: read it now, so check-config agrees
+            ReplayExcitation.read_csv(hal.sim.excitation.replay)
+        except ReplayError as exc:
+            what = str(exc).removeprefix("replay: ")
+            raise ConfigError("hal.sim.excitation.replay.path", what, source) from None

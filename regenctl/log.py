@@ -251,11 +251,22 @@ def configure(
             logger = _SinkLogger(_SINK)
         else:
             logger = structlog.WriteLogger(out)
-    renderer: Any = (
+    inner: Any = (
         structlog.processors.JSONRenderer()
         if fmt == "json"
         else structlog.dev.ConsoleRenderer(colors=False)
     )
+
+    def renderer(logger: Any, name: str, event: dict) -> str:
+        """The renderer, made total: a value that cannot be rendered costs its line's
+        details, never an exception in the caller (the control loop)."""
+        try:
+            return inner(logger, name, event)
+        except Exception as exc:  # a __repr__ that raises, a recursive structure ...
+            safe = {"event": str(event.get("event", "?"))[:200], "level": event.get("level")}
+            safe["render_error"] = type(exc).__name__
+            return json.dumps(safe)
+
     structlog.configure(
         processors=[
             structlog.processors.add_log_level,

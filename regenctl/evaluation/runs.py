@@ -40,7 +40,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "re_ohm",
 )
 #: Seconds of simulated time evaluated exactly (whole-record code) before streaming takes over.
-EXACT_S = 600.0
+EXACT_S = 120.0
 
 
 def run_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:

@@ -205,3 +205,16 @@ def test_a_device_or_directory_as_replay_file_is_refused(tmp_path, capsys):
         code, err = _cli(["simulate", "--scenario", f"replay:{target}"], capsys)
         assert code == 2
         assert "not a regular file" in _one_error_line(err)
+
+
+def test_a_replay_record_start_up_could_not_read_fails_check_config(tmp_path, capsys):
+    path = tmp_path / "c.yaml"
+    floor = tmp_path / "floor.csv"
+    floor.write_text("t,zv\n0,0\n0.001,x\n")
+    path.write_text(
+        f"hal:\n  sim:\n    excitation:\n      kind: replay\n      replay:\n        path: {floor}\n"
+    )
+    code, err = _cli(["check-config", str(path)], capsys)
+    assert code == 2
+    line = _one_error_line(err)
+    assert line.startswith(f"error: {path}: hal.sim.excitation.replay.path: {floor}: line 3")

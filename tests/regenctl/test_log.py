@@ -122,3 +122,16 @@ def test_a_fifo_as_log_file_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     with pytest.raises(OSError):  # no reader: ENXIO from the non-blocking open
         rlog.configure("info", "json", str(fifo))
+
+
+def test_a_value_that_cannot_be_rendered_costs_its_details_not_the_caller(tmp_path):
+    class Hostile:
+        def __repr__(self):
+            raise RuntimeError("no repr")
+
+    path = tmp_path / "e.log"
+    logger = rlog.configure("info", "json", str(path))
+    logger.warning("fault", value=Hostile())  # must not raise into the control loop
+    rlog.shutdown()
+    line = json.loads(path.read_text())
+    assert line["event"] == "fault" and line["render_error"] == "RuntimeError"
