@@ -44,7 +44,10 @@ def test_garbage_from_a_client_is_ignored(server):
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
         c.settimeout(5)
         c.connect(str(server.path))
-        c.sendall(b"\xff\x00GET / HTTP/1.1\r\n" * 1000)
+        try:
+            c.sendall(b"\xff\x00GET / HTTP/1.1\r\n" * 1000)
+        except BrokenPipeError:  # answered and closed before all the garbage was in
+            pass
         data = b""
         while chunk := c.recv(65536):
             data += chunk
