@@ -88,6 +88,27 @@ def iso_metrics(truth: dict[str, np.ndarray]) -> dict[str, float]:
     }
 
 
+#: Why a figure can be undefined (NaN or infinite), for the warning that replaces it.
+_UNDEFINED_WHY = {
+    "seat_ratio": "the floor's weighted acceleration is zero (no excitation)",
+    "vdv_ratio": "the floor's vibration dose is zero (no excitation)",
+    "crest_factor": "the seat's weighted acceleration is zero",
+}
+
+
+def _undefined_to_none(out: dict[str, Any]) -> None:
+    """Replace non-finite figures by None (JSON null) and say why in ``out["warnings"]``:
+    a NaN is never printed as a result without a word."""
+    notes = []
+    for key, value in out.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            why = _UNDEFINED_WHY.get(key, "not a finite number")
+            notes.append(f"{key} is undefined ({value}): {why}")
+            out[key] = None
+    if notes:
+        out["warnings"] = notes
+
+
 def simulation_summary(sim: Any) -> dict[str, Any]:
     """The ``regenctl simulate --json`` object: loop, seat, ISO 2631-1 and end-stop figures."""
     loop = sim.loop
@@ -108,6 +129,7 @@ def simulation_summary(sim: Any) -> dict[str, Any]:
     else:
         out.update(run_metrics(sim.truth))
         out.update(iso_metrics(sim.truth))
+    _undefined_to_none(out)
     out["compute_us"] = loop.timing.get("compute", {})
     if loop.telemetry_rows is not None:
         out["telemetry_rows"] = loop.telemetry_rows

@@ -218,3 +218,18 @@ def test_a_replay_record_start_up_could_not_read_fails_check_config(tmp_path, ca
     assert code == 2
     line = _one_error_line(err)
     assert line.startswith(f"error: {path}: hal.sim.excitation.replay.path: {floor}: line 3")
+
+
+def test_an_undefined_figure_is_null_with_a_warning_never_a_bare_nan(capsys):
+    import json
+
+    code = main(["simulate", "--scenario", "sine:amplitude_m=0", "--duration", "1", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+
+    def no_nan(name):
+        raise AssertionError(f"{name} printed as a result")
+
+    summary = json.loads(out, parse_constant=no_nan)
+    assert summary["seat_ratio"] is None
+    assert any(w.startswith("seat_ratio is undefined") for w in summary["warnings"])
