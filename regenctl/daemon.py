@@ -338,9 +338,10 @@ class StatusServer:
                 assert isinstance(c, socket.socket)
                 if events & selectors.EVENT_READ:
                     try:
-                        if not c.recv(4096):  # the client closed its side
-                            self._clients[c][2] = True
+                        eof = not c.recv(4096)  # whatever a client sends is thrown away
                     except OSError:
+                        eof = True
+                    if eof:  # the client closed: done with it
                         self._drop(c)
                         continue
                 if events & selectors.EVENT_WRITE and c in self._clients:
@@ -376,10 +377,13 @@ class StatusServer:
         st[0] = st[0][n:]
         st[1] = time.monotonic()  # progress: the send timeout counts from here
         if not st[0]:
+            # answered: end our side and wait (reading) for the client to close. Closing now
+            # with its garbage unread would reset the connection and lose the answer.
             self.served += 1
+            st[2] = True
             with contextlib.suppress(OSError):
                 c.shutdown(socket.SHUT_WR)
-            self._drop(c)
+            self._sel.modify(c, selectors.EVENT_READ)
 
 
 def read_status(path: str | os.PathLike[str], timeout_s: float = 2.0) -> dict[str, Any]:

@@ -44,10 +44,7 @@ def test_garbage_from_a_client_is_ignored(server):
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
         c.settimeout(5)
         c.connect(str(server.path))
-        try:
-            c.sendall(b"\xff\x00GET / HTTP/1.1\r\n" * 1000)
-        except BrokenPipeError:  # answered and closed before all the garbage was in
-            pass
+        c.sendall(b"\xff\x00GET / HTTP/1.1\r\n" * 1000)  # the server reads until we close
         data = b""
         while chunk := c.recv(65536):
             data += chunk
@@ -55,18 +52,23 @@ def test_garbage_from_a_client_is_ignored(server):
     assert read_status(server.path)["mode"] == "control"
 
 
-def test_idle_clients_do_not_hold_the_slots_and_the_next_client_is_served(server):
+def test_idle_clients_are_refused_beyond_the_slots_then_timed_out(server, monkeypatch):
+    monkeypatch.setattr(dmod, "STATUS_SEND_TIMEOUT_S", 0.2)
     idle = []
-    for _ in range(6):  # more than max_clients, never reading nor closing
+    for _ in range(6):  # more than max_clients (4), never reading nor closing
         c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         c.connect(str(server.path))
         idle.append(c)
-    extra = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    extra.settimeout(5)
-    extra.connect(str(server.path))
-    # the small answer fits the idle clients' buffers: they are served and their slots free up
-    assert read_status(server.path)["mode"] == "control"
-    for c in [*idle, extra]:
+    doc = None
+    for _ in range(200):  # refused while the slots are held, served once they time out
+        try:
+            doc = read_status(server.path)
+            break
+        except (OSError, ValueError):
+            time.sleep(0.05)
+    assert doc is not None and doc["mode"] == "control"
+    assert server.refused >= 2  # the two beyond the slots at least
+    for c in idle:
         c.close()
 
 
