@@ -250,7 +250,8 @@ class StatusServer:
 
     The client need not send anything; whatever it sends is read and thrown away. The answer is
     rendered at most every :data:`STATUS_RENDER_INTERVAL_S` (a flood of connections gets the
-    cached one), sent without blocking, and a client that takes none of it for
+    cached one) and sent without blocking; then the server shuts its side and reads (discarding)
+    until the client closes. A client that takes nothing, or does not close, for
     :data:`STATUS_SEND_TIMEOUT_S` is dropped; beyond ``max_clients`` open connections a new one
     is closed at once. All of it runs in this server's own thread at normal priority.
     """
