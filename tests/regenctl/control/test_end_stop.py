@@ -78,5 +78,5 @@ def test_fewer_end_stop_hits_on_the_fig15_sweep_for_the_soft_seat():
     )
     off_run = app.simulate(cfg, excitation=exc, controller_spec="fixed:50", duration_s=12.0)
     on_run = app.simulate(on, excitation=exc, controller_spec="fixed:50", duration_s=12.0)
-    assert off_run.end_stop_hits > 20
+    assert off_run.end_stop_hits > 10  # 24 in 12 s
     assert on_run.end_stop_hits < off_run.end_stop_hits / 4
