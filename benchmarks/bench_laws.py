@@ -116,7 +116,7 @@ def row_config(plant: str, f0_n: float, rate_deg_s: float) -> Config:
         cfg.control,
         rheostat=dataclasses.replace(cfg.control.rheostat, rate_limit_deg_s=rate_deg_s),
     )
-    return dataclasses.replace(cfg, hal=dataclasses.replace(cfg.hal, sim=sim), control=ctl)
+    return dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", sim), control=ctl)
 
 
 def table() -> None:

@@ -43,6 +43,10 @@ class Law(abc.ABC):
     __slots__ = ()
 
     fixed_re_ohm: float | None = None
+    #: True for a law that names the resistance itself from the rheostat's position
+    #: (``resistance(x1, x2, h_dot, re_now_ohm, step_ohm)``, :class:`~regenctl.control.lq.
+    #: PlannedLQLaw`); the controller then skips the force mapping.
+    plans_resistance: bool = False
 
     def reset(self) -> None:  # noqa: B027 (a hook: stateless laws have nothing to forget)
         """Forget any internal state (a law with a filter, e.g. LQ, clears it). The controller

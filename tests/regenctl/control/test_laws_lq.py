@@ -133,3 +133,113 @@ def test_planner_cycle_advances_the_wk_filter_like_the_lq_law() -> None:
     plan.resistance(0.01, 0.2, 0.1, 10.0, 3.0)
     lq.force(0.01, 0.2, 0.1)
     assert plan.filter_state == pytest.approx(lq.filter_state)
+
+
+# --- in the controller and the closed loop ------------------------------------------------------
+def _controller(law, rate_deg_s: float = 600.0):
+    from regenctl.control.controller import Controller
+    from regenctl.control.estimator import EstimatorParams
+
+    return Controller(law, SeatModel(), EstimatorParams(), 0.01, rate_deg_s)
+
+
+def _samples(n: int = 300):
+    from hal.base import CHANNEL_INDEX, Health, Sample
+
+    ok = tuple(Health.OK for _ in CHANNEL_INDEX)
+    out = []
+    for i in range(n):
+        t = i * 0.01
+        w = 2 * math.pi * 1.5
+        h = 0.02 * math.sin(w * t)
+        zv_acc = -0.5 * w * w * 0.01 * math.sin(w * t + 0.3)
+        zs_acc = zv_acc - w * w * h
+        out.append(Sample(t, h, zs_acc, zv_acc, 0.0, 0.0, math.nan, ok))
+    return out
+
+
+def test_controller_runs_the_planner_within_the_rate_limit_and_marks_it_planned() -> None:
+    from regenctl.control.mapping import Branch
+
+    c = _controller(PlannedLQLaw(), rate_deg_s=600.0)
+    angles = []
+    branches = set()
+    for s in _samples():
+        cmd = c.step(s)
+        angles.append(cmd.angle_cmd_deg)
+        branches.add(cmd.branch)
+        assert 0.0 <= cmd.re_cmd_ohm <= 50.0
+    assert Branch.PLANNED in branches
+    steps = np.abs(np.diff(angles))
+    assert steps.max() <= 6.0 + 1e-9  # 600 deg/s x 10 ms
+    assert steps.max() > 1.0  # and it does move
+
+
+def test_controller_reset_and_a_swap_clear_the_law_filter() -> None:
+    law = LQLaw()
+    c = _controller(law)
+    for s in _samples(50):
+        c.step(s)
+    assert any(v != 0.0 for v in law.filter_state)
+    c.reset()
+    assert law.filter_state == (0.0,) * 6
+    for s in _samples(50):
+        c.step(s)
+    other = LQLaw(LQParams(rho=1.0))
+    other.force(0.01, 0.3, 0.0)  # a stale state from elsewhere
+    c.swap_law(other)
+    c.step(_samples(1)[0])
+    assert other.filter_state == pytest.approx(
+        [b * c.estimator.zs_dot_mps for b in other.design.filter_b]
+    )
+
+
+def test_config_selects_the_laws_with_their_parameters_and_model() -> None:
+    import dataclasses
+
+    from regenctl import app
+    from regenctl.config import Config
+
+    cfg = Config()
+    heavy = dataclasses.replace(cfg.control.model, mass_kg=95.0)
+    ctl = dataclasses.replace(
+        cfg.control, law="plan", lq=LQParams(q_defl=50.0, horizon=9), model=heavy
+    )
+    cfg = dataclasses.replace(cfg, control=ctl)
+    law = app.build_law(cfg)
+    assert isinstance(law, PlannedLQLaw)
+    assert law.params.q_defl == 50.0 and law.params.horizon == 9 and law.model == heavy
+    spec = app.build_law(cfg, "lq:rho=0.5")
+    assert isinstance(spec, LQLaw) and spec.model == heavy and spec.params.rho == 0.5
+    ctl = app.build_controller(cfg, law)
+    assert ctl.mapping_rule == "closest"
+
+
+def test_plan_beats_every_fixed_resistance_on_a_frictionless_seat_with_the_slow_rheostat() -> None:
+    import dataclasses
+
+    from hal.sim.excitation import parse_scenario
+    from regenctl import app
+    from regenctl.config import Config
+    from regenctl.evaluation import compare
+
+    cfg = app.with_overrides(Config(), plant="simplified", seed=2)
+    sim = cfg.hal.sim
+    sim = dataclasses.replace(
+        sim,
+        simplified=dataclasses.replace(sim.simplified, f0_n=0.0),
+        rheostat=dataclasses.replace(sim.rheostat, rate_limit_deg_s=600.0),
+    )
+    ctl = dataclasses.replace(
+        cfg.control, rheostat=dataclasses.replace(cfg.control.rheostat, rate_limit_deg_s=600.0)
+    )
+    cfg = dataclasses.replace(cfg, hal=cfg.hal.with_section("sim", sim), control=ctl)
+    exc = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
+
+    def fw(spec: str) -> float:
+        return compare.simulate_run(cfg, exc, spec, spec, 15.0, 2.0, keep_traces=False).metrics[
+            "fw_rms"
+        ]
+
+    fixed = min(fw(f"fixed:{r}") for r in (3.0, 6.0, 10.0, 20.0))  # best fixed is near 8 Ohm
+    assert fw("plan") < 0.95 * fixed
