@@ -167,3 +167,35 @@ def test_write_keys_leaves_the_file_alone_when_the_result_would_not_load(tmp_pat
         tune.write_keys(str(path), {"control.law": "no-such-law"})
     assert path.read_text() == _TEXT
     assert not (tmp_path / "c.yaml.tune-tmp").exists()
+
+
+def test_cli_tunes_on_a_dask_scheduler_and_writes_the_best(tmp_path, capsys) -> None:
+    from distributed import LocalCluster
+
+    from regenctl.cli import main
+    from regenctl.config import load_config
+
+    path = tmp_path / "sim.yaml"
+    shutil.copy(os.path.join(ROOT, "config", "sim.yaml"), path)
+    args = ["tune", "--config", str(path), "--law", "fixed", "--scenario", "sine:freq_hz=1.5"]
+    args += ["--plant", "simplified", "--duration", "1", "--settle", "0.2", "--initial", "2"]
+    args += ["--rounds", "0", "--max-deflection", "1", "--max-hits", "1000"]
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        assert main([*args, "--scheduler", cluster.scheduler_address, "--write", str(path)]) == 0
+    out = capsys.readouterr()
+    assert "best: fixed:" in out.out and "simulations" in out.err  # progress on stderr
+    best = float(out.out.split("best: fixed:")[1].split(":")[0])
+    cfg = load_config(path)
+    assert cfg.control.law == "fixed" and cfg.control.fixed_ohm == best
+    assert main([*args, "--param", "nope=1:2"]) == 2
+
+
+def test_tradeoff_ends_at_the_fixed_harvesting_resistance() -> None:
+    cfg = _cfg()
+    pts = tune.tradeoff(
+        cfg, [_SCENARIO], {"q": 1000.0}, [0.0, 1.0], 2.0, 0.5, tune.LocalExecutor(1)
+    )
+    assert [p[0] for p in pts] == [0.0, 1.0]
+    fixed = tune.run_job(tune.Job(cfg, _SCENARIO, "fixed:5.0", 2.0, 0.5))
+    assert pts[1][1] == pytest.approx(fixed["fw_rms"], rel=1e-3)
+    assert pts[1][2] == pytest.approx(fixed["mean_power_w"], rel=1e-3)
