@@ -541,8 +541,7 @@ def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES
         fin = np.isfinite(x)
         with np.errstate(invalid="ignore"):
             bad = fin & ((x != np.round(x)) | (x < lo) | (x > hi))
-        if col != "missed":
-            bad |= ~fin
+        bad |= ~fin
         if bad.any():
             i = first(bad)
             raise fail(f"line {i}: {col} = {x[i - 2]:.9g} is not a whole number in [{lo}, {hi}]")

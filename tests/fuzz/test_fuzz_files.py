@@ -13,6 +13,7 @@ clean line, or prints figures that are all finite numbers (no NaN printed as a r
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -73,6 +74,8 @@ def replay_files(draw) -> tuple[str, bytes]:
         if not rows:
             break
         i = draw(st.integers(0, len(rows) - 1))
+        if len(rows[i]) < 2 or rows[i] == header:
+            continue  # a row an earlier mutation made a header or cut short
         if kind == "cell":
             rows[i][draw(st.integers(0, 1))] = draw(_CELLS)
         elif kind == "backwards" and i > 0:
@@ -82,8 +85,10 @@ def replay_files(draw) -> tuple[str, bytes]:
         elif kind == "span":
             rows[-1][0] = draw(st.sampled_from(["1e12", "1e300", "86400", "3601"]))
         elif kind == "gap":
+            shift = draw(st.sampled_from([0.5, 10.0, 1000.0]))
             for r in rows[i:]:
-                r[0] = repr(float(r[0]) + draw(st.sampled_from([0.5, 10.0, 1000.0])))
+                with contextlib.suppress(ValueError, IndexError):  # a header, a text cell
+                    r[0] = repr(float(r[0]) + shift)
         elif kind == "huge":
             rows[i][1] = draw(st.sampled_from(["1e6", "-1e9", "1e300", "5000"]))
         elif kind == "drop_col":
@@ -220,7 +225,8 @@ def telemetry_files(draw) -> bytes:
             c = header.index("cycle")
             jump = draw(st.sampled_from([10, 1000, 10**7, 2**53, 10**30]))
             for r in rows[i:]:
-                r[c] = str(int(r[c]) + jump)
+                if r[c].isdigit():
+                    r[c] = str(int(r[c]) + jump)
         elif kind == "fraction" and "fault" in header:
             rows[i][header.index("fault")] = "0.5"
         elif kind == "fault" and "fault" in header:

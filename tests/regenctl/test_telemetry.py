@@ -244,14 +244,15 @@ def _write(path, rows, header=True):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (lambda rows: rows.__setitem__(3, ("x",) + rows[3][1:]), "line 5: column 1: not a number"),
-        (lambda rows: rows.__setitem__(3, rows[3][:1] + (1e30,) + rows[3][2:]), "cycle"),
-        (lambda rows: rows.__setitem__(4, (0.0,) + rows[4][1:]), "t_s does not increase"),
-        (lambda rows: rows.__setitem__(4, rows[4][:1] + (2.5,) + rows[4][2:]), "whole number"),
-        (lambda rows: rows.__setitem__(2, rows[2][:5] + (1e300,) + rows[2][6:]), "out of range"),
+        (lambda rows: rows.__setitem__(3, ("x", *rows[3][1:])), "line 5: column 1: not a number"),
+        (lambda rows: rows.__setitem__(3, (*rows[3][:1], 1e30, *rows[3][2:])), "cycle"),
+        (lambda rows: rows.__setitem__(4, (0.0, *rows[4][1:])), "t_s does not increase"),
+        (lambda rows: rows.__setitem__(4, (*rows[4][:1], 2.5, *rows[4][2:])), "whole number"),
+        (lambda rows: rows.__setitem__(2, (*rows[2][:5], 1e300, *rows[2][6:])), "out of range"),
         (lambda rows: rows.__setitem__(2, tuple(COLUMNS)), "line 4: repeated header"),
-        (lambda rows: rows.__setitem__(2, rows[2][:1] + (10**12,) + rows[2][2:]), "cycle"),
-        (lambda rows: rows.__setitem__(2, ("1_0",) + rows[2][1:]), "not a plain number"),
+        (lambda rows: rows.__setitem__(2, (*rows[2][:1], 10**12, *rows[2][2:])), "cycle"),
+        (lambda rows: rows.__setitem__(2, ("1_0", *rows[2][1:])), "not a plain number"),
+        (lambda rows: rows.__setitem__(2, (*rows[2][:22], "inf", *rows[2][23:])), "missed"),
     ],
 )
 def test_hostile_telemetry_cells_give_a_clear_error_naming_the_line(tmp_path, change, message):
@@ -263,7 +264,7 @@ def test_hostile_telemetry_cells_give_a_clear_error_naming_the_line(tmp_path, ch
 
 def test_huge_cycle_span_is_refused_before_any_allocation(tmp_path):
     rows = [_row(i) for i in range(20)]
-    rows[-1] = (19.0, 2**52) + rows[-1][2:]
+    rows[-1] = (19.0, 2**52, *rows[-1][2:])
     with pytest.raises(ValueError, match="span"):
         read_telemetry(_write(tmp_path / "t.csv", rows))
 
@@ -277,7 +278,7 @@ def test_a_directory_or_device_is_not_read(tmp_path):
 
 def test_nan_cells_are_kept_as_missing_values(tmp_path):
     rows = [_row(i) for i in range(5)]
-    rows[2] = rows[2][:13] + (float("nan"),) + rows[2][14:]
+    rows[2] = (*rows[2][:13], float("nan"), *rows[2][14:])
     data = read_telemetry(_write(tmp_path / "t.csv", rows))
     import math
 
