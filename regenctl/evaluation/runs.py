@@ -303,3 +303,180 @@ class TruthAccumulator:
             "vdv_floor": round(floor.vdv, 6),
             "iso_weighting": "iir-streamed",
         }
+
+
+class _Welch:
+    """Welch averages of |X|^2, |Y|^2 and conj(X) Y, segment by segment as the record streams
+    (Hann window, constant detrend, ``overlap`` of the segments), as ``scipy.signal.welch`` /
+    ``csd`` average them; H1 and coherence are ratios, so their scaling cancels."""
+
+    def __init__(self, fs_hz: float, resolution_hz: float, overlap: float = 0.5) -> None:
+        import scipy.signal
+
+        self.fs = fs_hz
+        self.nperseg = round(fs_hz / resolution_hz)
+        self.hop = self.nperseg - round(overlap * self.nperseg)
+        self.win = scipy.signal.get_window("hann", self.nperseg)
+        nf = self.nperseg // 2 + 1
+        self.sxx = np.zeros(nf)
+        self.syy = np.zeros(nf)
+        self.sxy = np.zeros(nf, dtype=complex)
+        self.segments = 0
+        self._bx = np.zeros(0)
+        self._by = np.zeros(0)
+
+    def add(self, x: np.ndarray, y: np.ndarray) -> None:
+        bx = np.concatenate([self._bx, x])
+        by = np.concatenate([self._by, y])
+        n, start = self.nperseg, 0
+        while start + n <= bx.size:
+            sx, sy = bx[start : start + n], by[start : start + n]
+            fx = np.fft.rfft((sx - sx.mean()) * self.win)
+            fy = np.fft.rfft((sy - sy.mean()) * self.win)
+            self.sxx += (fx * fx.conj()).real
+            self.syy += (fy * fy.conj()).real
+            self.sxy += fx.conj() * fy
+            self.segments += 1
+            start += self.hop
+        self._bx, self._by = bx[start:], by[start:]
+
+    def estimate(self) -> Any:
+        from regenctl.evaluation.transmissibility import TransmissibilityEstimate
+
+        f = np.fft.rfftfreq(self.nperseg, 1.0 / self.fs)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h = self.sxy / self.sxx
+            coh = np.abs(self.sxy) ** 2 / (self.sxx * self.syy)
+        return TransmissibilityEstimate(f, np.abs(h), np.unwrap(np.nan_to_num(np.angle(h))), coh)
+
+
+#: Columns :class:`WindowAccumulator` keeps (what the comparison's metrics and traces read).
+WINDOW_COLUMNS: tuple[str, ...] = (*TRUTH_COLUMNS, "susp_force")
+#: Seconds of decimated traces a streamed window keeps for the plots (its first part).
+TRACE_MAX_S = 600.0
+
+
+class WindowAccumulator:
+    """Sink for :meth:`hal.sim.seat.SimulatedSeat.stream_truth` that evaluates one window of the
+    run, the rows of the steps ending in (settle_s, settle_s + duration_s] (what
+    ``regenctl evaluate`` scores), in bounded memory.
+
+    A window of at most ``exact_s`` seconds is kept whole (:meth:`window`, the whole-record
+    figures, exactly as before). A longer one is evaluated on the fly: :meth:`ride_metrics`
+    (ISO 2631-1 with the streamed Wk IIR, as :class:`TruthAccumulator`), :meth:`run_metrics`,
+    decimated traces of its first :data:`TRACE_MAX_S` seconds (:meth:`traces`) and, when
+    ``h1_resolution_hz`` is given, a Welch H1 estimate over the whole window (:meth:`h1`).
+
+    Args:
+        dt_s: plant step, s.
+        settle_s, duration_s: the window, s.
+        trace_stride: keep every this-many-th row for the traces.
+        h1_resolution_hz: Welch bin spacing of the streamed H1 estimate (None: no estimate).
+        exact_s: longest window kept whole, s (default :data:`EXACT_S`).
+    """
+
+    def __init__(
+        self,
+        dt_s: float,
+        settle_s: float,
+        duration_s: float,
+        trace_stride: int = 1,
+        h1_resolution_hz: float | None = None,
+        exact_s: float | None = None,
+    ) -> None:
+        from hal.sim.plant import OUT_COLUMNS
+
+        self.dt_s = float(dt_s)
+        self.fs_hz = 1.0 / self.dt_s
+        self.start = math.ceil(
+            settle_s / self.dt_s + 0.5 - 1e-9
+        )  # first row with t >= settle + dt/2
+        self.stop = self.start + round(duration_s / self.dt_s)
+        self.exact = (self.stop - self.start) <= round(
+            (EXACT_S if exact_s is None else exact_s) * self.fs_hz
+        )
+        self._cols = [OUT_COLUMNS.index(c) for c in WINDOW_COLUMNS]
+        self._j = {c: i for i, c in enumerate(WINDOW_COLUMNS)}
+        self.stride = max(1, int(trace_stride))
+        self._trace_rows = round(TRACE_MAX_S * self.fs_hz)
+        self._kept: list[np.ndarray] = []
+        self._traces: list[np.ndarray] = []
+        self._seen = 0  # rows received
+        self.rows = 0  # rows inside the window received
+        self._stats: TruthAccumulator | None = None
+        self._welch = _Welch(self.fs_hz, h1_resolution_hz) if h1_resolution_hz else None
+
+    def __call__(self, block: np.ndarray) -> None:
+        a, b = self._seen, self._seen + block.shape[0]
+        self._seen = b
+        lo, hi = max(a, self.start), min(b, self.stop)
+        if hi <= lo:
+            return
+        part = np.ascontiguousarray(block[lo - a : hi - a][:, self._cols])
+        first = self.rows
+        self.rows += part.shape[0]
+        if self.exact:
+            self._kept.append(part)
+            return
+        if self._stats is None:
+            # exact_s=0: the figures stream from the window's first row (its mean: the first
+            # block's, for the weighting)
+            self._stats = TruthAccumulator(self.dt_s, exact_s=(part.shape[0] - 1) * self.dt_s)
+            self._stats._cols = list(range(len(TRUTH_COLUMNS)))  # rows are already selected
+        self._stats(part[:, : len(TRUTH_COLUMNS)])
+        take = np.arange(first, first + part.shape[0])
+        sel = (take % self.stride == 0) & (take < self._trace_rows)
+        if sel.any():
+            self._traces.append(part[sel])
+        if self._welch is not None:
+            self._welch.add(part[:, self._j["zv_acc"]], part[:, self._j["zs_acc"]])
+
+    def window(self) -> dict[str, np.ndarray] | None:
+        """The window's rows as columns (``WINDOW_COLUMNS``) when kept whole, else None."""
+        if not self.exact:
+            return None
+        data = np.concatenate(self._kept) if self._kept else np.zeros((0, len(WINDOW_COLUMNS)))
+        return {c: data[:, i] for i, c in enumerate(WINDOW_COLUMNS)}
+
+    def _streamed(self) -> TruthAccumulator:
+        if self._stats is None or not self._stats.streaming:
+            raise ValueError("the evaluated window recorded too few plant steps")
+        return self._stats
+
+    def ride_metrics(self) -> dict[str, float | bool]:
+        """:func:`regenctl.evaluation.iso2631.ride_metrics` keys of a streamed window."""
+        s = self._streamed()
+        seat, floor = s._seat, s._floor
+        assert seat is not None and floor is not None
+        fw, ffw = seat.a_w, floor.a_w
+        crest = seat.peak / fw if fw > 0 else math.inf
+        n = s._n
+        return {
+            "rms": math.sqrt(s._sq["zs_acc"] / n),
+            "fw_rms": fw,
+            "vdv": seat.vdv,
+            "mtvv": seat.mtvv,
+            "crest": crest,
+            "crest_over_limit": bool(crest > 9.0),
+            "seat": fw / ffw if ffw > 0 else math.nan,
+            "vdv_ratio": seat.vdv / floor.vdv if floor.vdv > 0 else math.nan,
+            "floor_rms": math.sqrt(s._sq["zv_acc"] / n),
+            "floor_fw_rms": ffw,
+            "floor_vdv": floor.vdv,
+            "duration_s": n * self.dt_s,
+        }
+
+    def run_metrics(self) -> dict[str, float]:
+        """:func:`run_metrics` of a streamed window."""
+        return self._streamed().run_metrics()
+
+    def traces(self) -> dict[str, np.ndarray]:
+        """Decimated rows (every ``trace_stride``-th) of the window's first TRACE_MAX_S s."""
+        data = np.concatenate(self._traces) if self._traces else np.zeros((0, len(WINDOW_COLUMNS)))
+        return {c: data[:, i] for i, c in enumerate(WINDOW_COLUMNS)}
+
+    def h1(self) -> Any:
+        """The streamed Welch H1 estimate (None without ``h1_resolution_hz`` or segments)."""
+        if self._welch is None or self._welch.segments == 0:
+            return None
+        return self._welch.estimate()

@@ -105,3 +105,50 @@ def test_the_seat_hands_every_row_over_once_in_order():
     assert np.array_equal(got, ref)
     assert max(b.shape[0] for b in blocks) <= 1000
     assert seat._out.shape[0] <= 4096  # the ring, not the record
+
+
+def _window_ref(rec: np.ndarray, settle_s: float, duration_s: float, dt: float) -> dict:
+    t = rec[:, OUT_COLUMNS.index("t")]
+    start = int(np.searchsorted(t, settle_s + 0.5 * dt))
+    stop = start + round(duration_s / dt)
+    return {c: rec[start:stop, j] for j, c in enumerate(OUT_COLUMNS)}
+
+
+def test_a_streamed_evaluation_window_agrees_with_the_kept_one():
+    from regenctl.evaluation.iso2631 import ride_metrics
+    from regenctl.evaluation.runs import WindowAccumulator
+    from regenctl.evaluation.transmissibility import h1_transmissibility
+
+    rng = np.random.default_rng(3)
+    n, dt = 80000, 1e-3
+    rec = _record(n)
+    floor = rng.normal(size=n)
+    rec[:, OUT_COLUMNS.index("zv_acc")] = floor
+    rec[:, OUT_COLUMNS.index("zs_acc")] = np.convolve(floor, [0.5, 0.3, 0.2])[:n]
+    settle, duration = 5.0, 70.0
+    ref = _window_ref(rec, settle, duration, dt)
+    kept = WindowAccumulator(dt, settle, duration, trace_stride=10, h1_resolution_hz=1.0)
+    streamed = WindowAccumulator(
+        dt, settle, duration, trace_stride=10, h1_resolution_hz=1.0, exact_s=1.0
+    )
+    _feed(kept, rec, 8192)
+    _feed(streamed, rec, 8192)
+    w = kept.window()
+    assert np.array_equal(w["zs_acc"], ref["zs_acc"]) and np.array_equal(w["t"], ref["t"])
+    assert streamed.window() is None and streamed.rows == len(ref["t"])
+    exact = ride_metrics(ref["zs_acc"], ref["zv_acc"], 1 / dt)
+    got = streamed.ride_metrics()
+    assert set(got) == set(exact)
+    for k in ("rms", "floor_rms", "duration_s"):
+        assert got[k] == pytest.approx(exact[k], rel=1e-9), k
+    for k in ("fw_rms", "vdv", "seat", "vdv_ratio", "floor_fw_rms", "mtvv"):
+        assert got[k] == pytest.approx(exact[k], rel=0.05), k  # IIR vs FFT on white noise
+    ref_run = run_metrics(ref)
+    assert streamed.run_metrics() == pytest.approx(ref_run, rel=1e-6, abs=1e-6)
+    est = h1_transmissibility(ref["zv_acc"], ref["zs_acc"], 1 / dt, resolution_hz=1.0)
+    h1 = streamed.h1()
+    assert np.allclose(h1.freq_hz, est.freq_hz)
+    assert np.allclose(h1.magnitude, est.magnitude, rtol=1e-9)
+    assert np.allclose(h1.coherence, est.coherence, rtol=1e-9)
+    tr = streamed.traces()
+    assert np.array_equal(tr["t"], ref["t"][::10])
