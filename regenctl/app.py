@@ -287,14 +287,16 @@ def simulate(
     controller_spec: str | None = None,
     telemetry_path: str | None = None,
     progress: Any = None,
-    stream_truth: bool = False,
+    stream_truth: Any = False,
 ) -> SimulationResult:
     """Run the same loop in virtual time on the simulated seat; record the seat's truth.
 
     With ``stream_truth`` the true record is not kept: a
     :class:`regenctl.evaluation.runs.TruthAccumulator` takes it block by block and computes the
     run's figures on the fly (``result.truth_stream``), so memory stays flat over hours of
-    simulated time (the whole record is 150 kB per simulated second).
+    simulated time (the whole record is 150 kB per simulated second). A callable given as
+    ``stream_truth`` is the sink instead (e.g. a
+    :class:`regenctl.evaluation.runs.WindowAccumulator`).
 
     The seat is the config's ``hal.sim`` section, whatever backends the daemon would use (a
     bench config simulates the seat its plant process would run). ``excitation`` (excitation
@@ -314,7 +316,7 @@ def simulate(
     if stream_truth:
         from regenctl.evaluation.runs import TruthAccumulator
 
-        stream = TruthAccumulator(cfg.hal.sim.dt_s)
+        stream = stream_truth if callable(stream_truth) else TruthAccumulator(cfg.hal.sim.dt_s)
         seat.stream_truth(stream)
     if duration_s is None:
         natural = seat.excitation_duration_s
