@@ -245,6 +245,17 @@ def _num(x: float, nd: int = 4) -> float | None:
 _MODES = {int(Branch.FAIL_SAFE): "fail_safe", int(Branch.FIXED): "fixed"}
 
 
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float as None (JSON has no NaN), tuples as lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
 class StatusServer:
     """A Unix stream socket (mode 0660) that answers each connection with one JSON document.
 
@@ -313,10 +324,10 @@ class StatusServer:
         now = time.monotonic()
         if now - self._cache_t >= STATUS_RENDER_INTERVAL_S:
             try:
-                doc = self.render()
+                text = json.dumps(_json_safe(self.render()), allow_nan=False, default=str)
             except Exception as exc:  # a bug in rendering must not kill the server
-                doc = {"error": f"{type(exc).__name__}: {exc}"}
-            self._cache = (json.dumps(doc, allow_nan=False, default=str) + "\n").encode()
+                text = json.dumps({"error": f"{type(exc).__name__}: {exc}"})
+            self._cache = (text + "\n").encode()
             self._cache_t = now
         return self._cache
 

@@ -132,3 +132,21 @@ def test_status_client_prints_json_and_text(tmp_path):
         timeout=60,
     )
     assert out.returncode == 1 and out.stderr.startswith("error: ")
+
+
+def test_non_finite_numbers_and_a_failing_render_still_give_json(tmp_path):
+    docs = [{"hal": {"sensors": {"age_s": float("nan"), "x": (1.0, float("inf"))}}}]
+
+    def render():
+        if not docs:
+            raise RuntimeError("backend bug")
+        return docs.pop()
+
+    s = StatusServer(tmp_path / "status.sock", render, max_clients=2)
+    s.start()
+    try:
+        assert read_status(s.path)["hal"]["sensors"] == {"age_s": None, "x": [1.0, None]}
+        time.sleep(dmod.STATUS_RENDER_INTERVAL_S * 1.5)  # past the cache: render again
+        assert read_status(s.path) == {"error": "RuntimeError: backend bug"}
+    finally:
+        s.stop()
