@@ -348,20 +348,26 @@ class StatusServer:
                     continue
                 c = key.fileobj
                 assert isinstance(c, socket.socket)
-                if events & selectors.EVENT_READ:
-                    try:
-                        eof = not c.recv(4096)  # whatever a client sends is thrown away
-                    except OSError:
-                        eof = True
-                    if eof:  # the client closed: done with it
-                        self._drop(c)
-                        continue
-                if events & selectors.EVENT_WRITE and c in self._clients:
-                    self._send(c)
+                try:
+                    self._handle(c, events)
+                except Exception:  # whatever went wrong with one client, serve the others
+                    self._drop(c)
             now = time.monotonic()
             for c, (_buf, since, _eof) in list(self._clients.items()):
                 if now - since > STATUS_SEND_TIMEOUT_S:
                     self._drop(c)
+
+    def _handle(self, c: socket.socket, events: int) -> None:
+        if events & selectors.EVENT_READ:
+            try:
+                eof = not c.recv(4096)  # whatever a client sends is thrown away
+            except OSError:
+                eof = True
+            if eof:  # the client closed: done with it
+                self._drop(c)
+                return
+        if events & selectors.EVENT_WRITE and c in self._clients:
+            self._send(c)
 
     def _accept(self) -> None:
         assert self._sock is not None
