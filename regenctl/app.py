@@ -99,12 +99,14 @@ def build_detection(cfg: Config, realtime: bool) -> FaultDetection:
 
 def build_live_change(cfg: Config, done: Any = None) -> LiveChange:
     """Every live key of ``cfg`` (:func:`hal.params.live_keys`) as one :class:`LiveChange`:
-    the law with its gains, the fail-safe resistance, end-stop protection, fault detection
+    the law with its gains, the fail-safe resistance, end-stop protection, the rheostat's rate
+    limit, fault detection
     (the log level is the caller's: ``done`` may set it)."""
     return LiveChange(
         law=build_law(cfg),
         fail_safe_ohm=cfg.control.fail_safe_ohm,
         end_stop=cfg.control.end_stop,
+        rate_limit_deg_s=cfg.control.rheostat.rate_limit_deg_s,
         detection=build_detection(cfg, realtime=True),
         done=done,
     )

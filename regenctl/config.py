@@ -128,6 +128,7 @@ class RheostatConfig:
         unit="deg/s",
         lo=1.0,
         hi=1e5,
+        live=True,
         doc="rotation-rate limit of the rheostat motor; commands are rate-limited to it",
     )
 

@@ -132,7 +132,8 @@ class FaultDetection(NamedTuple):
 class LiveChange(NamedTuple):
     """One live change, applied by the loop thread at a cycle boundary (:meth:`ControlLoop.apply`).
 
-    Any field left None is kept. ``law``, ``fail_safe_ohm`` and ``end_stop`` go to the
+    Any field left None is kept. ``law``, ``fail_safe_ohm``, ``end_stop`` and
+    ``rate_limit_deg_s`` go to the
     controller's :meth:`~regenctl.control.controller.Controller.apply_live`; ``controller``
     replaces the controller whole; ``done`` is called (in the loop thread, after the change) with
     the loop, e.g. to log and to tell systemd the reload is over.
@@ -141,6 +142,7 @@ class LiveChange(NamedTuple):
     law: Any = None
     fail_safe_ohm: float | None = None
     end_stop: Any = None
+    rate_limit_deg_s: float | None = None
     detection: FaultDetection | None = None
     controller: Any = None
     done: Callable[[Any], None] | None = None
@@ -418,14 +420,19 @@ class ControlLoop:
             return self.controller
         if change.controller is not None:
             self.controller = change.controller
-        if (
-            change.law is not None
-            or change.fail_safe_ohm is not None
-            or change.end_stop is not None
-        ):
-            self.controller.apply_live(
-                law=change.law, fail_safe_ohm=change.fail_safe_ohm, end_stop=change.end_stop
-            )
+        live = (change.law, change.fail_safe_ohm, change.end_stop, change.rate_limit_deg_s)
+        if any(x is not None for x in live):
+            try:
+                self.controller.apply_live(
+                    law=change.law,
+                    fail_safe_ohm=change.fail_safe_ohm,
+                    end_stop=change.end_stop,
+                    rate_limit_deg_s=change.rate_limit_deg_s,
+                )
+            except Exception as exc:  # validated before; still, never stop the loop for it
+                if self.log is not None:
+                    self.log.error("live_change_failed", error=f"{type(exc).__name__}: {exc}")
+                return self.controller
         if change.detection is not None:
             self.detection = change.detection
         if change.done is not None:

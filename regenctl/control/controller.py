@@ -20,9 +20,9 @@ What an unhealthy sample does (:meth:`Controller.step` never raises on sensor tr
   does.
 
 Live changes have one path, :meth:`Controller.apply_live` (law, fail-safe resistance, end-stop
-protection; :meth:`Controller.swap_law` and :meth:`Controller.set_gains` are short forms of it).
-They may come from another thread (hot reload): they are stored and take effect at the start of
-the next cycle, all together.
+protection, rheostat rate limit; :meth:`Controller.swap_law` and :meth:`Controller.set_gains` are
+short forms of it). They may come from another thread (hot reload): they are stored and take
+effect at the start of the next cycle, all together.
 
 End-stop protection (:class:`EndStopParams`, off unless enabled): while the seat moves toward an
 end of the stroke with enough energy to reach that end's zone (the last ``zone_m``), a fixed or
@@ -88,6 +88,7 @@ class _Live(NamedTuple):
     law: Law | None
     fail_safe_ohm: float | None
     end_stop: EndStopParams | None
+    rate_limit_deg_s: float | None
 
 
 class Command(NamedTuple):
@@ -183,6 +184,7 @@ class Controller:
         law: Law | None = None,
         fail_safe_ohm: float | None = None,
         end_stop: EndStopParams | None = None,
+        rate_limit_deg_s: float | None = None,
     ) -> None:
         """The one path for a live change: from the start of the next cycle, all together.
 
@@ -190,17 +192,22 @@ class Controller:
         parts). Safe to call from another thread.
 
         Raises:
-            ValueError: a fail-safe resistance outside [r_min, r_max]; nothing is changed.
+            ValueError: a fail-safe resistance outside [r_min, r_max] or a rate limit that is
+                not positive; nothing is changed.
         """
         m = self.model
         if fail_safe_ohm is not None and not m.r_min <= fail_safe_ohm <= m.r_max:
             raise ValueError(f"fail_safe_ohm {fail_safe_ohm} outside [{m.r_min}, {m.r_max}] Ohm")
+        if rate_limit_deg_s is not None and not rate_limit_deg_s > 0.0:
+            raise ValueError(f"rate limit must be > 0 deg/s, got {rate_limit_deg_s}")
         old = self._pending
         if old is not None:
             law = law if law is not None else old.law
             fail_safe_ohm = fail_safe_ohm if fail_safe_ohm is not None else old.fail_safe_ohm
             end_stop = end_stop if end_stop is not None else old.end_stop
-        self._pending = _Live(law, fail_safe_ohm, end_stop)
+            if rate_limit_deg_s is None:
+                rate_limit_deg_s = old.rate_limit_deg_s
+        self._pending = _Live(law, fail_safe_ohm, end_stop, rate_limit_deg_s)
 
     def swap_law(self, law: Law) -> None:
         """Use ``law`` from the start of the next cycle (:meth:`apply_live`)."""
@@ -245,6 +252,8 @@ class Controller:
                 self.fail_safe_ohm = float(pending.fail_safe_ohm)
             if pending.end_stop is not None:
                 self._set_end_stop(pending.end_stop)
+            if pending.rate_limit_deg_s is not None:
+                self.limiter.max_step_deg = pending.rate_limit_deg_s * self.period_s
 
     def _guard(self, re: float, branch: int) -> tuple[float, int]:
         """End-stop protection: r_min (branch HARD_LIMIT) while the seat moves toward an end

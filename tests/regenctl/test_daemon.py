@@ -183,7 +183,8 @@ def test_reload_applies_live_keys_at_a_cycle_boundary_and_reports_restart_keys(t
     cfg, loop = sim_loop(tmp_path)
     path = tmp_path / "c.yaml"
     path.write_text(
-        "control: {gains: [1000.0, -100.0], fail_safe_ohm: 8.0}\n"
+        "control: {gains: [1000.0, -100.0], fail_safe_ohm: 8.0,\n"
+        "          rheostat: {rate_limit_deg_s: 300}}\n"
         "loop: {rate_hz: 50, lock_memory: false, detect: {stuck_cycles: 7}}\n"
         f"daemon: {{status_socket: {tmp_path / 's.sock'}, status_max_clients: 0}}\n"
     )
@@ -194,12 +195,14 @@ def test_reload_applies_live_keys_at_a_cycle_boundary_and_reports_restart_keys(t
         loop.run(0.02)
     assert loop.controller.law.gains == (1000.0, -100.0)
     assert loop.controller.fail_safe_ohm == 8.0
+    assert loop.controller.limiter.max_step_deg == pytest.approx(3.0)  # 300 deg/s at 100 Hz
     assert loop.detection == FaultDetection(7, 3.0, 5, 100, 10)
     assert d.restart_pending == ["loop.rate_hz"] and loop.period_s == 0.01  # not half-applied
     assert d.last_reload["result"] == "applied" and d.last_reload["changed"] == [
         "loop.detect.stuck_cycles",
         "control.gains",
         "control.fail_safe_ohm",
+        "control.rheostat.rate_limit_deg_s",
     ]
 
 
