@@ -117,6 +117,16 @@ def check_writable_file(path: str | os.PathLike[str], what: str = "file") -> Non
     if not p.name:
         raise OSError(errno.EINVAL, f"{what} is empty or names a directory", str(path))
     try:
+        if "\0" in os.fspath(path):
+            raise ValueError("NUL")
+        os.fsencode(path)
+    except (ValueError, UnicodeError):
+        raise OSError(
+            errno.EINVAL,
+            f"{what} is not a valid file name (NUL or unencodable character)",
+            ascii(os.fspath(path)),
+        ) from None
+    try:
         st = os.stat(p)
     except FileNotFoundError:
         st = None

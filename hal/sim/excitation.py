@@ -534,6 +534,8 @@ class ReplayExcitation(Excitation):
             st = os.stat(path)
         except (FileNotFoundError, NotADirectoryError):
             raise ReplayError(f"replay: {path}: no such file") from None
+        except (ValueError, UnicodeError):  # a NUL or a lone surrogate in the name
+            raise ReplayError(f"replay: {p.path!a}: not a valid file name") from None
         except OSError as exc:
             raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
         if not stat.S_ISREG(st.st_mode):

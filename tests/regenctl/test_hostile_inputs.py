@@ -233,3 +233,22 @@ def test_an_undefined_figure_is_null_with_a_warning_never_a_bare_nan(capsys):
     summary = json.loads(out, parse_constant=no_nan)
     assert summary["seat_ratio"] is None
     assert any(w.startswith("seat_ratio is undefined") for w in summary["warnings"])
+
+
+@pytest.mark.parametrize(
+    "key", ["telemetry.path", "logging.path", "hal.sim.excitation.replay.path"]
+)
+@pytest.mark.parametrize("name", ['"\\ud800\\udc00"', '"a\\0b"'])
+def test_a_path_no_file_can_have_is_one_clean_line(tmp_path, capsys, key, name):
+    """A lone surrogate or a NUL in a YAML path (the fuzz campaign found the first crashing)."""
+    parts = key.split(".")
+    text = "".join(f"{'  ' * i}{p}:\n" for i, p in enumerate(parts[:-1]))
+    text += f"{'  ' * (len(parts) - 1)}{parts[-1]}: {name}\n"
+    if key.startswith("hal."):
+        text = text.replace("excitation:\n", "excitation:\n      kind: replay\n")
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    code, err = _cli(["check-config", str(path)], capsys)
+    assert code == 2
+    line = _one_error_line(err)
+    assert line.startswith(f"error: {path}: {key}: ") and "not a valid file name" in line
