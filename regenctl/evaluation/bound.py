@@ -33,8 +33,9 @@ Problem (all in SI units, Ohm for resistances):
 * Optimiser: ``scipy.optimize.minimize(method="L-BFGS-B")`` from two starts (the best fixed
   resistance, and the middle of the range), which should agree within 1 %.
 
-Smoothing: Coulomb friction (tanh of the step's free momentum, width ``v_eps_mps``) and the
-stops (softplus, width ``stop_width_m``). The figures reported are never the smoothed model's:
+Smoothing: Coulomb friction (tanh of the step's free momentum, width ``v_eps_mps``; with
+friction, one L-BFGS-B run per width, 5 then 1 mm/s, each from the previous end) and the stops
+(softplus, width ``stop_width_m``). The figures reported are never the smoothed model's:
 every start's optimum is replayed on the true plant (:func:`replay`: the simulated seat of
 :mod:`hal.sim.seat` in a virtual-time loop commanding the precomputed resistance each period,
 as the control loop would, with no law), and the a_w of that replay is the bound. Where no
@@ -71,12 +72,14 @@ _PAD_TIME_CONSTANTS = 25.0  # as iso2631.weight
 class BoundParams:
     """Settings of :func:`compute_bound` (defaults are what ``regenctl bound`` uses)."""
 
-    v_eps_mps: float = param(
-        0.005,
+    v_eps_mps: tuple[float, ...] = param(
+        (0.005, 0.001),
         unit="m/s",
         lo=1e-5,
         hi=1.0,
-        doc="friction smoothing for the gradient: f0 tanh(v / v_eps)",
+        doc="friction smoothing for the gradient, f0 tanh(v / v_eps): one L-BFGS-B run per "
+        "value, each from the last one's end (continuation; a plant without friction runs "
+        "the first only). 1 mm/s is close to the true stick threshold f0 dt / m = 0.75 mm/s",
     )
     stop_width_m: float = param(
         2e-4,
@@ -114,9 +117,9 @@ class Start:
         name: ``best-fixed`` or ``mid-range`` (or ``constant:X``).
         start_ohm: the constant resistance it started from, Ohm.
         commands_ohm: the optimised command per control period, Ohm.
-        model_aw: a_w of the smoothed model at the end, m/s^2.
+        model_aw: a_w of the smoothed model at the end (last friction smoothing), m/s^2.
         true_aw: a_w of the replay on the true plant, m/s^2.
-        iterations, evaluations: L-BFGS-B iterations and cost evaluations.
+        iterations, evaluations: L-BFGS-B iterations and cost evaluations (all stages).
         message: the optimiser's stop reason.
         max_rate_excess_ohm: largest command step beyond the rheostat's one-period reach, Ohm
             (the motor saturates there; 0 when every command is reached).
@@ -305,6 +308,9 @@ class BoundProblem:
         self.angle0 = min(max(float(rh.initial_angle_deg), 0.0), float(rh.angle_max_deg))
         self.re0 = resistance_of_angle(self.angle0, rh)
         self.integrated = sim.plant == "integrated"
+        self.friction_n = float(getattr(sim, sim.plant).f0_n)
+        #: friction smoothing in use, m/s (the first of ``params.v_eps_mps`` until optimise)
+        self.v_eps = float(self.params.v_eps_mps[0])
         self.ramp = self.params.rheostat_model == "ramp" or (
             self.params.rheostat_model == "auto" and self.reach_ohm < self.r_max - self.r_min
         )
@@ -330,7 +336,7 @@ class BoundProblem:
             self.steps_per_period,
             self.angle0,
             self.ramp,
-            self.params.v_eps_mps,
+            self.v_eps,
             self.params.stop_width_m,
             self._h,
             self._v,
@@ -367,7 +373,7 @@ class BoundProblem:
             self.steps_per_period,
             self.angle0,
             self.ramp,
-            self.params.v_eps_mps,
+            self.v_eps,
             self.params.stop_width_m,
             self._h,
             self._v,
@@ -440,49 +446,57 @@ class BoundProblem:
 
         t0 = time.perf_counter()
         bp = self.params
-        x0 = np.clip(np.asarray(x0, dtype=np.float64), self.r_min, self.r_max)
-        j_ref = self.model_aw2(x0)
-        if not j_ref > 0:
-            raise ValueError("the start's a_w is zero: nothing to optimise")
+        x = np.clip(np.asarray(x0, dtype=np.float64), self.r_min, self.r_max)
+        start_ohm = float(x[0])
+        stages = bp.v_eps_mps if self.friction_n > 0 else bp.v_eps_mps[:1]
         count = [0]
+        iterations = 0
+        message = ""
+        for v_eps in stages:
+            self.v_eps = float(v_eps)
+            j_ref = self.model_aw2(x)
+            if not j_ref > 0:
+                raise ValueError("the start's a_w is zero: nothing to optimise")
 
-        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-            count[0] += 1
-            j, g = self.aw2_and_gradient(x)
-            pen, gp = self.rate_penalty(x)
-            return j / j_ref + bp.rate_penalty * pen, g / j_ref + bp.rate_penalty * gp
+            def fun(x: np.ndarray, j_ref: float = j_ref) -> tuple[float, np.ndarray]:
+                count[0] += 1
+                j, g = self.aw2_and_gradient(x)
+                pen, gp = self.rate_penalty(x)
+                return j / j_ref + bp.rate_penalty * pen, g / j_ref + bp.rate_penalty * gp
 
-        def callback(xk: np.ndarray) -> None:
-            if progress is not None and count[0] % 50 == 0:
-                progress(f"  {name}: {count[0]} evaluations, {time.perf_counter() - t0:.0f} s")
+            def callback(xk: np.ndarray) -> None:
+                if progress is not None and count[0] % 50 == 0:
+                    progress(f"  {name}: {count[0]} evaluations, {time.perf_counter() - t0:.0f} s")
 
-        res = minimize(
-            fun,
-            x0,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=[(self.r_min, self.r_max)] * self.n_periods,
-            callback=callback,
-            options={
-                "maxiter": bp.maxiter,
-                "maxfun": 2 * bp.maxiter,
-                "maxcor": bp.maxcor,
-                "ftol": bp.ftol,
-                "gtol": bp.gtol,
-            },
-        )
-        x = np.clip(res.x, self.r_min, self.r_max)
+            res = minimize(
+                fun,
+                x,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=[(self.r_min, self.r_max)] * self.n_periods,
+                callback=callback,
+                options={
+                    "maxiter": bp.maxiter,
+                    "maxfun": 2 * bp.maxiter,
+                    "maxcor": bp.maxcor,
+                    "ftol": bp.ftol,
+                    "gtol": bp.gtol,
+                },
+            )
+            x = np.clip(res.x, self.r_min, self.r_max)
+            iterations += int(res.nit)
+            message = str(res.message)
         model = math.sqrt(self.model_aw2(x))
         true = self.true_aw(x)
         return Start(
             name=name,
-            start_ohm=float(x0[0]),
+            start_ohm=start_ohm,
             commands_ohm=x,
             model_aw=model,
             true_aw=true,
-            iterations=int(res.nit),
-            evaluations=int(res.nfev),
-            message=str(res.message),
+            iterations=iterations,
+            evaluations=count[0],
+            message=message if len(stages) == 1 else f"{len(stages)} friction stages; {message}",
             max_rate_excess_ohm=self.max_rate_excess(x),
             wall_s=time.perf_counter() - t0,
         )
