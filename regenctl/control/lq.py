@@ -468,7 +468,7 @@ class PlannedLQLaw(LQLaw):
     blend does not apply to the planner (its cost is comfort only).
     """
 
-    __slots__ = ("_horizon", "_r_hi", "_r_lo", "_steps", "_targets")
+    __slots__ = ("_decay", "_horizon", "_phit", "_r_hi", "_r_lo", "_steps", "_targets")
 
     plans_resistance = True
 
@@ -489,6 +489,10 @@ class PlannedLQLaw(LQLaw):
         object.__setattr__(self, "_r_lo", m.r_min)
         object.__setattr__(self, "_r_hi", m.r_max)
         object.__setattr__(self, "_steps", np.arange(1, int(horizon) + 1, dtype=float))
+        tau = self.params.floor_tau_s
+        decay = math.exp(-self.period_s / tau) if tau > 0.0 else 1.0
+        object.__setattr__(self, "_decay", decay ** np.arange(int(horizon)))
+        object.__setattr__(self, "_phit", np.ascontiguousarray(self.design.phi.T))
 
     def resistance(
         self,
@@ -516,27 +520,31 @@ class PlannedLQLaw(LQLaw):
         dk = m.ak / (m.bk + rtraj) + m.ck  # (P, N)
         dc = m.ac / (m.bc + rtraj) + m.cc
         w = x2_mps - h_dot_mps  # floor velocity, held over the horizon
-        x = np.empty((len(targets), len(d.gam)))
+        n_p, n_x, n_h = len(targets), len(d.gam), self._horizon
+        tau = self.params.floor_tau_s
+        wv = w * self._decay if tau > 0.0 else np.full(n_h, w)  # floor velocity, each step
+        dcw = dc * wv  # the floor's share of -dc h' = -dc (zs' - zv')
+        wgam = wv[:, None] * d.gam_w
+        x = np.empty((n_p, n_x))
         x[:, 0] = x1_m
         x[:, 1] = x2_mps
         x[:, 2:] = self._f
-        cost = np.zeros(len(targets))
-        phit = d.phi.T
-        qd = d.qd
+        xs = np.empty((n_h, n_p, n_x))
+        us = np.empty((n_h, n_p))
+        phit = self._phit
+        gam = d.gam
         f0 = self.params.friction_n
-        tau = self.params.floor_tau_s
-        decay = math.exp(-self.period_s / tau) if tau > 0.0 else 1.0
-        for j in range(self._horizon):
-            h = x[:, 0]
-            hd = x[:, 1] - w
-            u = -dk[:, j] * h - dc[:, j] * hd
-            xq = x @ qd
-            cost += np.einsum("ij,ij->i", xq, x) + 2.0 * (x @ d.nd) * u + d.rd * u * u
+        for j in range(n_h):
+            xs[j] = x
+            u = dcw[:, j] - dk[:, j] * x[:, 0] - dc[:, j] * x[:, 1]
+            us[j] = u
             if f0 > 0.0:  # Coulomb friction on the relative motion, smoothed over 5 mm/s
-                u = u - f0 * np.tanh(hd / 0.005)
-            x = x @ phit + np.outer(u, d.gam) + w * d.gam_w
-            w *= decay
-        cost += np.einsum("ij,ij->i", x @ d.p, x)
+                u = u - f0 * np.tanh((x[:, 1] - wv[j]) * 200.0)
+            x = x @ phit + u[:, None] * gam + wgam[j]
+        # stage costs x'Qd x + 2 x'Nd u + Rd u^2 over the horizon, then the value x'Px
+        cost = ((xs @ d.qd) * xs).sum(axis=(0, 2))
+        cost += 2.0 * ((xs @ d.nd) * us).sum(axis=0) + d.rd * (us * us).sum(axis=0)
+        cost += ((x @ d.p) * x).sum(axis=1)
         best = float(rtraj[int(np.argmin(cost)), 0])
         self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
         return best
