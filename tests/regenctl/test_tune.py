@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 
@@ -42,6 +43,12 @@ def _search(executor: tune.Executor) -> tune.TuneResult:
     )
 
 
+@functools.lru_cache(maxsize=1)
+def _in_process() -> tune.TuneResult:
+    """The search in this process (a pure computation: shared by two tests)."""
+    return _search(tune.LocalExecutor(1))
+
+
 def _figures(result: tune.TuneResult) -> list[tuple[str, float]]:
     return [(c.spec, c.objective) for c in result.candidates]
 
@@ -49,7 +56,7 @@ def _figures(result: tune.TuneResult) -> list[tuple[str, float]]:
 def test_search_is_the_same_in_one_process_in_a_pool_and_on_dask() -> None:
     from distributed import Client, LocalCluster
 
-    one = _search(tune.LocalExecutor(1))
+    one = _in_process()
     with tune.LocalExecutor(2) as pool:
         two = _search(pool)
     with (
@@ -64,7 +71,7 @@ def test_search_is_the_same_in_one_process_in_a_pool_and_on_dask() -> None:
 
 
 def test_best_is_the_lowest_feasible_objective_and_refinement_narrows_around_it() -> None:
-    r = _search(tune.LocalExecutor(1))
+    r = _in_process()
     feasible = [c for c in r.candidates if c.feasible]
     assert r.best is min(feasible, key=lambda c: c.objective)
     first, refined = r.candidates[:4], r.candidates[4:]

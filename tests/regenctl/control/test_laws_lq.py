@@ -237,9 +237,9 @@ def test_plan_beats_every_fixed_resistance_on_a_frictionless_seat_with_the_slow_
     exc = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
 
     def fw(spec: str) -> float:
-        return compare.simulate_run(cfg, exc, spec, spec, 15.0, 2.0, keep_traces=False).metrics[
+        return compare.simulate_run(cfg, exc, spec, spec, 10.0, 2.0, keep_traces=False).metrics[
             "fw_rms"
         ]
 
-    fixed = min(fw(f"fixed:{r}") for r in (3.0, 6.0, 10.0, 20.0))  # best fixed is near 8 Ohm
+    fixed = min(fw(f"fixed:{r}") for r in (4.0, 8.0, 12.0))  # best fixed is near 8 Ohm
     assert fw("plan") < 0.95 * fixed
