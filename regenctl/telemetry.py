@@ -7,8 +7,12 @@ while the control thread sleeps to its next deadline. (A thread that formats row
 GIL all the time and was measured to push a 100 Hz loop's median lateness to 8-12 ms; batches of
 10 rows were harmless: see shared/notes/platform-facts.md and ``benchmarks/bench_loop.py``.)
 
-Rows are never dropped: the queue is unbounded, ``close()`` drains it, and ``rows_written``
-counts the rows flushed to the file so a test can compare it with the cycles run. A write error
+Rows are not dropped while the writer keeps up: ``close()`` drains the queue, and
+``rows_written`` counts the rows flushed to the file so a test can compare it with the cycles
+run. The queue is bounded all the same (:data:`MAX_QUEUED_ROWS`, minutes of rows): a writer
+stuck in a write that never returns (a hung network file system) must not grow the daemon's
+memory without bound, so beyond it the control thread sheds whole batches, counted in
+``rows_shed`` (and in ``rows_dropped`` after ``close()``). A write error
 (disk full, device or directory gone, the file removed under the writer) is kept in ``error``
 and counted in ``errors`` for the loop to report; the rows it cost are counted in
 ``rows_dropped``, and the writer reopens the file (appending) every ``RETRY_S`` until it works.
@@ -43,6 +47,8 @@ from hal.params import param
 
 #: Seconds between attempts to reopen the file after a write error.
 RETRY_S = 5.0
+#: Rows queued for the writer beyond which new batches are shed (5 minutes at 100 Hz).
+MAX_QUEUED_ROWS = 30_000
 
 #: The columns, with units in the names (SI; degrees at the rheostat; us for timing).
 COLUMNS: tuple[str, ...] = (
@@ -210,6 +216,8 @@ class TelemetryWriter:
         self.rows_recorded = 0  # rows handed over by the control thread
         self.rows_rejected = 0  # rows that could not be formatted (a bug upstream), skipped
         self.rows_dropped = 0  # rows lost to write errors or to a file removed while open
+        self.rows_shed = 0  # rows the control thread shed: the writer was stuck (queue full)
+        self.max_queued_rows = MAX_QUEUED_ROWS
         self.errors = 0  # write errors so far (the writer reopens the file after each)
         self._pending = 0  # rows written to the file object but not flushed yet
         self._rows_in_file = 0
@@ -247,7 +255,10 @@ class TelemetryWriter:
         batch.append(row)
         self.rows_recorded += 1
         if len(batch) >= self.config.batch_rows:
-            self._queue.put(batch)
+            if self._queue.qsize() * self.config.batch_rows >= self.max_queued_rows:
+                self.rows_shed += len(batch)  # the writer is stuck: bounded memory first
+            else:
+                self._queue.put(batch)
             self._batch = []
 
     def close(self) -> None:
@@ -260,6 +271,8 @@ class TelemetryWriter:
         self._queue.put(None)
         self._thread.join()
         self._thread = None
+        self.rows_dropped += self.rows_shed  # one thread left: the counts can be merged
+        self.rows_shed = 0
         release_lock(self._lock_fd)
         self._lock_fd = None
 

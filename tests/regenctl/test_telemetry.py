@@ -283,3 +283,28 @@ def test_nan_cells_are_kept_as_missing_values(tmp_path):
     import math
 
     assert math.isnan(data["current_a"][2]) and data["current_a"][3] == 3.0
+
+
+def test_a_stuck_writer_sheds_batches_instead_of_growing_memory(tmp_path):
+    import threading
+
+    path = tmp_path / "t.csv"
+    w = TelemetryWriter(TelemetryConfig(batch_rows=10), path)
+    w.max_queued_rows = 200
+    gate = threading.Event()
+    real_format = w._format
+
+    def stuck(batch):  # the writer hangs in its first write (a hung file system)
+        gate.wait(30)
+        return real_format(batch)
+
+    w._format = stuck
+    w.open()
+    for i in range(5000):
+        w.record(_row(i))  # never blocks
+    assert w._queue.qsize() * 10 <= 200 + 10  # bounded
+    assert w.rows_shed > 4000
+    gate.set()
+    w.close()
+    assert w.rows_written + w.rows_dropped + w.rows_rejected == w.rows_recorded == 5000
+    assert w.rows_written == len(path.read_text().splitlines()) - 1 > 0
