@@ -4,7 +4,9 @@ Prints figures, asserts nothing (a shared VM: compare ratios within one run). Go
 p99 well under 1 ms for every law at 100 Hz.
 
 1. The law's own call (``force`` or, for the planner, ``resistance``) on random states,
-   p50 / p99 / max in microseconds.
+   p50 / p99 / max in microseconds, wall clock and the thread's CPU time (on a shared VM the
+   wall-clock tail is other processes preempting this one: it comes in multiples of the 4 ms
+   scheduler tick; the CPU time is the law's own cost).
 2. The whole compute stage of the cycle (estimate + law + map) from the loop's own timing, in
    virtual time on the integrated plant (the standard random scenario), p50 / p99 / max.
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import os
 import time
 
 import numpy as np
@@ -52,23 +55,28 @@ def law_calls(n: int) -> None:
         law = parse_controller(spec)
         planner = getattr(law, "plans_resistance", False)
         out = np.empty(n)
+        cpu = np.empty(n)
         gc.collect()
         gc.disable()
         try:
             for i in range(n):
                 x1, x2, hd = states[i]
+                c0 = time.thread_time_ns()
                 t0 = time.perf_counter_ns()
                 if planner:
                     law.resistance(x1, x2, hd, r0[i], 7.5)
                 else:
                     law.force(x1, x2, hd)
                 out[i] = (time.perf_counter_ns() - t0) / 1e3
+                cpu[i] = (time.thread_time_ns() - c0) / 1e3
         finally:
             gc.enable()
-        print(f"  {spec:<28} {_stats(out)}")
+        print(f"  {spec:<28} wall {_stats(out)}")
+        print(f"  {'':<28} CPU  {_stats(cpu)}")
 
 
 def in_cycle(seconds: float) -> None:
+    print(f"   load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"2. compute stage of the cycle (estimate + law + map), {seconds:g} s simulated")
     cfg = app.with_overrides(Config(), plant="integrated", seed=2)
     app.simulate(cfg, duration_s=1.0)  # warm up (numba compile)
