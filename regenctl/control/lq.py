@@ -30,6 +30,12 @@ a blend of the comfort-optimal force towards the force at the harvesting resista
 (``harvest_ohm``, default Ri = 5 Ohm: a matched load, U_load^2 / Re is largest for Re = Ri at a
 given back-EMF). lambda = 0 is the comfort law, lambda = 1 the fixed resistance R_h; the
 mapping meets F(R_h) exactly, so in between the command slides towards R_h.
+
+**The rheostat is slow**: the clipped law asks for forces the rate-limited rheostat reaches only
+later. :class:`PlannedLQLaw` (``plan``) uses the same design to choose among the resistance
+trajectories the rheostat can follow, and can carry the Coulomb friction in its prediction
+(``friction_n``). ``lead_s`` (``lq`` only) is a cheaper, weaker remedy: the gain of the
+closed-loop model's state ``lead_s`` ahead.
 """
 
 from __future__ import annotations
