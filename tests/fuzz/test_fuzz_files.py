@@ -102,13 +102,12 @@ def replay_files(draw) -> tuple[str, bytes]:
 
 
 def _cells_as_numbers(content: bytes, quantity: str) -> tuple[list[float], list[float]]:
-    lines = content.decode().splitlines()[1:]
-    ts, xs = [], []
-    for line in lines:
-        a, b = line.split(",")[:2]
-        ts.append(float(a))
-        xs.append(float(b))
-    return ts, xs
+    """The file's numbers as a CSV reader sees them (a quoted "1" is the number 1)."""
+    import csv
+    import io
+
+    rows = list(csv.reader(io.StringIO(content.decode(), newline="")))[1:]
+    return [float(r[0]) for r in rows], [float(r[1]) for r in rows]
 
 
 @FUZZ
