@@ -180,7 +180,7 @@ def test_bound_command_prints_the_figures(capsys: pytest.CaptureFixture[str]) ->
     import json
 
     from regenctl.config import load_config
-    from regenctl.evaluation.bound import add_parser, run_command
+    from regenctl.evaluation.bound_cli import add_parser, run_command
 
     parser = argparse.ArgumentParser()
     add_parser(parser.add_subparsers(dest="command"), "config")
