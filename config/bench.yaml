@@ -15,7 +15,7 @@ control:
   fail_safe_ohm: 5.0
   rheostat:
     deg_per_ohm: 2.0
-    rate_limit_deg_s: 600.0
+    rate_limit_deg_s: 1500.0  # as the simulated plant's (hal.sim.rheostat default)
 hal:
   sensors: can
   rheostat: serial

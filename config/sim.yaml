@@ -5,12 +5,13 @@ loop:
   rate_hz: 100              # Hz; the paper's rate, set by the rheostat motor's speed
   realtime_priority: 0      # SCHED_FIFO priority of the control thread (needs CAP_SYS_NICE)
 control:
-  law: hinf                 # hinf | skyhook | fixed
+  law: hinf                 # hinf | skyhook | fixed | lq | plan
+  mapping: closest          # closest (force nearest to u) | paper (Eq. 23 as written)
   gains: [4600.0, -600.0]   # K of u = K X (Eq. 18): N/m on h = zs - zv, N s/m on zs'
   fail_safe_ohm: 5.0        # Ohm commanded on any fault
   rheostat:
     deg_per_ohm: 2.0
-    rate_limit_deg_s: 600.0
+    rate_limit_deg_s: 1500.0  # deg/s (docs/evaluation.md: Fig. 15 holds from ~1000; slow: 600)
 hal:
   sensors: sim             # backend of the sensor samples: sim | can (hal.registry)
   rheostat: sim            # backend of the rheostat motor: sim | can | serial

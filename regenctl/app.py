@@ -54,7 +54,7 @@ def build_law(cfg: Config, spec: str | None = None) -> Law:
     """
     c = cfg.control
     if spec:
-        law = parse_controller(spec)
+        law = parse_controller(spec, c.model, cfg.period_s)
         fixed = law.fixed_re_ohm
         if fixed is not None and not c.model.r_min <= fixed <= c.model.r_max:
             raise ValueError(
@@ -66,6 +66,11 @@ def build_law(cfg: Config, spec: str | None = None) -> Law:
         return HInfinityLaw(gains=c.gains)
     if c.law == "skyhook":
         return SkyhookLaw(c_sky_ns_m=c.skyhook_c_ns_m)
+    if c.law in ("lq", "plan"):
+        from regenctl.control.lq import LQLaw, PlannedLQLaw
+
+        cls = LQLaw if c.law == "lq" else PlannedLQLaw
+        return cls(c.lq, c.model, cfg.period_s)
     return FixedResistanceLaw(re_ohm=c.fixed_ohm)
 
 
@@ -81,6 +86,7 @@ def build_controller(cfg: Config, law: Law) -> Controller:
         deg_per_ohm=c.rheostat.deg_per_ohm,
         fail_safe_ohm=c.fail_safe_ohm,
         end_stop=c.end_stop,
+        mapping_rule=c.mapping,
     )
 
 

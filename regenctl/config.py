@@ -27,6 +27,8 @@ from hal.config import HalConfig
 from hal.params import ConfigError, build, live_keys, load_yaml, param, render, section, to_plain
 from regenctl.control.controller import EndStopParams
 from regenctl.control.estimator import EstimatorParams
+from regenctl.control.lq import LQParams
+from regenctl.control.mapping import MAPPING_RULES
 from regenctl.control.model import SeatModel
 from regenctl.telemetry import TelemetryConfig
 
@@ -124,12 +126,13 @@ class RheostatConfig:
 
     deg_per_ohm: float = param(2.0, unit="deg/Ohm", lo=0.01, hi=100.0, doc="rotation per Ohm")
     rate_limit_deg_s: float = param(
-        600.0,
+        1500.0,
         unit="deg/s",
         lo=1.0,
         hi=1e5,
         live=True,
-        doc="rotation-rate limit of the rheostat motor; commands are rate-limited to it",
+        doc="rotation-rate limit of the rheostat motor; commands are rate-limited to it "
+        "(1500: the rate at which Fig. 15 holds, docs/evaluation.md; 600 is the slow case)",
     )
 
 
@@ -139,9 +142,17 @@ class ControlConfig:
 
     law: str = param(
         "hinf",
-        choices=("hinf", "skyhook", "fixed"),
+        choices=("hinf", "skyhook", "fixed", "lq", "plan"),
         live=True,
-        doc="hinf: u = K X (Eq. 18); skyhook: u = -c zs'; fixed: constant resistance",
+        doc="hinf: u = K X (Eq. 18); skyhook: u = -c zs'; fixed: constant resistance; "
+        "lq: clipped-optimal LQ on a Wk-shaped cost; plan: LQ cost, rheostat planned under "
+        "its rate limit (control.lq)",
+    )
+    mapping: str = param(
+        "closest",
+        choices=MAPPING_RULES,
+        doc="force to resistance: closest (the Re in range whose force is closest to u) or "
+        "paper (Eq. 23 as written)",
     )
     gains: tuple[float, float] = param(
         (4600.0, -600.0),
@@ -165,6 +176,7 @@ class ControlConfig:
         live=True,
         doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
     )
+    lq: LQParams = section(LQParams, doc="weights of the lq and plan laws (regenctl tune)")
     rheostat: RheostatConfig = section(RheostatConfig, doc="rheostat limits")
     end_stop: EndStopParams = section(EndStopParams, doc="end-stop protection")
     model: SeatModel = section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)")

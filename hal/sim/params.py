@@ -202,8 +202,11 @@ class RheostatParams:
     """The rotary rheostat and the small motor that turns it.
 
     Re = clip(angle / deg_per_ohm, r_min, r_max). The motor turns at most ``rate_limit_deg_s``;
-    the default 600 deg/s (a hobby-servo-class drive: 60 deg in 0.1 s) sweeps the full
-    100 degrees in 1/6 s, i.e. 6 degrees (3 Ohm) per 10 ms control cycle.
+    the paper does not give it. The default 1500 deg/s sweeps the full 100 degrees in 67 ms,
+    15 degrees (7.5 Ohm) per 10 ms control cycle: the slowest rate at which the paper's Fig. 15
+    holds here (the H-infinity seat's resonance peak at or below the hard seat's; measured at
+    300 to 3000 deg/s in docs/evaluation.md, "Rheostat rate"). 600 deg/s (a hobby-servo-class
+    drive) is kept as the named slow case.
     """
 
     r_min_ohm: float = param(0.0, unit="Ohm", doc="lowest resistance", lo=0.0, hi=1000.0)
@@ -213,7 +216,7 @@ class RheostatParams:
         100.0, unit="deg", doc="mechanical travel (0 to this)", lo=1.0, hi=360.0
     )
     rate_limit_deg_s: float = param(
-        600.0, unit="deg/s", doc="motor rotation-rate limit", lo=1.0, hi=1e5
+        1500.0, unit="deg/s", doc="motor rotation-rate limit", lo=1.0, hi=1e5
     )
     initial_angle_deg: float = param(
         100.0, unit="deg", doc="angle at open (100 = 50 Ohm)", lo=0.0, hi=360.0

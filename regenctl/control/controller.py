@@ -44,7 +44,13 @@ from hal.base import CHANNEL_INDEX, Health, Sample
 from hal.params import param
 from regenctl.control.estimator import EstimatorParams, StateEstimator
 from regenctl.control.laws import HInfinityLaw, Law
-from regenctl.control.mapping import AngleRateLimiter, Branch, force_at_resistance, map_force
+from regenctl.control.mapping import (
+    MAPPING_RULES,
+    AngleRateLimiter,
+    Branch,
+    force_at_resistance,
+    map_force,
+)
 from regenctl.control.model import SeatModel
 
 _NAN = math.nan
@@ -53,6 +59,7 @@ _ANGLE = CHANNEL_INDEX["rheostat_angle"]
 _OK = Health.OK
 _FIXED = int(Branch.FIXED)
 _FAIL_SAFE = int(Branch.FAIL_SAFE)
+_PLANNED = int(Branch.PLANNED)
 _HARD_LIMIT = int(Branch.HARD_LIMIT)
 
 
@@ -136,6 +143,12 @@ class Controller:
             ``ControlConfig.fail_safe_ohm``, the source of truth): with Table 2, c(5) = 452
             N s/m and k(5) = 4889 N/m, a damping ratio of 0.36 at 80 kg (0.60 at 0 Ohm, 0.11 at
             50 Ohm).
+        mapping_rule: force-to-resistance rule of :func:`~regenctl.control.mapping.map_force`,
+            ``closest`` (default) or ``paper`` (Eq. 23 as written).
+
+    A law with ``plans_resistance`` (:class:`~regenctl.control.lq.PlannedLQLaw`) chooses the
+    resistance itself from the state, the rheostat's present position and its step per
+    cycle (branch ``PLANNED``); the mapping is then skipped.
     """
 
     def __init__(
@@ -148,7 +161,11 @@ class Controller:
         deg_per_ohm: float = 2.0,
         fail_safe_ohm: float = 5.0,
         end_stop: EndStopParams | None = None,
+        mapping_rule: str = "closest",
     ) -> None:
+        if mapping_rule not in MAPPING_RULES:
+            raise ValueError(f"mapping_rule must be one of {MAPPING_RULES}, got {mapping_rule!r}")
+        self.mapping_rule = mapping_rule
         if not deg_per_ohm > 0.0:
             raise ValueError(f"deg_per_ohm must be > 0, got {deg_per_ohm}")
         if not model.r_min <= fail_safe_ohm <= model.r_max:
@@ -230,6 +247,7 @@ class Controller:
         self._apply_pending()
         self.estimator.reset()
         self.limiter.reset()
+        self._law.reset()
 
     def _set_end_stop(self, p: EndStopParams) -> None:
         self.end_stop = p
@@ -248,6 +266,7 @@ class Controller:
             self._pending = None
             if pending.law is not None:
                 self._law = pending.law
+                self._law.reset()
             if pending.fail_safe_ohm is not None:
                 self.fail_safe_ohm = float(pending.fail_safe_ohm)
             if pending.end_stop is not None:
@@ -331,6 +350,8 @@ class Controller:
             return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
         h = est.h_m
         hd = est.h_dot_mps
+        if law.plans_resistance:
+            return self._planned(law, h, hd, seed)
         u = law.force(h, est.zs_dot_mps, hd)
         if not (math.isfinite(u) and math.isfinite(h) and math.isfinite(hd)):
             if not (math.isfinite(h) and math.isfinite(hd) and math.isfinite(est.zs_dot_mps)):
@@ -339,11 +360,28 @@ class Controller:
         hint = seed / self.deg_per_ohm if seed is not None else None
         if hint is None and self.limiter.last_deg is not None:
             hint = self.limiter.last_deg / self.deg_per_ohm
-        res = map_force(u, h, hd, m, hint)
+        res = map_force(u, h, hd, m, hint, self.mapping_rule)
         re, branch = self._guard(res.re_ohm, res.branch)
         if branch is not res.branch:  # protection took over: F(re) of the mapping is not it
             return self._finish(re, branch, u, seed, res.u_lim2)
         return self._finish(re, branch, u, seed, res.u_lim2, res.force_at_re)
+
+    def _planned(self, law: Law, h: float, hd: float, seed: float | None) -> Command:
+        """The cycle of a planning law: it names the resistance from the state, the present
+        resistance (measured angle, else the last command) and the rheostat's step."""
+        zs_dot = self.estimator.zs_dot_mps
+        if not (math.isfinite(h) and math.isfinite(hd) and math.isfinite(zs_dot)):
+            self.estimator.reset()
+            return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
+        dpo = self.deg_per_ohm
+        last = self.limiter.last_deg
+        now = seed / dpo if seed is not None else (last / dpo if last is not None else None)
+        re = law.resistance(h, zs_dot, hd, now, self.limiter.max_step_deg / dpo)  # type: ignore[attr-defined]
+        if not math.isfinite(re):
+            return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
+        m = self.model
+        re, branch = self._guard(min(max(re, m.r_min), m.r_max), _PLANNED)
+        return self._finish(re, branch, _NAN, seed)
 
     def fail_safe(self, sample: Sample | None = None) -> Command:
         """Command the fail-safe resistance (rate-limited), keeping the estimator consistent.

@@ -4,8 +4,17 @@ The generator can only dissipate: its force at resistance R is the right side of
 
     F(R) = -(ak / (bk + R) + ck) h - (ac / (bc + R) + cc) h'
 
-with h = zs - zv the deflection (m) and h' its rate (m/s). The paper's rule (Eq. 23), with
-u_lim2 = F(r_min) (Eq. 22 when r_min = 0):
+with h = zs - zv the deflection (m) and h' its rate (m/s). Two rules (``rule=``, the config's
+``control.mapping``):
+
+- ``closest`` (the default): the R in [r_min, r_max] whose force is closest to u, which is what
+  Eq. 23 aims at. Eq. 24 is solved whenever a root lies in range (branch ``SOLVED``); otherwise
+  the closest force among the two ends and the stationary point (below) is taken: branch
+  ``HARD_LIMIT`` when that is r_min, ``SOFT_LIMIT`` when it is r_max, ``NEAREST`` inside. Its
+  excess (below) is 0 on every branch.
+- ``paper``: Eq. 23 literally, kept selectable; its two shortcuts skip Eq. 24 where they apply.
+
+The paper's rule (Eq. 23), with u_lim2 = F(r_min) (Eq. 22 when r_min = 0):
 
 - ``SOFT_LIMIT``: u_lim2 * u < 0 (the wanted force pushes the wrong way) -> Re = r_max;
 - ``HARD_LIMIT``: u_lim2 * u > 0 and |u| > |u_lim2| (more force than available) -> Re = r_min;
@@ -73,6 +82,11 @@ class Branch(IntEnum):
     DEGENERATE = 4  # h = h' = 0: force is zero for every R -> r_max
     FIXED = 5  # the law asked for a resistance directly (no force mapping)
     FAIL_SAFE = 6  # fault or missing data: configured fail-safe resistance
+    PLANNED = 7  # a planning law chose the resistance itself (regenctl.control.lq, no mapping)
+
+
+#: The force-to-resistance rules of :func:`map_force` (``control.mapping``).
+MAPPING_RULES: tuple[str, ...] = ("closest", "paper")
 
 
 # Members as module constants: looking one up on the enum class costs ~70 ns, once per cycle.
@@ -116,7 +130,12 @@ def force_at_resistance(re_ohm: float, h: float, h_dot: float, model: SeatModel)
 
 
 def map_force(
-    u: float, h: float, h_dot: float, model: SeatModel, re_hint: float | None = None
+    u: float,
+    h: float,
+    h_dot: float,
+    model: SeatModel,
+    re_hint: float | None = None,
+    rule: str = "closest",
 ) -> MappingResult:
     """Resistance for the desired force ``u`` (Eq. 22-24), with the branch taken.
 
@@ -127,9 +146,11 @@ def map_force(
         model: the seat model (Table 2 and the resistance range).
         re_hint: where two exact roots exist, take the one nearest this resistance (Ohm), e.g.
             the rheostat's present position; without it the larger root.
+        rule: ``closest`` (default: the resistance whose force is closest to u) or ``paper``
+            (Eq. 23 as written).
 
     Raises:
-        ValueError: when u, h or h_dot is NaN or infinite.
+        ValueError: when u, h or h_dot is NaN or infinite, or on an unknown rule.
     """
     if not (math.isfinite(u) and math.isfinite(h) and math.isfinite(h_dot)):
         raise ValueError(f"map_force: non-finite input u={u}, h={h}, h_dot={h_dot}")
@@ -138,11 +159,17 @@ def map_force(
     if h == 0.0 and h_dot == 0.0:
         return MappingResult(r_hi, _DEGENERATE, 0.0, 0.0)
     u_lim2 = force_at_resistance(r_lo, h, h_dot, model)
-    prod = u_lim2 * u
-    if prod < 0.0:
-        return MappingResult(r_hi, _SOFT_LIMIT, u_lim2, force_at_resistance(r_hi, h, h_dot, model))
-    if prod > 0.0 and abs(u) > abs(u_lim2):
-        return MappingResult(r_lo, _HARD_LIMIT, u_lim2, u_lim2)
+    paper = rule == "paper"
+    if paper:
+        prod = u_lim2 * u
+        if prod < 0.0:
+            return MappingResult(
+                r_hi, _SOFT_LIMIT, u_lim2, force_at_resistance(r_hi, h, h_dot, model)
+            )
+        if prod > 0.0 and abs(u) > abs(u_lim2):
+            return MappingResult(r_lo, _HARD_LIMIT, u_lim2, u_lim2)
+    elif rule != "closest":
+        raise ValueError(f"map_force: rule must be one of {MAPPING_RULES}, got {rule!r}")
 
     # Eq. 24 as a quadratic a2 R^2 + a1 R + a0 = 0.
     ak = model.ak
@@ -207,13 +234,23 @@ def map_force(
                 if abs(f_st - u) < abs(f_best - u):
                     best = r_st
                     f_best = f_st
+    if not paper:  # the closest force sits at an end: the device saturates there
+        if best == r_lo:
+            return MappingResult(best, _HARD_LIMIT, u_lim2, f_best)
+        if best == r_hi:
+            return MappingResult(best, _SOFT_LIMIT, u_lim2, f_best)
     return MappingResult(best, _NEAREST, u_lim2, f_best)
 
 
 def resistance_for_force(
-    u: float, deflection: float, deflection_rate: float, params: SeatModel | None = None
+    u: float,
+    deflection: float,
+    deflection_rate: float,
+    params: SeatModel | None = None,
+    rule: str = "closest",
 ) -> float:
-    """External resistance (Ohm) that gives the force ``u`` (N), per Eq. 21-24.
+    """External resistance (Ohm) that gives the force ``u`` (N), per Eq. 21-24: by default the
+    one in range whose force is closest to u; ``rule="paper"`` applies Eq. 23 as written.
 
     Args:
         u: desired force on the seat, N.
@@ -227,7 +264,7 @@ def resistance_for_force(
     Raises:
         ValueError: on a non-finite input.
     """
-    return map_force(u, deflection, deflection_rate, params or _DEFAULT_MODEL).re_ohm
+    return map_force(u, deflection, deflection_rate, params or _DEFAULT_MODEL, rule=rule).re_ohm
 
 
 def angle_for_resistance(re_ohm: float, deg_per_ohm: float = 2.0) -> float:

@@ -115,9 +115,9 @@ def test_controller_and_simulated_seat_disagreeing_is_warned(tmp_path, capsys):
     path.write_text("hal:\n  sim:\n    rheostat: {rate_limit_deg_s: 300}\n")
     cfg = load_config(path)
     assert cfg.warnings() == [
-        "control.rheostat.rate_limit_deg_s = 600 but hal.sim.rheostat.rate_limit_deg_s = 300 "
+        "control.rheostat.rate_limit_deg_s = 1500 but hal.sim.rheostat.rate_limit_deg_s = 300 "
         "(controller and simulated seat disagree)"
     ]
     assert main(["check-config", str(path)]) == 0
-    assert "# warning: control.rheostat.rate_limit_deg_s = 600" in capsys.readouterr().out
+    assert "# warning: control.rheostat.rate_limit_deg_s = 1500" in capsys.readouterr().out
     assert load_config(ROOT / "config" / "sim.yaml").warnings() == []

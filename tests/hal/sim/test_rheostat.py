@@ -64,10 +64,11 @@ def test_rheostat_never_exceeds_its_rate_limit(seq, rate: float, plant: str) -> 
 
 
 def test_full_travel_takes_the_rate_limited_time() -> None:
-    params = SimSeatParams()  # 600 deg/s: 100 deg in 1/6 s
+    params = SimSeatParams()  # the default rate (1500 deg/s: 100 deg in 1/15 s)
+    rate = params.rheostat.rate_limit_deg_s
     out = run_commands(params, [(0.0, 400)])
     reached = int(np.argmax(out["angle_deg"] == 0.0)) + 1
-    assert reached == math.ceil(100.0 / (600.0 * params.dt_s))
+    assert reached == math.ceil(100.0 / (rate * params.dt_s))
 
 
 def test_plant_current_follows_the_reached_resistance(sine_floor) -> None:

@@ -98,7 +98,8 @@ def test_command_takes_effect_from_the_time_it_is_given(sine_floor) -> None:
     seat.read()
     rec = seat.truth_record()
     assert np.all(rec["angle_deg"][:251] == 100.0)
-    assert rec["angle_deg"][251] == pytest.approx(100.0 - 600.0 * 1e-3)
+    rate = seat.params.rheostat.rate_limit_deg_s  # the motor's first 1 ms step
+    assert rec["angle_deg"][251] == pytest.approx(100.0 - rate * 1e-3)
     assert rec["angle_deg"][-1] == 40.0
     assert seat.read().rheostat_angle_deg == pytest.approx(40.0, abs=0.5)
 

@@ -85,18 +85,21 @@ def test_u_lim2_is_the_force_at_zero_ohm_of_eq_22() -> None:
     assert res.u_lim2 == pytest.approx(expected, rel=1e-12)
 
 
-def test_force_opposing_u_lim2_gets_r_max() -> None:
-    res = map_force(+50.0, 0.01, 0.1, MODEL)  # u_lim2 < 0 here
+@pytest.mark.parametrize("rule", ["paper", "closest"])
+def test_force_opposing_u_lim2_gets_r_max(rule: str) -> None:
+    # h h' > 0: F is monotonic, F(50) = 0.83 N is the largest force of u's sign
+    res = map_force(+50.0, 0.01, 0.1, MODEL, rule=rule)  # u_lim2 < 0 here
     assert res.u_lim2 < 0
     assert res.branch is Branch.SOFT_LIMIT
     assert res.re_ohm == 50.0
     assert res.force_at_re == pytest.approx(force_at_resistance(50.0, 0.01, 0.1, MODEL))
 
 
-def test_force_beyond_u_lim2_gets_r_min() -> None:
+@pytest.mark.parametrize("rule", ["paper", "closest"])
+def test_force_beyond_u_lim2_gets_r_min(rule: str) -> None:
     h, hd = 0.01, 0.1
     u_lim2 = force_at_resistance(0.0, h, hd, MODEL)
-    res = map_force(1.5 * u_lim2, h, hd, MODEL)
+    res = map_force(1.5 * u_lim2, h, hd, MODEL, rule=rule)
     assert res.branch is Branch.HARD_LIMIT
     assert res.re_ohm == 0.0
     assert res.force_at_re == pytest.approx(u_lim2)
@@ -188,10 +191,30 @@ def test_paper_rule_is_kept_where_it_is_not_the_closest() -> None:
     # Eq. 23 says 50 Ohm (0.24 N) though 0.5 N is reachable exactly.
     h = 0.01
     hd = -(1.3**2) * 3592 * h / 4065
-    res = map_force(0.5, h, hd, MODEL)
+    res = map_force(0.5, h, hd, MODEL, rule="paper")
     assert res.branch is Branch.SOFT_LIMIT
     assert res.re_ohm == 50.0
     assert grid_errors(0.5, h, hd).min() < 1e-3 < abs(res.force_at_re - 0.5)
+
+
+def test_closest_rule_is_the_default_and_meets_what_the_paper_rule_misses() -> None:
+    h = 0.01
+    hd = -(1.3**2) * 3592 * h / 4065
+    res = map_force(0.5, h, hd, MODEL)  # the SOFT_LIMIT case above
+    assert res.branch is Branch.SOLVED
+    assert res.force_at_re == pytest.approx(0.5, abs=1e-9)
+    assert resistance_for_force(0.5, h, hd) == res.re_ohm
+    assert resistance_for_force(0.5, h, hd, rule="paper") == 50.0
+    h, hd = 0.001, -0.003  # the HARD_LIMIT case of the hard-limit test below
+    res = map_force(0.7, h, hd, MODEL)
+    assert res.branch is Branch.SOLVED
+    assert res.force_at_re == pytest.approx(0.7, abs=1e-9)
+    assert 0.0 < res.re_ohm < 50.0
+
+
+def test_unknown_rule_is_rejected() -> None:
+    with pytest.raises(ValueError, match="rule"):
+        map_force(1.0, 0.01, 0.1, MODEL, rule="nearest")
 
 
 # --- properties ---------------------------------------------------------------------------------
@@ -206,7 +229,7 @@ def test_resistance_is_always_in_range(u: float, h: float, hd: float) -> None:
 @settings(max_examples=400, deadline=None)
 @given(u=forces, h=deflections, hd=rates)
 def test_each_eq_23_branch_is_taken_in_its_region(u: float, h: float, hd: float) -> None:
-    res = map_force(u, h, hd, MODEL)
+    res = map_force(u, h, hd, MODEL, rule="paper")
     u_lim2 = force_at_resistance(MODEL.r_min, h, hd, MODEL)
     if h == 0.0 and hd == 0.0:
         assert res.branch is Branch.DEGENERATE
@@ -233,8 +256,9 @@ SOFT_BOUND = 0.092
 
 
 def check_branch_guarantee(u: float, h: float, hd: float) -> tuple[Branch, float]:
-    """Assert the documented guarantee of the branch taken; return (branch, excess)."""
-    res = map_force(u, h, hd, MODEL)
+    """Assert the documented guarantee of the paper rule's branch taken; return (branch,
+    excess)."""
+    res = map_force(u, h, hd, MODEL, rule="paper")
     f = force_at_resistance(GRID, h, hd, MODEL)
     err = abs(res.force_at_re - u)
     excess = err - float(np.abs(f - u).min())
@@ -290,6 +314,36 @@ def test_branch_distances_hold_where_the_force_is_not_monotonic(
     check_branch_guarantee(u, h, hd)
 
 
+@settings(max_examples=400, deadline=None)
+@given(u=forces, h=deflections, hd=rates)
+def test_closest_rule_has_no_excess_on_any_branch(u: float, h: float, hd: float) -> None:
+    res = map_force(u, h, hd, MODEL)
+    f = force_at_resistance(GRID, h, hd, MODEL)
+    excess = abs(res.force_at_re - u) - float(np.abs(f - u).min())
+    assert excess <= tol(u, h, hd)
+    if res.branch is Branch.HARD_LIMIT:
+        assert res.re_ohm == MODEL.r_min
+    if res.branch is Branch.SOFT_LIMIT:
+        assert res.re_ohm == MODEL.r_max
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    h=st.floats(1e-4, 0.05),
+    rho=st.floats(0.5, 8.0),
+    k=st.floats(-3.0, 3.0),
+    sign=st.sampled_from([1.0, -1.0]),
+)
+def test_closest_rule_has_no_excess_where_the_force_is_not_monotonic(
+    h: float, rho: float, k: float, sign: float
+) -> None:
+    h, hd = sign * h, -sign * rho * h
+    u = k * force_at_resistance(MODEL.r_min, h, hd, MODEL)
+    res = map_force(u, h, hd, MODEL)
+    f = force_at_resistance(GRID, h, hd, MODEL)
+    assert abs(res.force_at_re - u) <= float(np.abs(f - u).min()) + tol(u, h, hd)
+
+
 def test_hard_limit_can_miss_a_force_that_is_met_exactly_inside_the_range() -> None:
     # -h'/h = 3 1/s: F(0) = u_lim2 = 0.636 N, peak 0.729 N near 1.15 Ohm. u = 0.7 N is more
     # than u_lim2, so Eq. 23 says r_min, though u is met exactly at some R inside.
@@ -327,7 +381,10 @@ def test_documented_limit_bounds_are_tight_for_table_2() -> None:
 )
 def test_reachable_force_is_met_exactly_in_the_red_case(re: float, h: float, hd: float) -> None:
     u = force_at_resistance(re, h, hd, MODEL)
-    res = map_force(u, h, hd, MODEL)
+    closest = map_force(u, h, hd, MODEL)
+    if not (h == 0.0 and hd == 0.0):  # closest: every reachable force is met, on any branch
+        assert closest.force_at_re == pytest.approx(u, abs=tol(u, h, hd))
+    res = map_force(u, h, hd, MODEL, rule="paper")
     if res.branch in (Branch.SOLVED, Branch.NEAREST):
         assert res.branch is Branch.SOLVED
         assert res.force_at_re == pytest.approx(u, abs=tol(u, h, hd))

@@ -18,6 +18,9 @@ import pytest
 from hal.sim.params import IntegratedParams, RheostatParams, SimSeatParams
 from regenctl.design import identify, records
 
+#: The simulated rheostat's default rate: what the records are generated with (deg/s).
+_RATE = SimSeatParams().rheostat.rate_limit_deg_s
+
 TABLE1 = IntegratedParams()
 
 
@@ -108,8 +111,8 @@ def test_rheostat_rate_within_10_percent(generated) -> None:
     (rate,) = report.rates
     assert len(rate.steps) == 2  # down to 0 deg, back up to 100 deg
     for s in rate.steps:
-        assert s.rate_deg_s == pytest.approx(600.0, rel=0.10)
-    assert rate.rate_deg_s == pytest.approx(600.0, rel=0.10)
+        assert s.rate_deg_s == pytest.approx(_RATE, rel=0.10)
+    assert rate.rate_deg_s == pytest.approx(_RATE, rel=0.10)
 
 
 def test_a_different_seat_is_identified_as_different(tmp_path) -> None:
@@ -156,4 +159,4 @@ def test_a_200_hz_record_still_gives_the_damping_within_5_percent(tmp_path) -> N
     v = report.integrated.values
     assert v["ke_vspr"] == pytest.approx(TABLE1.ke_vspr, rel=0.05)
     assert v["ri_ohm"] == pytest.approx(TABLE1.ri_ohm, rel=0.10)
-    assert report.rates[0].rate_deg_s == pytest.approx(600.0, rel=0.10)
+    assert report.rates[0].rate_deg_s == pytest.approx(_RATE, rel=0.10)
