@@ -6,6 +6,8 @@ Subcommands:
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
     analyze        the same figures from a recorded telemetry CSV
     check-config   validate a config file and print the effective configuration
+    status         what a running daemon is doing (its status socket)
+    campaign       the fault campaign on the simulated seat
 
 Every bad input gives ``error: <what>`` on standard error and exit status 2; nothing starts.
 """
@@ -247,6 +249,10 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
+    from regenctl import faults, status
+
+    status.add_arguments(sub.add_parser("status", help="what a running daemon is doing"))
+    faults.add_arguments(sub.add_parser("campaign", help="the fault campaign (simulated seat)"))
     return p
 
 
@@ -289,6 +295,8 @@ def _print_summary(summary: dict[str, Any], as_json: bool) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    import os
+
     from regenctl import app
     from regenctl.config import check_paths
     from regenctl.log import configure
@@ -297,7 +305,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_run_args(args, cfg)
     check_paths(cfg, args.config or "", args.telemetry)
     log = configure(cfg.logging.level, cfg.logging.format, cfg.logging.path)
-    result = app.run_realtime(cfg, log, args.duration, args.telemetry, args.controller)
+    reload_from = args.config or (DEFAULT_CONFIG if os.path.exists(DEFAULT_CONFIG) else None)
+    result = app.run_realtime(
+        cfg,
+        log,
+        args.duration,
+        args.telemetry,
+        args.controller,
+        config_path=os.path.abspath(reload_from) if reload_from else None,  # SIGHUP re-reads it
+    )
     summary = result.as_dict()
     _print_summary(summary, args.json)
     return _telemetry_status(result)
@@ -454,11 +470,23 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
     check_paths(cfg, args.file)
     print(f"# {args.file}: valid. Effective configuration (defaults filled in).")
     print("# (live) marks the keys a running daemon can take over at a cycle boundary;")
-    print("# the SIGHUP reload that will apply them is not built yet: restart to change any key.")
+    print("# SIGHUP (systemctl reload regenctl) applies them; other keys need a restart.")
     for text in cfg.warnings():
         print(f"# warning: {text}")
     print(render(cfg))
     return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from regenctl import status
+
+    return status.run(args)
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from regenctl import faults
+
+    return faults.run(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -476,6 +504,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "evaluate": _cmd_evaluate,
         "analyze": _cmd_analyze,
         "check-config": _cmd_check_config,
+        "status": _cmd_status,
+        "campaign": _cmd_campaign,
     }
     try:
         return handlers[args.command](args)
