@@ -249,6 +249,9 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
+    from regenctl.tune import add_parser as add_tune_parser
+
+    add_tune_parser(sub)
     from regenctl import faults, status
 
     status.add_arguments(sub.add_parser("status", help="what a running daemon is doing"))
@@ -489,6 +492,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     return faults.run(args)
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from regenctl.tune import run_cli
+
+    return run_cli(args, _load(args.config))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``regenctl`` console script; returns the exit status."""
     try:
@@ -504,6 +513,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "evaluate": _cmd_evaluate,
         "analyze": _cmd_analyze,
         "check-config": _cmd_check_config,
+        "tune": _cmd_tune,
         "status": _cmd_status,
         "campaign": _cmd_campaign,
     }
