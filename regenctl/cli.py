@@ -5,6 +5,8 @@ Subcommands:
     simulate       the same loop in virtual time, as fast as it goes, with a summary
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
     analyze        the same figures from a recorded telemetry CSV
+    design         H-infinity gains from the config's seat model (Eq. 20), checked independently
+    identify       Table 1 / Table 2 parameters and the rheostat rate from test records
     check-config   validate a config file and print the effective configuration
     status         what a running daemon is doing (its status socket)
     campaign       the fault campaign on the simulated seat
@@ -247,6 +249,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     a.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     a.add_argument("--json", action="store_true", help="print one JSON object")
+    from regenctl.design.cli import add_parsers as add_design_parsers
+
+    add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
     from regenctl.tune import add_parser as add_tune_parser
@@ -517,6 +522,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "status": _cmd_status,
         "campaign": _cmd_campaign,
     }
+    from regenctl.design.cli import HANDLERS as DESIGN_HANDLERS
+
+    handlers.update(DESIGN_HANDLERS)
     try:
         return handlers[args.command](args)
     except ConfigError as exc:
