@@ -166,6 +166,13 @@ class TraceSensorSource(SensorSource):
         return self._next.timestamp + self._offset
 
     @property
+    def end_s(self) -> float | None:
+        """Clock time of the last frame taken so far (None before the first ``read()``)."""
+        if self._offset is None or self.last_ts is None:
+            return None
+        return self.last_ts + self._offset
+
+    @property
     def duration_s(self) -> float | None:
         """Trace time taken so far (last frame minus first), s."""
         if self.first_ts is None or self.last_ts is None:
@@ -228,9 +235,10 @@ class RecordingDrive(RheostatDrive):
 def compare_commands(source: TraceSensorSource, drive: RecordingDrive) -> dict[str, float | int]:
     """The replayed commands against the ones recorded in the trace.
 
-    Each replayed command is compared with the latest recorded ``RHEO_CMD`` at or before it (the
-    command the vehicle's rheostat was following then). Returns the counts, and the RMS and
-    largest absolute difference, deg (NaN when either side has no commands).
+    Each replayed command up to the trace's last frame is compared with the latest recorded
+    ``RHEO_CMD`` at or before it (the command the vehicle's rheostat was following then); the
+    commands after the end (the loop parking the rheostat) are not. Returns the counts, and the
+    RMS and largest absolute difference, deg (NaN when either side has no commands).
     """
     rec_t, rec_a = source.recorded_t, source.recorded_angle
     out: dict[str, float | int] = {
@@ -244,7 +252,10 @@ def compare_commands(source: TraceSensorSource, drive: RecordingDrive) -> dict[s
     sq = 0.0
     worst = 0.0
     n = 0
+    end = source.end_s if source.end_s is not None else math.inf
     for t, a in zip(drive.t_s, drive.angle_deg, strict=True):
+        if t > end:
+            break
         i = bisect.bisect_right(rec_t, t) - 1
         if i < 0:
             continue

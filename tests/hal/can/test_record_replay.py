@@ -59,11 +59,12 @@ def _drive(t0: float, n: int, gap: range = range(0), corrupt: int | None = None)
     out = []
     for k in range(n):
         t = t0 + 0.01 * k
+        wave = math.sin(0.3 * k)  # no channel frozen (the loop detects frozen sensors)
         frames = [
             ("LASER_DEFLECTION", {"Deflection": 0.001 * (k % 50)}),
-            ("IMU_ACCEL", {"SeatAcc": 0.1, "BaseAcc": -0.1}),
-            ("LOAD_POWER", {"LoadCurrent": 0.5, "LoadVoltage": 10.0}),
-            ("RHEO_STATUS", {"RheoAngle": 40.0, "RheoSt_Status": 0}),
+            ("IMU_ACCEL", {"SeatAcc": 0.1 * wave, "BaseAcc": -0.2 * wave}),
+            ("LOAD_POWER", {"LoadCurrent": 0.5 + 0.1 * wave, "LoadVoltage": 10.0 + wave}),
+            ("RHEO_STATUS", {"RheoAngle": 40.0 + wave, "RheoSt_Status": 0}),
             ("RHEO_CMD", {"RheoCmd_Angle": 40.0 + (k % 10)}),
         ]
         for j, (name, values) in enumerate(frames):
