@@ -6,6 +6,8 @@ Subcommands:
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
     analyze        the same figures from a recorded telemetry CSV
     replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
+    design         H-infinity gains from the config's seat model (Eq. 20), checked independently
+    identify       Table 1 / Table 2 parameters and the rheostat rate from test records
     check-config   validate a config file and print the effective configuration
     status         what a running daemon is doing (its status socket)
     campaign       the fault campaign on the simulated seat
@@ -277,6 +279,9 @@ def _parser() -> argparse.ArgumentParser:
         "(default: control.law of the config)",
     )
     rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    from regenctl.design.cli import add_parsers as add_design_parsers
+
+    add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
     from regenctl.tune import add_parser as add_tune_parser
@@ -605,6 +610,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "status": _cmd_status,
         "campaign": _cmd_campaign,
     }
+    from regenctl.design.cli import HANDLERS as DESIGN_HANDLERS
+
+    handlers.update(DESIGN_HANDLERS)
     try:
         return handlers[args.command](args)
     except ConfigError as exc:
