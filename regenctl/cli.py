@@ -6,7 +6,8 @@ Subcommands:
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
     analyze        the same figures from a recorded telemetry CSV
     replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
-    replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
+    design         H-infinity gains from the config's seat model (Eq. 20), checked independently
+    identify       Table 1 / Table 2 parameters and the rheostat rate from test records
     check-config   validate a config file and print the effective configuration
     status         what a running daemon is doing (its status socket)
     campaign       the fault campaign on the simulated seat
@@ -278,35 +279,9 @@ def _parser() -> argparse.ArgumentParser:
         "(default: control.law of the config)",
     )
     rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    rp = sub.add_parser(
-        "replay", help="re-run a recorded CAN trace through the controller (hal.can section)"
-    )
-    rp.add_argument(
-        "trace", metavar="TRACE", help="recorded CAN traffic: .blf, .asc, .log (candump), ..."
-    )
-    rp.add_argument(
-        "--config",
-        metavar="FILE",
-        default=None,
-        help=f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in); its hal.can "
-        "section names the DBC, signals and timeouts the trace was recorded with",
-    )
-    rp.add_argument(
-        "--realtime",
-        action="store_true",
-        help="follow the trace in real time (default: as fast as it goes, in virtual time)",
-    )
-    rp.add_argument(
-        "--telemetry", metavar="PATH", default=None, help="telemetry CSV path (default: none)"
-    )
-    rp.add_argument(
-        "--controller",
-        metavar="SPEC",
-        default=None,
-        help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> "
-        "(default: control.law of the config)",
-    )
-    rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    from regenctl.design.cli import add_parsers as add_design_parsers
+
+    add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
     from regenctl.tune import add_parser as add_tune_parser
@@ -583,63 +558,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return status
 
 
-def _cmd_replay(args: argparse.Namespace) -> int:
-    """``regenctl replay TRACE``: the trace's sensor frames (decoded and checked as the live CAN
-    backend does) feed the loop; a drive that only records takes the commands. The run ends with
-    the trace; the summary adds the trace's frame counters and how the replayed commands differ
-    from the ones recorded in the trace (RHEO_CMD)."""
-    import dataclasses
-
-    from hal.base import HalInitError, VirtualClock, WallClock
-    from hal.can.replay import RecordingDrive, TraceSensorSource, compare_commands
-    from regenctl import app
-    from regenctl.log import configure
-    from regenctl.telemetry import TelemetryWriter, replace_path
-
-    cfg = _load(args.config)
-    # the trace's rheostat followed the recorded commands, not these: no tracking detection
-    detect = dataclasses.replace(cfg.loop.detect, tracking_tol_deg=0.0)
-    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, detect=detect))
-    log = configure("warning", cfg.logging.format, cfg.logging.path)
-    law = _parsed("--controller", lambda sp: app.build_law(cfg, sp), args.controller)
-    if args.controller:
-        _check_law_bounds(cfg, law, args.controller)
-    clock = WallClock(spin_s=cfg.loop.spin_s) if args.realtime else VirtualClock()
-    sensors = TraceSensorSource(args.trace, cfg.hal.section("can"), clock)
-    drive = RecordingDrive(clock)
-    try:
-        sensors.open()
-    except HalInitError as exc:
-        raise UsageError(str(exc)) from None
-    telemetry = None
-    if args.telemetry:
-        telemetry = TelemetryWriter(replace_path(cfg.telemetry, args.telemetry))
-    loop = app.build_loop(
-        cfg, sensors, drive, app.build_controller(cfg, law), clock, telemetry, log, args.realtime
-    )
-    sensors.on_end = loop.request_stop
-    try:
-        result = app._execute(loop, telemetry, None)
-    finally:
-        sensors.close()
-    summary: dict[str, Any] = {"trace": args.trace, "law": law.spec()}
-    summary["trace_s"] = round(sensors.duration_s or 0.0, 6)
-    summary["trace_frames"] = sensors.frames_read
-    summary.update(result.as_dict())
-    summary.update(compare_commands(sensors, drive))
-    for key, value in sensors.diagnostics().items():
-        if ("." in key and not key.endswith(".received")) or key == "unknown_id":
-            summary[key] = value
-    if sensors.error:
-        summary["trace_error"] = sensors.error
-    _print_summary(summary, args.json)
-    status = _telemetry_status(result)
-    if sensors.error:
-        _err(f"error: {args.trace}: damaged after {sensors.frames_read} frames: {sensors.error}")
-        status = max(status, 1)
-    return status
-
-
 def _cmd_check_config(args: argparse.Namespace) -> int:
     from regenctl.config import check_paths, load_config, render
 
@@ -687,12 +605,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "evaluate": _cmd_evaluate,
         "analyze": _cmd_analyze,
         "replay": _cmd_replay,
-        "replay": _cmd_replay,
         "check-config": _cmd_check_config,
         "tune": _cmd_tune,
         "status": _cmd_status,
         "campaign": _cmd_campaign,
     }
+    from regenctl.design.cli import HANDLERS as DESIGN_HANDLERS
+
+    handlers.update(DESIGN_HANDLERS)
     try:
         return handlers[args.command](args)
     except ConfigError as exc:
