@@ -5,6 +5,7 @@ Subcommands:
     simulate       the same loop in virtual time, as fast as it goes, with a summary
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
     analyze        the same figures from a recorded telemetry CSV
+    plant          the bench's simulated seat in real time, behind CAN and a serial pty
     replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
     design         H-infinity gains from the config's seat model (Eq. 20), checked independently
     identify       Table 1 / Table 2 parameters and the rheostat rate from test records
@@ -282,6 +283,48 @@ def _parser() -> argparse.ArgumentParser:
     from regenctl.design.cli import add_parsers as add_design_parsers
 
     add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
+    pl = sub.add_parser(
+        "plant", help="the bench's simulated seat in real time, behind CAN and a serial pty"
+    )
+    pl.add_argument(
+        "--config", metavar="FILE", required=True, help="the bench config (config/bench.yaml)"
+    )
+    pl.add_argument(
+        "--duration",
+        metavar="S",
+        type=_positive_seconds,
+        default=None,
+        help="run time, s (default: until SIGINT/SIGTERM)",
+    )
+    pl.add_argument(
+        "--record",
+        metavar="CSV",
+        default=None,
+        help="the plant's truth per period (and every serial command, in CSV.serial.csv)",
+    )
+    pl.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="start the seat at once, not at the first rheostat command",
+    )
+    pl.add_argument(
+        "--lead-s",
+        metavar="S",
+        type=float,
+        default=None,
+        help="publish this long before each of the daemon's deadlines (0.0006)",
+    )
+    pl.add_argument(
+        "--no-line-delay", action="store_true", help="serial replies at once (no 8N1 line time)"
+    )
+    pl.add_argument(
+        "--realtime-priority",
+        metavar="N",
+        type=int,
+        default=None,
+        help="SCHED_FIFO priority of the plant's threads (needs CAP_SYS_NICE)",
+    )
+    pl.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     c = sub.add_parser("check-config", help="validate a config file, print the effective config")
     c.add_argument("file", metavar="FILE")
     from regenctl.tune import add_parser as add_tune_parser
@@ -558,6 +601,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return status
 
 
+def _cmd_plant(args: argparse.Namespace) -> int:
+    """The bench's plant process; loads only hal (no controller code, see hal.sim.bench)."""
+    from hal.sim.bench import plant_overrides, run_plant
+    from regenctl.log import configure
+
+    log = configure("info", "json", "")
+    summary = run_plant(args.config, args.duration, args.record, log, **plant_overrides(args))
+    _print_summary(summary, args.json)
+    return 0
+
+
 def _cmd_check_config(args: argparse.Namespace) -> int:
     from regenctl.config import check_paths, load_config, render
 
@@ -606,6 +660,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "analyze": _cmd_analyze,
         "replay": _cmd_replay,
         "check-config": _cmd_check_config,
+        "plant": _cmd_plant,
         "tune": _cmd_tune,
         "status": _cmd_status,
         "campaign": _cmd_campaign,
