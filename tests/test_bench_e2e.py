@@ -50,7 +50,7 @@ def _regenctl(*args: str) -> list[str]:
 
 
 def _plant(*args: str) -> list[str]:
-    return [sys.executable, "-m", "hal.sim.bench", *args]
+    return _regenctl("plant", *args)
 
 
 def _configs(tmp: Path) -> tuple[Path, Path]:
