@@ -7,6 +7,7 @@ Subcommands:
     analyze        the same figures from a recorded telemetry CSV
     plant          the bench's simulated seat in real time, behind CAN and a serial pty
     replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
+    bound          the comfort bound: the clairvoyant optimum of the resistance sequence
     design         H-infinity gains from the config's seat model (Eq. 20), checked independently
     identify       Table 1 / Table 2 parameters and the rheostat rate from test records
     check-config   validate a config file and print the effective configuration
@@ -233,6 +234,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument(
+        "--bound",
+        action="store_true",
+        help="add the comfort bound (regenctl bound) as a row and each controller's share of "
+        "its gain over best fixed (minutes more)",
+    )
     a = sub.add_parser("analyze", help="ISO 2631-1 figures of a recorded telemetry CSV")
     a.add_argument("telemetry", metavar="TELEMETRY.csv")
     a.add_argument(
@@ -251,6 +258,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     a.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots here")
     a.add_argument("--json", action="store_true", help="print one JSON object")
+    from regenctl.evaluation import bound_cli
+
+    bound_cli.add_parser(sub, f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)")
+    from regenctl.design.cli import add_parsers as add_design_parsers
+
+    add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
     rp = sub.add_parser(
         "replay", help="re-run a recorded CAN trace through the controller (hal.can section)"
     )
@@ -280,9 +293,6 @@ def _parser() -> argparse.ArgumentParser:
         "(default: control.law of the config)",
     )
     rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    from regenctl.design.cli import add_parsers as add_design_parsers
-
-    add_design_parsers(sub)  # design, identify (their dependencies load in the handlers)
     pl = sub.add_parser(
         "plant", help="the bench's simulated seat in real time, behind CAN and a serial pty"
     )
@@ -507,7 +517,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     result = _parsed(
         "--controllers",
         lambda c: compare.evaluate(
-            cfg, exc, c, args.duration, progress=_progress(), dwells_hz=dwells
+            cfg, exc, c, args.duration, progress=_progress(), dwells_hz=dwells, bound=args.bound
         ),
         controllers,
     )
@@ -542,6 +552,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     )
     print(json.dumps(report, indent=2) if args.json else analysis.telemetry_text(report))
     return 0
+
+
+def _cmd_bound(args: argparse.Namespace) -> int:
+    from regenctl.evaluation import bound_cli
+
+    return bound_cli.run_command(args, _load(args.config))
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -659,6 +675,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "evaluate": _cmd_evaluate,
         "analyze": _cmd_analyze,
         "replay": _cmd_replay,
+        "bound": _cmd_bound,
         "check-config": _cmd_check_config,
         "plant": _cmd_plant,
         "tune": _cmd_tune,

@@ -223,6 +223,20 @@ class BoundResult:
         }
 
 
+def _one_blas_thread() -> Any:
+    """A context in which BLAS runs on one thread (threadpoolctl, when installed).
+
+    L-BFGS-B's vector updates call BLAS; on this 2-core machine shared by other processes,
+    OpenBLAS's own threads made them 20 times slower (18 ms per iteration for 400 variables)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - optional
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 # --- the Wk operator and its adjoint -------------------------------------------------------------
 class WkOperator:
     """The FFT Wk weighting of :func:`regenctl.evaluation.iso2631.weight` for records of ``n``
@@ -468,21 +482,22 @@ class BoundProblem:
                 if progress is not None and count[0] % 50 == 0:
                     progress(f"  {name}: {count[0]} evaluations, {time.perf_counter() - t0:.0f} s")
 
-            res = minimize(
-                fun,
-                x,
-                jac=True,
-                method="L-BFGS-B",
-                bounds=[(self.r_min, self.r_max)] * self.n_periods,
-                callback=callback,
-                options={
-                    "maxiter": bp.maxiter,
-                    "maxfun": 2 * bp.maxiter,
-                    "maxcor": bp.maxcor,
-                    "ftol": bp.ftol,
-                    "gtol": bp.gtol,
-                },
-            )
+            with _one_blas_thread():
+                res = minimize(
+                    fun,
+                    x,
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=[(self.r_min, self.r_max)] * self.n_periods,
+                    callback=callback,
+                    options={
+                        "maxiter": bp.maxiter,
+                        "maxfun": 2 * bp.maxiter,
+                        "maxcor": bp.maxcor,
+                        "ftol": bp.ftol,
+                        "gtol": bp.gtol,
+                    },
+                )
             x = np.clip(res.x, self.r_min, self.r_max)
             iterations += int(res.nit)
             message = str(res.message)
@@ -539,6 +554,9 @@ def compute_bound(
         if progress is not None:
             progress(text)
 
+    for name in starts:
+        if name not in ("best-fixed", "mid-range") and not name.startswith("constant:"):
+            raise ValueError(f"unknown start {name!r}: best-fixed, mid-range or constant:X")
     re_fix, aw_fix, tried = prob.best_fixed()
     say(f"best fixed {re_fix:.2f} Ohm: a_w {aw_fix:.4f} m/s^2 ({time.perf_counter() - t0:.1f} s)")
     results: list[Start] = []
@@ -589,7 +607,7 @@ def captured_pct(aw: float, best_fixed_aw: float, bound_aw: float) -> float:
     gain = bound_aw - best_fixed_aw
     if not (abs(gain) > 1e-12 * best_fixed_aw):
         return math.nan
-    return (aw - best_fixed_aw) / gain * 100.0
+    return (aw - best_fixed_aw) / gain * 100.0 + 0.0  # + 0.0: no "-0 %"
 
 
 def add_to_comparison(
@@ -637,7 +655,7 @@ def add_to_comparison(
     metrics["wall_s"] = res.wall_s
     comparison.runs["bound"] = Run(
         controller="bound",
-        law=f"fixed:{res.best_fixed_ohm!r}",  # for display helpers; the bound is no law
+        law="bound",  # not a law: a precomputed sequence (Comparison.labels knows it)
         metrics=metrics,
         traces=_decimated(w, max(1, round(prob.fs_hz / 250.0))),
     )

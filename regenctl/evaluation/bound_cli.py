@@ -3,7 +3,28 @@ so that building the CLI parser imports neither numba nor scipy)."""
 
 from __future__ import annotations
 
+import argparse
+import math
 from typing import Any
+
+
+def _number(lo: float, hi: float, integer: bool = False) -> Any:
+    """An argparse type: a finite number in [lo, hi] (lo excluded when it is 0 for floats)."""
+
+    def parse(text: str) -> float | int:
+        try:
+            value: float | int = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        ok = math.isfinite(value) and lo <= value <= hi and (integer or lo > 0 or value > 0)
+        if not ok:
+            left = "(" if not integer and lo == 0 else "["
+            raise argparse.ArgumentTypeError(
+                f"expected a number in {left}{lo:g}, {hi:g}], got {text}"
+            )
+        return value
+
+    return parse
 
 
 def add_parser(sub: Any, config_help: str) -> None:
@@ -24,23 +45,28 @@ def add_parser(sub: Any, config_help: str) -> None:
     b.add_argument(
         "--duration",
         metavar="S",
-        type=float,
+        type=_number(0.0, 1e5),
         default=None,
         help="evaluated length, s (default: the excitation's, or 60 s)",
     )
-    b.add_argument("--seed", type=int, default=None, help="seed of the road")
+    b.add_argument(
+        "--seed", type=_number(0, 2**63 - 1, integer=True), default=None, help="seed of the road"
+    )
     b.add_argument(
         "--no-friction", action="store_true", help="the plant without Coulomb friction (f0 = 0)"
     )
     b.add_argument(
         "--rate-limit",
         metavar="DEG_S",
-        type=float,
+        type=_number(1.0, 1e5),
         default=None,
         help="rheostat motor rate limit, deg/s (default: hal.sim.rheostat.rate_limit_deg_s)",
     )
     b.add_argument(
-        "--maxiter", type=int, default=None, help="L-BFGS-B iterations per start (default 2000)"
+        "--maxiter",
+        type=_number(1, 100000, integer=True),
+        default=None,
+        help="L-BFGS-B iterations per start (default 2000)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
 

@@ -264,6 +264,9 @@ class Comparison:
     best_fixed: BestFixed | None = None
     transmissibility: dict[str, TransmissibilityEstimate] = field(default_factory=dict)
     transmissibility_method: str = ""
+    #: lines printed after the tables, and extra top-level keys of :meth:`to_dict` (the bound)
+    notes: list[str] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def controllers(self) -> list[str]:
@@ -286,7 +289,10 @@ class Comparison:
 
     def labels(self) -> dict[str, str]:
         """Controller -> plot label (``best-fixed`` shows the resistance it found)."""
-        return {c: display_name(c, run.law) for c, run in self.runs.items()}
+        return {
+            c: ("bound" if c == "bound" else display_name(c, run.law))
+            for c, run in self.runs.items()
+        }
 
     def text(self) -> str:
         """The report ``regenctl evaluate`` prints: header, Table 3, Table 4."""
@@ -317,6 +323,8 @@ class Comparison:
             lines += format_table(
                 {TABLE3_ROWS.get(r, EXTRA_ROWS.get(r, r)): t4[r] for r in t4}, cols[1:], fmt_pct
             )
+        if self.notes:
+            lines += ["", *self.notes]
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -354,6 +362,7 @@ class Comparison:
                     for c, e in self.transmissibility.items()
                 },
             }
+        out.update(self.extra)
         return out
 
 
@@ -515,6 +524,7 @@ def evaluate(
     dwells_hz: Sequence[float] | None = None,
     params: CompareParams | None = None,
     title: str | None = None,
+    bound: bool = False,
 ) -> Comparison:
     """Run every controller on the same seeded excitation and compare them (Tables 3 and 4).
 
@@ -534,6 +544,8 @@ def evaluate(
             the H1 estimate from each run itself.
         params: comparison settings.
         title: scenario title; default :func:`describe_excitation`.
+        bound: add the comfort bound as a ``bound`` run, and each controller's share of its
+            gain over best fixed (:func:`regenctl.evaluation.bound.add_to_comparison`).
 
     Raises:
         ValueError: an unknown controller form, a repeated controller, or none.
@@ -636,6 +648,10 @@ def evaluate(
         result.transmissibility_method = (
             f"H1 = S_xy / S_xx from the random runs, {p.h1_resolution_hz:g} Hz bins"
         )
+    if bound:
+        from regenctl.evaluation.bound import add_to_comparison
+
+        add_to_comparison(result, cfg, excitation, progress=progress)
     return result
 
 

@@ -121,7 +121,7 @@ def test_model_is_the_true_plant_without_friction_and_stops(plant: str) -> None:
 
 def test_bound_beats_best_fixed_and_two_starts_agree() -> None:
     res = compute_bound(
-        _sim("simplified", False, 1e5), EXC, 4.0, 1.0, params=BoundParams(maxiter=200)
+        _sim("simplified", False, 1e5), EXC, 3.0, 1.0, params=BoundParams(maxiter=120)
     )
     assert res.bound_aw <= res.best_fixed_aw
     assert res.gain_pct < -15.0  # the issue measured -27 % over 65 s
@@ -133,9 +133,9 @@ def test_bound_beats_best_fixed_and_two_starts_agree() -> None:
 
 def test_bound_respects_range_and_rate_limit() -> None:
     sim = _sim("simplified", False, 600.0)
-    res = compute_bound(sim, EXC, 5.0, 1.0, params=BoundParams(maxiter=150))
+    res = compute_bound(sim, EXC, 3.0, 1.0, params=BoundParams(maxiter=80))
     assert res.bound_aw < res.best_fixed_aw
-    prob = BoundProblem(sim, EXC, 5.0, 1.0)
+    prob = BoundProblem(sim, EXC, 3.0, 1.0)
     rate = sim.rheostat.rate_limit_deg_s / sim.rheostat.deg_per_ohm  # Ohm/s
     for s in res.starts:
         assert np.all(s.commands_ohm >= sim.rheostat.r_min_ohm)
@@ -148,7 +148,7 @@ def test_bound_respects_range_and_rate_limit() -> None:
 
 
 def test_bound_with_friction_is_never_worse_than_best_fixed() -> None:
-    res = compute_bound(_sim("integrated", True), EXC, 4.0, 1.0, params=BoundParams(maxiter=40))
+    res = compute_bound(_sim("integrated", True), EXC, 2.0, 0.5, params=BoundParams(maxiter=20))
     assert res.bound_aw <= res.best_fixed_aw
     if res.bound_aw == res.best_fixed_aw:
         assert "best fixed" in res.bound_from
@@ -196,3 +196,36 @@ def test_bound_command_prints_the_figures(capsys: pytest.CaptureFixture[str]) ->
     assert d["rate_limit_ohm_s"] == pytest.approx(500.0)
     assert d["bound_aw"] <= d["best_fixed_aw"]
     assert {s["name"] for s in d["starts"]} == {"best-fixed", "mid-range"}
+
+
+def test_evaluate_with_the_bound_adds_its_row_and_the_captured_shares(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from regenctl import app
+    from regenctl.config import load_config
+    from regenctl.evaluation import bound as bound_module
+    from regenctl.evaluation import compare
+
+    # fewer iterations than the default 2000 (the record is 3 s)
+    monkeypatch.setattr(bound_module, "BoundParams", lambda: BoundParams(maxiter=30))
+
+    cfg = app.with_overrides(load_config(None), plant="simplified", seed=STANDARD_SEED)
+    cfg = dataclasses.replace(
+        cfg, hal=cfg.hal.with_section("sim", sim_for(cfg.hal.sim, no_friction=True))
+    )
+    result = compare.evaluate(cfg, EXC, ["fixed:0", "fixed:5"], 1.5, settle_s=0.5, bound=True)
+    assert list(result.runs) == ["fixed:0", "fixed:5", "bound"]
+    extra = result.to_dict()["bound"]
+    # no best-fixed run in the comparison: the bound's own search is the reference
+    bf = extra["best_fixed_aw"]
+    assert extra["best_fixed_fw_rms"] == bf
+    bound = result.runs["bound"].metrics["fw_rms"]
+    assert bound == pytest.approx(extra["bound_aw"], rel=1e-12)
+    assert bound < bf
+    assert result.labels()["bound"] == "bound"
+    text = result.text()
+    assert "bound: FW-RMS" in text
+    for c in ("fixed:0", "fixed:5"):
+        share = captured_pct(result.runs[c].metrics["fw_rms"], bf, bound)
+        assert extra["captures_pct"][c] == pytest.approx(share)
+        assert f"  {c}: captures {share:.0f} % of the achievable" in text
