@@ -135,7 +135,8 @@ def json_floats(d: Mapping[str, Any]) -> dict[str, Any]:
 # --- names ----------------------------------------------------------------------------------
 def parse_controllers(text: str | Sequence[str] | None) -> list[str]:
     """``"hinf,fixed:0,fixed:50"`` into a list. A ``:`` form takes the commas after it while
-    they are followed by numbers (``hinf:4600,-600``). None gives :data:`DEFAULT_CONTROLLERS`."""
+    they are followed by numbers (``hinf:4600,-600``) or by ``key=value`` (``lq:q=300,rho=0.1``).
+    None gives :data:`DEFAULT_CONTROLLERS`."""
     if text is None:
         return list(DEFAULT_CONTROLLERS)
     if not isinstance(text, str):
@@ -144,7 +145,8 @@ def parse_controllers(text: str | Sequence[str] | None) -> list[str]:
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
-        if out and ":" in out[-1] and _is_number(part):
+        keyed = "=" in part and ":" not in part
+        if out and ":" in out[-1] and (_is_number(part) or keyed):
             out[-1] += "," + part
         else:
             out.append(part)

@@ -41,6 +41,12 @@ def test_controller_list_keeps_gain_pairs_together() -> None:
         "fixed:0",
         "best-fixed",
     ]
+    assert report.parse_controllers("lq:q=300,rho=0.1,plan,hinf:1,2,best-fixed") == [
+        "lq:q=300,rho=0.1",
+        "plan",
+        "hinf:1,2",
+        "best-fixed",
+    ]
     assert report.parse_controllers(None) == list(report.DEFAULT_CONTROLLERS)
 
 
