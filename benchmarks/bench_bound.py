@@ -1,12 +1,12 @@
 """The comfort bound on the standard random scenario: figures and wall time.
 
 For three plants (simplified without friction, integrated without friction, integrated with its
-60 N Coulomb friction) at three rheostat motor rates (600 deg/s = 300 Ohm/s at 2 deg/Ohm, the
-issue's slow rheostat and the config's default at the time of writing; 100000 deg/s, in effect
-instant: 50 Ohm per 1 ms step; 2000 deg/s = 1000 Ohm/s, a fast motor), prints best fixed, the
-bound, its gain, both starts and the wall time of each (every cost evaluation is one forward and
-one adjoint pass over the 65 s record at 1 kHz). Figures only; nothing is asserted. The same
-numbers come from
+60 N Coulomb friction) at five rheostat motor rates (at 2 deg/Ohm: 1500 deg/s = 750 Ohm/s, the
+config's default; 600 deg/s = 300 Ohm/s, the slow case and the issue's "300 Ohm/s slew";
+100000 deg/s, in effect instant: 50 Ohm per 1 ms step; 2000 deg/s = 1000 Ohm/s; 150 deg/s =
+75 Ohm/s, a very slow motor), prints best fixed, the bound, its gain, both starts and the wall
+time of each (every cost evaluation is one forward and one adjoint pass over the 65 s record at
+1 kHz). Figures only; nothing is asserted. The same numbers come from
 ``regenctl bound --config config/sim.yaml --plant P [--no-friction] --rate-limit R``.
 
     .venv/bin/python benchmarks/bench_bound.py [--duration 60] [--cases all|N,N,...] [--json]
@@ -35,6 +35,12 @@ CASES: tuple[tuple[str, bool, float], ...] = (
     ("simplified", False, 2000.0),
     ("integrated", False, 2000.0),
     ("integrated", True, 2000.0),
+    ("simplified", False, 150.0),
+    ("integrated", False, 150.0),
+    ("integrated", True, 150.0),
+    ("simplified", False, 1500.0),
+    ("integrated", False, 1500.0),
+    ("integrated", True, 1500.0),
 )
 
 
