@@ -425,12 +425,20 @@ def simulate_run(
 ) -> Run:
     """One :func:`regenctl.app.simulate` run of ``law_spec``, reduced to a :class:`Run`.
 
-    Simulates ``settle_s + duration_s`` seconds and evaluates the last ``duration_s``; the
-    truth record is dropped before returning (only decimated traces are kept).
+    Simulates ``settle_s + duration_s`` seconds and evaluates the last ``duration_s``. The
+    truth record streams into a :class:`regenctl.evaluation.runs.WindowAccumulator`, so memory
+    does not grow with the run: a window of up to ``runs.EXACT_S`` (120 s) is kept whole and
+    evaluated as before; a longer one is evaluated on the fly (Wk as the streamed IIR filter,
+    Welch H1 segment by segment, traces of its first ``runs.TRACE_MAX_S`` seconds only).
     """
     from regenctl import app
+    from regenctl.evaluation.runs import WindowAccumulator
 
     p = params or CompareParams()
+    dt = float(cfg.hal.sim.dt_s)
+    fs = 1.0 / dt
+    stride = max(1, round(fs / p.plot_rate_hz))
+    acc = WindowAccumulator(dt, settle_s, duration_s, stride, p.h1_resolution_hz if h1 else None)
     wall0 = time.perf_counter()
     # one control period more: the plant's record ends at the last cycle, not at the duration
     sim = app.simulate(
@@ -438,12 +446,12 @@ def simulate_run(
         duration_s=settle_s + duration_s + cfg.period_s,
         excitation=exc,
         controller_spec=law_spec,
+        stream_truth=acc,
     )
     wall = time.perf_counter() - wall0
-    dt = float(cfg.hal.sim.dt_s)
-    fs = 1.0 / dt
-    w = _window(sim.truth, settle_s, duration_s, dt)
-    sim.truth = {}
+    w = acc.window()
+    if w is None:  # a long window, evaluated on the fly
+        return _streamed_run(acc, sim, controller, law_spec, wall, p, keep_traces, h1)
     metrics: dict[str, float] = dict(ride_metrics(w["zs_acc"], w["zv_acc"], fs))
     metrics.update(run_metrics(w))
     metrics["end_stop_hits"] = float(sim.end_stop_hits)
@@ -462,6 +470,36 @@ def simulate_run(
             est.magnitude[keep],
             est.phase_rad[keep],
             None if est.coherence is None else est.coherence[keep],
+        )
+    return run
+
+
+def _streamed_run(
+    acc: Any,
+    sim: Any,
+    controller: str,
+    law_spec: str,
+    wall: float,
+    p: CompareParams,
+    keep_traces: bool,
+    h1: bool,
+) -> Run:
+    """:func:`simulate_run`'s :class:`Run` from a streamed WindowAccumulator."""
+    metrics: dict[str, float] = dict(acc.ride_metrics())
+    metrics.update(acc.run_metrics())
+    metrics["end_stop_hits"] = float(sim.end_stop_hits)
+    metrics["missed_deadlines"] = float(sim.loop.missed_deadlines)
+    metrics["fail_safe_cycles"] = float(sim.loop.fail_safe_cycles)
+    metrics["wall_s"] = wall
+    run = Run(controller=controller, law=law_spec, metrics=metrics)
+    if keep_traces:
+        run.traces = _decimated(acc.traces(), 1)
+    est = acc.h1() if h1 else None
+    if est is not None:
+        lo, hi = p.h1_band_hz
+        keep = (est.freq_hz >= lo) & (est.freq_hz <= hi)
+        run.h1 = TransmissibilityEstimate(
+            est.freq_hz[keep], est.magnitude[keep], est.phase_rad[keep], est.coherence[keep]
         )
     return run
 

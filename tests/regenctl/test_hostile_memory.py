@@ -152,3 +152,19 @@ def test_a_streamed_evaluation_window_agrees_with_the_kept_one():
     assert np.allclose(h1.coherence, est.coherence, rtol=1e-9)
     tr = streamed.traces()
     assert np.array_equal(tr["t"], ref["t"][::10])
+
+
+def test_evaluate_runs_a_long_window_streamed_with_the_kept_windows_figures(monkeypatch):
+    from regenctl.evaluation import compare
+
+    cfg = Config()
+    exc = cfg.hal.sim.excitation
+    kept = compare.simulate_run(cfg, exc, "hinf", "hinf", 12.0, 1.0, h1=True)
+    monkeypatch.setattr(runs, "EXACT_S", 2.0)  # a 12 s window now streams
+    streamed = compare.simulate_run(cfg, exc, "hinf", "hinf", 12.0, 1.0, h1=True)
+    for k, v in kept.metrics.items():
+        if k == "wall_s" or isinstance(v, bool):
+            continue
+        assert streamed.metrics[k] == pytest.approx(v, rel=0.02, abs=1e-6), k
+    assert np.array_equal(streamed.traces.t, kept.traces.t)
+    assert np.allclose(streamed.h1.magnitude, kept.h1.magnitude, rtol=1e-6)
