@@ -8,6 +8,8 @@ resident set (``ru_maxrss``) after the run, with the wall time. Modes:
              (``app.simulate(stream_truth=True)`` + ``simulation_summary``).
   kept       the same run keeping the whole true record (``stream_truth=False``, what
              ``evaluate`` still does per run): the growth streaming removes, ~150 kB per s.
+  evaluate   one controller's run as ``regenctl evaluate`` does it (``compare.simulate_run``
+             with H1): the evaluated window streams into a WindowAccumulator.
   daemon     the daemon's loop (stats line and fault log on, telemetry CSV written, event log
              to a file) on a virtual clock, so a day of operation takes minutes.
 
@@ -38,6 +40,10 @@ if mode in ("simulate", "kept"):
     sim = app.simulate(cfg, duration_s=duration, stream_truth=(mode == "simulate"))
     summary = simulation_summary(sim)
     extra = {"fw_rms_seat_acc": summary["fw_rms_seat_acc"], "cycles": summary["cycles"]}
+elif mode == "evaluate":
+    from regenctl.evaluation import compare
+    run = compare.simulate_run(cfg, cfg.hal.sim.excitation, "hinf", "hinf", duration, 5.0, h1=True)
+    extra = {"fw_rms": round(run.metrics["fw_rms"], 6)}
 else:
     from hal.base import VirtualClock
     from regenctl.log import configure, shutdown
@@ -72,7 +78,7 @@ def point(mode: str, duration: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--durations", default="60,600,1800", help="simulated seconds, comma list")
-    ap.add_argument("--modes", default="simulate,kept,daemon")
+    ap.add_argument("--modes", default="simulate,kept,evaluate,daemon")
     ap.add_argument("--day", action="store_true", help="add a 86400 s point for the daemon")
     args = ap.parse_args()
     durations = [float(x) for x in args.durations.split(",")]
