@@ -145,3 +145,36 @@ def test_analyze_of_a_fifo_or_device_does_not_hang(tmp_path):
         )
         assert proc.returncode == 2
         assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ")
+
+
+def test_a_dead_current_sensor_gets_a_fault_code_and_a_count(tmp_path):
+    """A channel the law does not need going bad is not invisible (loop fault aux_channel)."""
+    import yaml
+
+    from regenctl.loop import FAULT_AUX
+
+    doc = yaml.safe_load(SIM_YAML.read_text())
+    doc.setdefault("loop", {})["lock_memory"] = False
+    faults = doc["hal"]["sim"].setdefault("faults", {})
+    faults["current"] = {"mode": "nan", "start_s": 2.0, "duration_s": 1.0}
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    tel = tmp_path / "t.csv"
+    proc = subprocess.run(
+        _regenctl(
+            "simulate", "--config", str(cfg), "--duration", "5", "--telemetry", str(tel), "--json"
+        ),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["faults"].get("aux_channel", 0) > 0  # counted
+    data = read_telemetry(tel)
+    bad = data["fault"] == FAULT_AUX
+    assert bad.any()  # the rows say so
+    t_bad = data["t_s"][bad]
+    assert t_bad.min() >= 2.0 - 0.02 and t_bad.max() <= 3.0 + 0.02  # only while it lasted
+    assert summary["fail_safe_cycles"] == 0  # control went on
