@@ -54,7 +54,7 @@ else:
     controller = app.build_controller(cfg, app.build_law(cfg))
     tel = TelemetryWriter(replace_path(cfg.telemetry, os.path.join(tmp, "t.csv")))
     loop = app.build_loop(cfg, sensors, drive, controller, clock, tel, log, realtime=True)
-    res = app._execute(loop, tel, duration)
+    res = app.execute(loop, tel, duration)
     shutdown()
     extra = {"cycles": res.cycles, "telemetry_rows": res.telemetry_rows}
 wall = time.perf_counter() - t0

@@ -186,7 +186,7 @@ def build_loop(
     )
 
 
-def _execute(
+def execute(
     loop: ControlLoop,
     telemetry: TelemetryWriter | None,
     duration_s: float | None,
@@ -268,7 +268,7 @@ def run_realtime(
     for text in cfg.warnings():
         log.warning("config_warning", detail=text)
     with daemon.attached():
-        result = _execute(loop, telemetry, duration_s)
+        result = execute(loop, telemetry, duration_s)
     if telemetry is not None and telemetry.error is not None:
         log.error("telemetry_error", error=str(telemetry.error))
     return result
@@ -337,7 +337,7 @@ def simulate(
     loop = build_loop(
         cfg, sensors, drive, controller, clock, telemetry, log, realtime=False, progress=progress
     )
-    result = _execute(loop, telemetry, duration_s)
+    result = execute(loop, telemetry, duration_s)
     return SimulationResult(
         loop=result,
         truth={} if stream is not None else seat.truth_record(),

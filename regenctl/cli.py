@@ -596,7 +596,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     )
     sensors.on_end = loop.request_stop
     try:
-        result = app._execute(loop, telemetry, None)
+        result = app.execute(loop, telemetry, None)
     finally:
         sensors.close()
     summary: dict[str, Any] = {"trace": args.trace, "law": law.spec()}

@@ -27,7 +27,7 @@ clock = WallClock()
 sensors, drive = app.build_hal(cfg, clock)
 ctl = app.build_controller(cfg, app.build_law(cfg))
 loop = app.build_loop(cfg, sensors, drive, ctl, clock, None, None, realtime=True)
-res = app._execute(loop, None, 0.05)
+res = app.execute(loop, None, 0.05)
 bad = sorted(m for m in sys.modules if m == "numba" or m.startswith(("numba.", "llvmlite",
              "hal.sim")))
 print("cycles", res.cycles)
