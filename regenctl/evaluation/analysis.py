@@ -25,8 +25,6 @@ from regenctl.evaluation.transmissibility import (
 )
 
 # --- telemetry ------------------------------------------------------------------------------
-#: Fault codes of the telemetry ``fault`` column (regenctl.loop).
-FAULT_NAMES: dict[int, str] = {1: "read_error", 2: "unhealthy_sample", 3: "write_error"}
 
 
 @dataclass(frozen=True)
@@ -201,8 +199,10 @@ def analyze_telemetry(
     The seat (``seat_acc_mps2``) and floor (``base_acc_mps2``) accelerations are evaluated at
     the rate implied by ``t_s`` (the median step; 100 Hz for the daemon), on the healthy part
     of the record only. A sample is unhealthy when its cycle is missing from the time grid
-    (``cycle`` gaps), its ``fault`` is nonzero, a control channel (deflection, seat or base
-    acceleration) is flagged in ``health``, or the seat or floor value is not finite.
+    (``cycle`` gaps), its ``fault`` is nonzero (except ``aux_channel``: a bad current, voltage
+    or angle channel leaves the seat's accelerations and its control as they were), a control
+    channel (deflection, seat or base acceleration) is flagged in ``health``, or the seat or
+    floor value is not finite.
     Unhealthy stretches of at most ``params.max_gap_samples`` samples (5 = 50 ms at 100 Hz)
     between healthy ones are bridged by linear interpolation; longer ones are excluded, and
     each healthy segment of at least ``params.min_segment_s`` is weighted on its own and the
@@ -241,7 +241,7 @@ def analyze_telemetry(
     Raises:
         ValueError: too few rows, or no healthy segment long enough.
     """
-    from regenctl.loop import CONTROL_CHANNELS
+    from regenctl.loop import CONTROL_CHANNELS, FAULT_AUX, FAULT_NAMES
     from regenctl.telemetry import read_telemetry
 
     p = params or TelemetryParams()
@@ -268,7 +268,7 @@ def analyze_telemetry(
     control_mask = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
     health_bits = np.where(np.isfinite(health), health, -1).astype(np.int64)
     row_ok = (
-        (fault == 0)
+        ((fault == 0) | (fault == FAULT_AUX))
         & ((health_bits & control_mask) == 0)
         & np.isfinite(d["seat_acc_mps2"])
         & np.isfinite(d["base_acc_mps2"])

@@ -271,8 +271,28 @@ def test_faults_are_printed_as_name_equals_count(tmp_path: Path) -> None:
     csv = tmp_path / "run.csv"
     _write_telemetry(csv)
     text = analysis.telemetry_text(analysis.analyze_telemetry(csv))
-    assert "Faults: read_error=0, unhealthy_sample=3, write_error=0;" in text
+    assert "Faults: read_error=0, unhealthy_sample=3, write_error=0, rheostat_tracking=0," in text
+    assert "aux_channel=0, controller_error=0;" in text
     assert "{" not in text
+
+
+def test_a_bad_current_channel_keeps_the_ride_figures_and_is_counted(tmp_path: Path) -> None:
+    """Fault 7 (aux_channel: current, voltage or angle bad) does not touch the seat's
+    accelerations or its control, so those rows stay in the ride figures."""
+    base = tmp_path / "base.csv"
+    aux = tmp_path / "aux.csv"
+    _write_telemetry(base)
+
+    def dead_current(cols: dict[str, np.ndarray]) -> None:
+        cols["fault"][500:900] = 7
+        cols["current_a"][500:900] = np.nan
+
+    _write_telemetry(aux, edit=dead_current)
+    a, b = analysis.analyze_telemetry(base), analysis.analyze_telemetry(aux)
+    assert b["faults"]["aux_channel"] == 400
+    assert b["segments"] == a["segments"]
+    assert b["ride"]["fw_rms"] == pytest.approx(a["ride"]["fw_rms"], rel=1e-9)
+    assert b["current_a"]["skipped"] == 400
 
 
 def _png_size(path: Path) -> tuple[int, int]:
