@@ -530,6 +530,7 @@ class ControlLoop:
         prev_vals = [_NAN] * len(CHANNELS)
         same = [0] * len(CHANNELS)
         last_cmd = _NAN  # the angle commanded last cycle (NaN: none, or its write failed)
+        prev_cmd = _NAN  # the one before: a measured angle may lag a period behind its command
         track_bad = 0
         ring = bytearray(max(1, det.storm_window))
         ring_sum = 0
@@ -621,7 +622,16 @@ class ControlLoop:
                                 prev_vals[i] = v
                     rheostat_bad = False
                     if det.tracking_tol_deg and not mask & _ANGLE_BIT and last_cmd == last_cmd:
-                        if abs(sample.rheostat_angle_deg - last_cmd) > det.tracking_tol_deg:
+                        # Bad when outside the last two commands by more than the tolerance:
+                        # a reply or status frame read in this cycle may show where the motor
+                        # was before the last command took effect (serial, CAN: one period).
+                        # Once the fault is on, only the last command counts (it clears when
+                        # the motor is really there, and cannot flap on a changing command).
+                        ang = sample.rheostat_angle_deg
+                        lo = hi = last_cmd
+                        if prev_cmd == prev_cmd and track_bad < det.tracking_cycles:
+                            lo, hi = min(lo, prev_cmd), max(hi, prev_cmd)
+                        if ang < lo - det.tracking_tol_deg or ang > hi + det.tracking_tol_deg:
                             track_bad += 1
                             rheostat_bad = track_bad >= det.tracking_cycles
                         else:
@@ -683,11 +693,14 @@ class ControlLoop:
                 # command
                 try:
                     self.rheostat.command_angle(cmd.angle_cmd_deg)
-                    last_cmd = cmd.angle_cmd_deg
+                    prev_cmd, last_cmd = last_cmd, cmd.angle_cmd_deg
                     if "write_error" in faults.active:
                         faults.clear("write_error", deadline)
                 except Exception as exc:  # any HAL failure: report, go on
-                    last_cmd = _NAN
+                    prev_cmd = last_cmd = _NAN
+                    resync = getattr(controller, "resync_rheostat", None)
+                    if resync is not None:  # the next command steps from the measured angle
+                        resync()
                     fault = fault or FAULT_WRITE
                     faults.raise_("write_error", deadline, error=f"{type(exc).__name__}: {exc}")
                 p3 = perf()

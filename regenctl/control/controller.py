@@ -242,6 +242,11 @@ class Controller:
             raise ValueError(f"set_gains needs an H-infinity law, the law is {current!r}")
         self.swap_law(HInfinityLaw((k1, k2)))
 
+    def resync_rheostat(self) -> None:
+        """Forget the rate limiter's position: the next command steps from the measured angle
+        (after a failed write the motor may be anywhere between the last two commands)."""
+        self.limiter.reset()
+
     def reset(self) -> None:
         """Forget the estimator state and the rate limiter's position (applies a pending law)."""
         self._apply_pending()

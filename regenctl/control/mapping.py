@@ -282,9 +282,14 @@ class AngleRateLimiter:
 
     The rheostat motor turns at most ``rate_deg_s``; at a cycle period ``period_s`` a command
     may move at most ``rate_deg_s * period_s`` degrees from the previous position. The previous
-    position is the ``seed`` given to :meth:`limit` (the measured angle, when healthy) or else
-    the last command. Without either (first cycle, no measurement) the target is sent as it is:
-    the motor's own rate limit then governs. Outputs are clamped to [lo_deg, hi_deg].
+    position is the last command; the ``seed`` given to :meth:`limit` (the measured angle, when
+    healthy) is used only when there is none (the first cycle, or after :meth:`reset`, which
+    the loop calls through the controller after a failed write). Stepping from the measured
+    angle every cycle would halve the rate wherever the measurement lags its command by a
+    period (a serial reply or a CAN status frame taken before the motor moved): the bench ran
+    its 1500 deg/s rheostat at 750 deg/s that way. Without either (first cycle, no
+    measurement) the target is sent as it is: the motor's own rate limit then governs. Outputs
+    are clamped to [lo_deg, hi_deg].
     """
 
     __slots__ = ("hi_deg", "last_deg", "lo_deg", "max_step_deg")
@@ -304,7 +309,7 @@ class AngleRateLimiter:
     def limit(self, target_deg: float, seed_deg: float | None = None) -> float:
         """The angle to send this cycle, degrees, moving towards ``target_deg``."""
         target = min(max(target_deg, self.lo_deg), self.hi_deg)
-        prev = seed_deg if seed_deg is not None else self.last_deg
+        prev = self.last_deg if self.last_deg is not None else seed_deg
         if prev is None:
             out = target
         else:

@@ -3,6 +3,8 @@ each fails safe in the cycle it is detected where it threatens control, and clea
 
 from __future__ import annotations
 
+import dataclasses
+
 from hal.base import VirtualClock
 from regenctl.control.mapping import Branch
 from regenctl.loop import (
@@ -48,7 +50,9 @@ def test_a_rheostat_that_does_not_follow_fails_safe_after_tracking_cycles():
     loop.run(0.6)
     codes = [r[17] for r in rec.rows]
     first = codes.index(FAULT_RHEOSTAT)
-    assert first == 31 + 3  # 40 deg commanded in cycle 30; 4 cycles of 20 deg error from 31
+    # 40 deg commanded from cycle 30; a measured angle may lag one command (20 deg is inside
+    # [the previous command, 40] in cycle 31), so the 4 cycles of 20 deg error count from 32
+    assert first == 32 + 3
     assert all(c == FAULT_RHEOSTAT for c in codes[first:])
     assert all(r[9] == FS for r in rec.rows[first:])  # fail-safe: 10 deg, still 10 deg off
     assert ctl.fail_safes == len(rec.rows) - first
@@ -86,3 +90,32 @@ def test_a_live_change_of_the_detection_applies_at_the_next_cycle():
 def test_virtual_clock_never_counts_overruns():
     loop, *_ = make_loop(clock=VirtualClock(), detection=FaultDetection(storm_window=10))
     assert loop.run(1.0).overruns == 0
+
+
+def test_a_measured_angle_one_command_behind_is_not_a_tracking_fault():
+    """A serial reply or CAN status frame read in a cycle may show the motor where the command
+    before last put it (the bench measured exactly that): a ramp of 15 deg steps followed one
+    command late is healthy; the same ramp with the motor stuck is not."""
+    det = FaultDetection(tracking_tol_deg=3.0, tracking_cycles=4)
+
+    def run(follow: bool) -> list[int]:
+        loop, sensors, rheo, ctl, rec = make_loop(detection=det)
+        ramp = [min(95.0, 20.0 + 5.0 * k) for k in range(200)]  # 500 deg/s, then holds
+        orig_read, orig_step = sensors.read, ctl.step
+
+        def read():
+            s = orig_read()
+            n = len(rheo.angles)
+            angle = rheo.angles[n - 2] if follow and n >= 2 else 20.0
+            return dataclasses.replace(s, rheostat_angle_deg=angle)
+
+        def step(sample):
+            orig_step(sample)
+            return Cmd(angle_cmd_deg=ramp[ctl.steps])
+
+        sensors.read, ctl.step = read, step
+        loop.run(1.0)
+        return [r[17] for r in rec.rows]
+
+    assert FAULT_RHEOSTAT not in run(follow=True)
+    assert FAULT_RHEOSTAT in run(follow=False)

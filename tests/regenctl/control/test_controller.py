@@ -109,13 +109,29 @@ def test_default_fail_safe_resistance_is_the_configured_default() -> None:
     assert zeta == pytest.approx(0.36, abs=0.005)
 
 
-def test_commanded_angle_moves_at_most_one_rate_step_from_the_measured_angle() -> None:
+def test_commanded_angle_moves_at_most_one_rate_step_from_the_last_command() -> None:
+    """A measured angle that lags or jitters (here 10..28 deg, unrelated to the commands) seeds
+    the first command only; after that each command is within one rate step (600 deg/s * 10
+    ms) of the one before, so a lagging measurement cannot slow the rheostat down."""
     c = make()
     measured = [10.0 + 3.0 * (k % 7) for k in range(300)]
+    prev = None
     for k, s in enumerate(sine_samples(300, angle_of=lambda k: measured[k])):
         cmd = c.step(s)
-        assert abs(cmd.angle_cmd_deg - measured[k]) <= 6.0 + 1e-9
+        ref = measured[k] if prev is None else prev
+        assert abs(cmd.angle_cmd_deg - ref) <= 6.0 + 1e-9
         assert 0.0 <= cmd.angle_cmd_deg <= 100.0
+        prev = cmd.angle_cmd_deg
+
+
+def test_after_a_resync_the_measured_angle_seeds_the_next_command() -> None:
+    c = make(FixedResistanceLaw(50.0))
+    samples = list(sine_samples(3, angle_of=lambda k: 30.0))
+    first = c.step(samples[0]).angle_cmd_deg
+    assert first == pytest.approx(36.0)  # 30 + one 6 deg step towards 100
+    assert c.step(samples[1]).angle_cmd_deg == pytest.approx(42.0)  # from the last command
+    c.resync_rheostat()
+    assert c.step(samples[2]).angle_cmd_deg == pytest.approx(36.0)  # from the measured 30
 
 
 def test_without_a_measured_angle_the_last_command_seeds_the_rate_limit() -> None:
@@ -153,7 +169,8 @@ def test_unhealthy_needed_channel_gives_fail_safe_then_control_resumes(channel: 
     c = make()
     samples = list(sine_samples(300, angle_of=lambda k: 30.0))
     for s in samples[:200]:
-        assert c.step(s).branch != Branch.FAIL_SAFE
+        last = c.step(s)
+        assert last.branch != Branch.FAIL_SAFE
     s = samples[200]
     faulty = Sample(
         s.t_s, s.deflection_m, s.seat_acc_mps2, s.base_acc_mps2, 0.0, 0.0, 30.0, bad(channel)
@@ -161,7 +178,9 @@ def test_unhealthy_needed_channel_gives_fail_safe_then_control_resumes(channel: 
     cmd = c.step(faulty)
     assert cmd.branch == Branch.FAIL_SAFE
     assert cmd.re_cmd_ohm == 5.0 and math.isnan(cmd.u_n)
-    assert cmd.angle_cmd_deg == pytest.approx(24.0)  # 30 deg measured, one 6 deg step toward 10
+    # one 6 deg step from the last command toward the fail-safe 10 deg (5 Ohm)
+    prev = last.angle_cmd_deg
+    assert cmd.angle_cmd_deg == pytest.approx(prev + min(6.0, max(-6.0, 10.0 - prev)))
     assert c.step(samples[201]).branch != Branch.FAIL_SAFE
 
 
@@ -182,8 +201,10 @@ def test_fail_safe_without_a_sample_coasts_the_estimator() -> None:
     assert math.isfinite(cmd.x1_m) and cmd.x1_m != h_before  # predicted one period ahead
     assert not c.estimator.valid
     nxt = list(sine_samples(102, angle_of=lambda k: 40.0))[101]
+    prev = cmd.angle_cmd_deg
     cmd = c.fail_safe(nxt)
-    assert cmd.angle_cmd_deg == pytest.approx(34.0)  # one 6 deg step from the measured 40 deg
+    # one 6 deg step from the last command toward the fail-safe 10 deg
+    assert cmd.angle_cmd_deg == pytest.approx(prev + min(6.0, max(-6.0, 10.0 - prev)))
 
 
 def test_fail_safe_with_a_sample_keeps_the_estimate_up_to_date() -> None:

@@ -408,15 +408,19 @@ def test_rate_limiter_moves_at_most_rate_times_period_per_cycle() -> None:
     assert out[-1] == 0.0
 
 
-def test_rate_limiter_starts_from_the_seed_and_clamps() -> None:
+def test_rate_limiter_steps_from_its_last_command_and_seeds_only_when_it_has_none() -> None:
     lim = AngleRateLimiter(rate_deg_s=100.0, period_s=0.01, lo_deg=0.0, hi_deg=100.0)
-    assert lim.limit(50.0, seed_deg=20.0) == pytest.approx(21.0)
-    assert lim.limit(50.0, seed_deg=30.0) == pytest.approx(31.0)
-    assert lim.limit(50.0) == pytest.approx(32.0)  # no seed: from the last command
-    assert lim.limit(-20.0, seed_deg=0.5) == 0.0  # clamped to the range
-    assert lim.limit(150.0, seed_deg=120.0) == 100.0  # a bad seed is clamped first
-    lim.reset()
+    assert lim.limit(50.0, seed_deg=20.0) == pytest.approx(21.0)  # first: from the seed
+    # a measured angle a period behind (30 after a command of 21... or 20) does not pull it
+    assert lim.limit(50.0, seed_deg=20.0) == pytest.approx(22.0)
+    assert lim.limit(50.0, seed_deg=30.0) == pytest.approx(23.0)
+    assert lim.limit(50.0) == pytest.approx(24.0)
+    assert lim.limit(-20.0, seed_deg=0.5) == pytest.approx(23.0)  # one step down
+    lim.reset()  # after a failed write: the measured angle seeds again
     assert lim.last_deg is None
+    assert lim.limit(-20.0, seed_deg=0.5) == 0.0  # clamped to the range
+    lim.reset()
+    assert lim.limit(150.0, seed_deg=120.0) == 100.0  # a bad seed is clamped first
 
 
 def test_rate_limiter_rejects_bad_settings() -> None:
