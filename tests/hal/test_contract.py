@@ -11,6 +11,7 @@ side of its interface:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -190,10 +191,9 @@ def test_a_read_gives_a_sample_with_one_health_per_channel(rig: Rig) -> None:
 def test_the_measured_angle_follows_the_command(rig: Rig) -> None:
     for target in (30.0, 72.0):
         for _ in range(60):  # 0.6 s: the slowest rheostat (sim, 600 deg/s) needs < 0.1 s
-            try:
+            # a reply lost to a stall: the loop records it and commands again
+            with contextlib.suppress(HalIOError):
                 rig.drive.command_angle(target)
-            except HalIOError:
-                pass  # a reply lost to a stall: the loop records it and commands again
             rig.step()
             angle, health = rig.measured()
             if health == Health.OK and abs(angle - target) < 0.5:
@@ -230,10 +230,9 @@ def test_a_silent_far_side_makes_the_angle_unhealthy_not_an_exception(rig: Rig) 
     rig.silence()
     health = Health.OK
     for _ in range(60):
-        try:
+        # a drive may report the missing reply; the loop records it and goes on
+        with contextlib.suppress(HalIOError):
             rig.drive.command_angle(40.0)
-        except HalIOError:
-            pass  # a drive may report the missing reply; the loop records it and goes on
         rig.step()
         _, health = rig.measured()
         if health != Health.OK:
