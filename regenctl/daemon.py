@@ -195,13 +195,22 @@ def realtime_setup(
 
 
 def realtime_undo(st: RealtimeState) -> None:
-    """Back to normal scheduling on every CPU and the collector on (when the run is over)."""
+    """Back to normal scheduling on every CPU, memory unlocked and the collector on (when the
+    run is over)."""
     if st.policy == "SCHED_FIFO":
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if st.cpu is not None:
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    if st.memory_locked:  # a process that goes on (a test, a tool) must not stay locked
+        import ctypes
+        import ctypes.util
+
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            if libc.munlockall() == 0:
+                st.memory_locked = False
     gc.enable()
 
 

@@ -216,3 +216,24 @@ def test_invalid_reload_keeps_the_running_config_and_says_why(tmp_path):
     (_, _, kw) = d.log.named("reload_rejected")[0]
     assert kw["error"] == f"error: {path}: control.gains: expected 2 numbers, got 3"
     assert loop._pending is None and d.reloads["rejected"] == 1
+
+
+def _locked_kb() -> int:
+    for line in open("/proc/self/status", encoding="ascii"):
+        if line.startswith("VmLck:"):
+            return int(line.split()[1])
+    return 0
+
+
+def test_memory_locked_for_a_run_is_unlocked_after_it() -> None:
+    """A process that goes on after a run (a test, a tool) must not stay mlockall'ed."""
+    from regenctl.daemon import RealtimeState, lock_memory, realtime_undo
+
+    st = RealtimeState()
+    lock_memory(st)
+    if not st.memory_locked:
+        pytest.skip(f"mlockall refused here: {st.degraded}")
+    assert _locked_kb() > 0
+    realtime_undo(st)
+    assert not st.memory_locked
+    assert _locked_kb() == 0
