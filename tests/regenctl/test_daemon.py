@@ -219,9 +219,10 @@ def test_invalid_reload_keeps_the_running_config_and_says_why(tmp_path):
 
 
 def _locked_kb() -> int:
-    for line in open("/proc/self/status", encoding="ascii"):
-        if line.startswith("VmLck:"):
-            return int(line.split()[1])
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmLck:"):
+                return int(line.split()[1])
     return 0
 
 
