@@ -48,6 +48,7 @@ from typing import Any
 from hal.base import CHANNELS, Health
 from hal.params import ConfigError, iter_params
 from regenctl.control.mapping import Branch
+from regenctl.log import log_drops
 from regenctl.loop import ControlLoop, LiveChange, LoopSnapshot, StatsSnapshot
 
 #: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
@@ -625,6 +626,7 @@ class Daemon:
             },
             "reload": {**self.reloads, "last": self.last_reload},
             "restart_pending": self.restart_pending,
+            "log_lines_dropped": log_drops(),
         }
         if snap is None:
             doc["mode"] = "starting"

@@ -69,6 +69,7 @@ _TEXT = (
     ("real time", "realtime"),
     ("reload", "reload"),
     ("restart pending", "restart_pending"),
+    ("log lines dropped", "log_lines_dropped"),
     ("uptime, s", "uptime_s"),
     ("pid", "pid"),
 )
