@@ -373,14 +373,15 @@ class Controller:
 
     def _planned(self, law: Law, h: float, hd: float, seed: float | None) -> Command:
         """The cycle of a planning law: it names the resistance from the state, the present
-        resistance (measured angle, else the last command) and the rheostat's step."""
+        resistance and the rheostat's step. The present resistance is where the rate limiter
+        steps from: the last command, else the measured angle (the first cycle, after a resync)."""
         zs_dot = self.estimator.zs_dot_mps
         if not (math.isfinite(h) and math.isfinite(hd) and math.isfinite(zs_dot)):
             self.estimator.reset()
             return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
         dpo = self.deg_per_ohm
         last = self.limiter.last_deg
-        now = seed / dpo if seed is not None else (last / dpo if last is not None else None)
+        now = last / dpo if last is not None else (seed / dpo if seed is not None else None)
         re = law.resistance(h, zs_dot, hd, now, self.limiter.max_step_deg / dpo)  # type: ignore[attr-defined]
         if not math.isfinite(re):
             return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, seed)
