@@ -11,6 +11,7 @@ Subcommands:
     design         H-infinity gains from the config's seat model (Eq. 20), checked independently
     identify       Table 1 / Table 2 parameters and the rheostat rate from test records
     check-config   validate a config file and print the effective configuration
+    tune           search a law's parameters for the best ride comfort (local cores or Dask)
     status         what a running daemon is doing (its status socket)
     campaign       the fault campaign on the simulated seat
 
@@ -167,8 +168,8 @@ def _parser() -> argparse.ArgumentParser:
             "--controller",
             metavar="SPEC",
             default=None,
-            help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> "
-            "(default: control.law of the config)",
+            help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> | lq[:key=v,...] | "
+            "plan[:key=v,...] (default: control.law of the config)",
         )
         sp.add_argument(
             "--duration", metavar="S", type=_positive_seconds, default=None, help="run time, s"
@@ -289,8 +290,8 @@ def _parser() -> argparse.ArgumentParser:
         "--controller",
         metavar="SPEC",
         default=None,
-        help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> "
-        "(default: control.law of the config)",
+        help="hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> | lq[:key=v,...] | "
+        "plan[:key=v,...] (default: control.law of the config)",
     )
     rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     pl = sub.add_parser(
