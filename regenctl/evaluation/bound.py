@@ -3,7 +3,9 @@
 For one scenario and one plant, :func:`compute_bound` finds the rheostat command sequence that
 minimises the seat's ISO 2631-1 Wk a_w with the whole floor motion known in advance. No causal
 law, whatever it measures or predicts, can do better on that seat with that rheostat at that
-control rate: the figure is a bound on every law, not a law.
+control rate: the figure is a bound on every law, not a law. The problem is not convex and
+L-BFGS-B finds a local optimum, so the figure is a reachable sequence's a_w: an upper estimate of
+the true clairvoyant optimum (two starts agreeing says it does not depend on the start).
 
 Problem (all in SI units, Ohm for resistances):
 
@@ -36,7 +38,7 @@ Problem (all in SI units, Ohm for resistances):
 Smoothing: Coulomb friction (tanh of the step's free momentum, width ``v_eps_mps``; with
 friction, one L-BFGS-B run per width, 5 then 1 mm/s, each from the previous end) and the stops
 (softplus, width ``stop_width_m``). The figures reported are never the smoothed model's:
-every start's optimum is replayed on the true plant (:func:`replay`: the simulated seat of
+every start's optimum is replayed on the true plant (:meth:`BoundProblem.replay`: the seat of
 :mod:`hal.sim.seat` in a virtual-time loop commanding the precomputed resistance each period,
 as the control loop would, with no law), and the a_w of that replay is the bound. Where no
 start beats the best fixed resistance on the true plant, the bound is the best fixed resistance
@@ -103,7 +105,7 @@ class BoundParams:
         "command inside a period), a ramp from command to command over each period (smooth), "
         "or auto (ramp when the motor cannot cross the range in one period)",
     )
-    maxiter: int = param(2000, lo=1, hi=100000, doc="L-BFGS-B iterations per start")
+    maxiter: int = param(2000, lo=1, hi=100000, doc="L-BFGS-B iterations per start and stage")
     maxcor: int = param(20, lo=3, hi=200, doc="L-BFGS-B memory (correction pairs)")
     ftol: float = param(1e-9, lo=0.0, hi=1.0, doc="L-BFGS-B relative cost tolerance")
     gtol: float = param(1e-9, lo=0.0, hi=1.0, doc="L-BFGS-B projected-gradient tolerance")
