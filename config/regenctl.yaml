@@ -12,7 +12,7 @@ control:
   fail_safe_ohm: 5.0        # Ohm commanded on any fault and when the daemon stops
   rheostat:
     deg_per_ohm: 2.0
-    rate_limit_deg_s: 600.0
+    rate_limit_deg_s: 600.0   # the real motor's: measure it (regenctl identify, step test)
 hal:
   sensors: can
   rheostat: serial
