@@ -478,7 +478,11 @@ def _status_names(status: int) -> str:
 
 
 def _open_pyserial(params: SerialParams) -> Any:
-    """Open ``params.url`` with pyserial: non-blocking reads, writes bounded by the budget."""
+    """Open ``params.url`` with pyserial: non-blocking reads, writes bounded by the budget.
+
+    A device path is locked (``flock``, pyserial's ``exclusive``): a second daemon on the same
+    motor controller fails at open instead of interleaving its commands with ours.
+    """
     port = serial.serial_for_url(
         params.url,
         baudrate=params.baudrate,
@@ -487,6 +491,7 @@ def _open_pyserial(params: SerialParams) -> Any:
         stopbits=serial.STOPBITS_ONE,
         timeout=0,
         write_timeout=params.cycle_budget_s,
+        exclusive=True,
     )
     sock = getattr(port, "_socket", None)  # socket:// (pyserial leaves Nagle on)
     if params.tcp_nodelay and isinstance(sock, socket.socket):

@@ -68,6 +68,16 @@ def drive_on(device):
     d.close()
 
 
+# --- one daemon per device ------------------------------------------------------------------
+def test_a_second_drive_on_the_same_device_fails_at_open_naming_the_lock(device, drive_on):
+    second = SerialRheostatDrive(params(device.link))
+    with pytest.raises(HalInitError, match="exclusively lock"):
+        second.open()
+    drive_on.close()  # the first one gone, the port is free again
+    second.open()
+    second.close()
+
+
 # --- round trip ---------------------------------------------------------------------------
 def test_commands_reach_the_device_and_replies_become_feedback(device, drive_on):
     for angle in (10.0, 55.5, 99.99):
