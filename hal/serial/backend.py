@@ -357,7 +357,7 @@ class SerialRheostatDrive(RheostatDrive):
         attempts = 0
         while True:
             now = self._now()
-            if attempts and now + p.reply_timeout_s > deadline:
+            if attempts and (attempts > p.retries or now + p.reply_timeout_s > deadline):
                 break
             if attempts:
                 self.retries += 1

@@ -435,13 +435,25 @@ def test_a_device_that_reads_nothing_blocks_no_command(tmp_path):
     master, _slave = open_pty_pair(os.fspath(tmp_path / "rheostat"))
     filler = os.open(master.link_path, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY)
     try:
-        for chunk in (1024, 1):  # fill it to the last byte
-            with contextlib.suppress(BlockingIOError):
-                while True:
-                    os.write(filler, b"\0" * chunk)
         drive = SerialRheostatDrive(params(master.link_path))
         drive.open()
+
+        def fill() -> None:
+            """Fill to the last byte until it stays full: the kernel moves a pty's data on to
+            the other side's queue asynchronously, making room again for a while."""
+            for _ in range(200):
+                for chunk in (1024, 1):
+                    with contextlib.suppress(BlockingIOError):
+                        while True:
+                            os.write(filler, b"\0" * chunk)
+                time.sleep(0.01)
+                try:
+                    os.write(filler, b"\0")
+                except BlockingIOError:
+                    return
+
         for _ in range(5):
+            fill()
             t0 = time.monotonic()
             with pytest.raises(HalTimeout):
                 drive.command_angle(10.0)
@@ -450,6 +462,8 @@ def test_a_device_that_reads_nothing_blocks_no_command(tmp_path):
                 break
         diag = drive.diagnostics()
         assert diag["writes_blocked"] >= 1 and diag["connected"] == 1
+        # a blocked write is an attempt too: at most 1 + retries per command, no spinning
+        assert diag["retries"] <= diag["commands"] * drive.params.retries
         drive.close()
     finally:
         os.close(filler)
