@@ -79,6 +79,16 @@ def param(
     return dataclasses.field(default=default, metadata=meta)
 
 
+def require(ok: bool, message: str) -> None:
+    """Raise ValueError(message) unless ``ok`` (a comparison with NaN is not ok).
+
+    For the cross-field checks of a parameter dataclass's ``__post_init__``: the messages name
+    the fields, and :func:`build` prefixes the file and the section.
+    """
+    if not ok:
+        raise ValueError(message)
+
+
 def section(factory: Any, *, doc: str = "") -> Any:
     """A nested parameter group (another dataclass), built by ``factory`` by default."""
     return dataclasses.field(default_factory=factory, metadata={"doc": doc, "section": True})

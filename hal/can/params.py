@@ -25,20 +25,15 @@ import math
 from dataclasses import dataclass
 
 from hal.base import CHANNELS
-from hal.params import param, section
+from hal.params import param, require, section
 
 #: Suffixes of the raw-traffic recording formats (``can.Logger`` picks the writer by suffix).
 RECORD_SUFFIXES: tuple[str, ...] = (".blf", ".asc", ".log")
 
 
-def _require(ok: bool, message: str) -> None:
-    if not ok:
-        raise ValueError(message)
-
-
 def _signal_ref(name: str, ref: str) -> None:
     frame, dot, sig = ref.partition(".")
-    _require(
+    require(
         bool(frame) and dot == "." and bool(sig) and "." not in sig,
         f"{name} must be FRAME.Signal as named in the DBC, got {ref!r}",
     )
@@ -154,26 +149,26 @@ class CanParams:
     )
 
     def __post_init__(self) -> None:
-        _require(bool(self.interface.strip()), "interface must name a python-can interface")
+        require(bool(self.interface.strip()), "interface must name a python-can interface")
         for opt in self.bus_options:
             key, eq, _ = opt.partition("=")
-            _require(
+            require(
                 eq == "=" and key.strip().isidentifier(),
                 f'bus_options entries must be "key=value", got {opt!r}',
             )
-            _require(
+            require(
                 key.strip() not in ("interface", "channel", "bitrate", "can_filters"),
                 f"bus_options: {key.strip()} has its own option",
             )
         for ch in self.absent:
-            _require(ch in CHANNELS, f"absent: {ch!r} is not a channel ({', '.join(CHANNELS)})")
+            require(ch in CHANNELS, f"absent: {ch!r} is not a channel ({', '.join(CHANNELS)})")
         if self.record_path:
-            _require(
+            require(
                 self.record_path.lower().endswith(RECORD_SUFFIXES),
                 f"record_path must end in {', '.join(RECORD_SUFFIXES)}, got {self.record_path!r}",
             )
-        _require(bool(self.dbc), "dbc must name the DBC file")
-        _require(
+        require(bool(self.dbc), "dbc must name the DBC file")
+        require(
             math.isfinite(self.recovery_interval_s), "recovery_interval_s must be a finite number"
         )
 

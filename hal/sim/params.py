@@ -13,7 +13,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from hal.params import param, section
+from hal.params import param, require, section
 
 #: Sensor fault modes, in the order of their integer codes inside the sensor kernel.
 FAULT_MODES: tuple[str, ...] = ("none", "freeze", "dropout", "nan", "out_of_range")
@@ -28,28 +28,21 @@ H_CLAMP_FRACTION = 0.95
 STOP_PENETRATION_MARGIN_M = 0.02
 
 
-def _require(ok: bool, message: str) -> None:
-    """Raise ValueError(message) unless ``ok`` (a comparison with NaN is not ok). Messages name
-    the fields; the config loader prefixes the file and the section."""
-    if not ok:
-        raise ValueError(message)
-
-
 def _positive(**values: float) -> None:
     for name, value in values.items():
-        _require(0.0 < value < math.inf, f"{name} must be a positive number, got {value!r}")
+        require(0.0 < value < math.inf, f"{name} must be a positive number, got {value!r}")
 
 
 def _non_negative(**values: float) -> None:
     for name, value in values.items():
-        _require(0.0 <= value < math.inf, f"{name} must be a finite number >= 0, got {value!r}")
+        require(0.0 <= value < math.inf, f"{name} must be a finite number >= 0, got {value!r}")
 
 
 def _check_stroke(l0_m: float, h0_m: float, stops: EndStopParams, which: str) -> None:
     """The scissor geometry of Eq. 1 must hold over the stroke ``stops`` plus the margin."""
     reach = max(abs(h0_m + stops.lo_m), abs(h0_m + stops.hi_m))
     limit = H_CLAMP_FRACTION * l0_m
-    _require(
+    require(
         reach + STOP_PENETRATION_MARGIN_M <= limit,
         f"the stroke ({which} lo_m {stops.lo_m:g} / hi_m {stops.hi_m:g}) reaches "
         f"|H| = |h0_m + h| = {reach:.4g} m with h0_m {h0_m:g}; with "
@@ -62,7 +55,7 @@ def _check_stroke(l0_m: float, h0_m: float, stops: EndStopParams, which: str) ->
 def _check_stop_step(stops: EndStopParams, mass_kg: float, dt_s: float, which: str) -> None:
     """The explicit bump stop must be well inside its stability limit (omega dt < 2)."""
     w = math.sqrt(stops.stiffness_npm / mass_kg)
-    _require(
+    require(
         w * dt_s <= 1.0 and stops.damping_nspm / mass_kg * dt_s <= 1.0,
         f"{which} stiffness {stops.stiffness_npm:g} N/m / damping "
         f"{stops.damping_nspm:g} N s/m on {mass_kg:g} kg are too stiff for the "
@@ -92,7 +85,7 @@ class EndStopParams:
     )
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.lo_m < 0.0 < self.hi_m,
             f"need lo_m < 0 < hi_m (the equilibrium h = 0 inside the stroke), got lo_m "
             f"{self.lo_m!r}, hi_m {self.hi_m!r}",
@@ -148,7 +141,7 @@ class IntegratedParams:
         _non_negative(
             jm_kgm2=self.jm_kgm2, f0_n=self.f0_n, ks_npm=self.ks_npm, diode_drop_v=self.diode_drop_v
         )
-        _require(
+        require(
             math.isfinite(self.h0_m) and math.isfinite(self.test_bias_force_n),
             "h0_m and test_bias_force_n must be finite",
         )
@@ -181,16 +174,16 @@ class SimplifiedParams:
         _non_negative(f0_n=self.f0_n)
         for name in ("k0_npm", "c0_nspm", "ak", "ck_npm", "ac", "cc_nspm"):
             value = getattr(self, name)
-            _require(math.isfinite(value), f"{name} must be finite, got {value!r}")
+            require(math.isfinite(value), f"{name} must be finite, got {value!r}")
         # k(Re) and c(Re) are monotonic in Re >= 0: their extremes are at Re = 0 and Re -> inf
         k_ends = (self.k0_npm + self.ak / self.bk_ohm + self.ck_npm, self.k0_npm + self.ck_npm)
         c_ends = (self.c0_nspm + self.ac / self.bc_ohm + self.cc_nspm, self.c0_nspm + self.cc_nspm)
-        _require(
+        require(
             min(k_ends) > 0.0,
             f"the stiffness k(Re) of Eq. 11 must stay positive for Re >= 0; it runs from "
             f"{k_ends[0]:.6g} (0 Ohm) to {k_ends[1]:.6g} N/m (Re -> inf)",
         )
-        _require(
+        require(
             min(c_ends) >= 0.0,
             f"the damping c(Re) of Eq. 12 must not go negative for Re >= 0; it runs from "
             f"{c_ends[0]:.6g} (0 Ohm) to {c_ends[1]:.6g} N s/m (Re -> inf)",
@@ -223,7 +216,7 @@ class RheostatParams:
     )
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             0.0 <= self.r_min_ohm < self.r_max_ohm < math.inf,
             f"need 0 <= r_min_ohm < r_max_ohm (finite), got {self.r_min_ohm!r} and "
             f"{self.r_max_ohm!r}",
@@ -233,18 +226,18 @@ class RheostatParams:
             angle_max_deg=self.angle_max_deg,
             rate_limit_deg_s=self.rate_limit_deg_s,
         )
-        _require(
+        require(
             math.isfinite(self.deg_per_ohm) and math.isfinite(self.angle_max_deg),
             "deg_per_ohm and angle_max_deg must be finite",
         )
         full = self.deg_per_ohm * self.r_max_ohm
-        _require(
+        require(
             full <= self.angle_max_deg * (1.0 + 1e-9),
             f"r_max_ohm {self.r_max_ohm:g} Ohm sits at {full:g} deg (deg_per_ohm "
             f"{self.deg_per_ohm:g}), beyond the travel angle_max_deg "
             f"{self.angle_max_deg:g} deg: the top of the range could never be reached",
         )
-        _require(
+        require(
             0.0 <= self.initial_angle_deg <= self.angle_max_deg,
             f"initial_angle_deg {self.initial_angle_deg!r} is outside the travel "
             f"0 .. {self.angle_max_deg:g} deg",
@@ -271,12 +264,12 @@ class ChannelSensorParams:
     range_hi: float = param(math.inf, doc="upper end of the measuring range, channel unit")
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.range_lo < self.range_hi,
             f"range_lo ({self.range_lo!r}) must be below range_hi ({self.range_hi!r})",
         )
         _non_negative(noise_std=self.noise_std, quantum=self.quantum, delay_s=self.delay_s)
-        _require(math.isfinite(self.bias), f"bias must be finite, got {self.bias!r}")
+        require(math.isfinite(self.bias), f"bias must be finite, got {self.bias!r}")
 
 
 def _laser() -> ChannelSensorParams:
@@ -343,8 +336,8 @@ class ChannelFaultParams:
         if self.mode not in FAULT_MODES:
             raise ValueError(f"fault mode must be one of {FAULT_MODES}, got {self.mode!r}")
         _non_negative(start_s=self.start_s)
-        _require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
-        _require(
+        require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
+        require(
             0.0 <= self.dropout_rate <= 1.0,
             f"dropout_rate must be in [0, 1], got {self.dropout_rate!r}",
         )
@@ -360,7 +353,7 @@ class RheostatStuckParams:
 
     def __post_init__(self) -> None:
         _non_negative(start_s=self.start_s)
-        _require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
+        require(self.duration_s >= 0.0, f"duration_s must be >= 0, got {self.duration_s!r}")
 
 
 @dataclass(frozen=True)
@@ -563,7 +556,7 @@ class SimSeatParams:
         _check_stop_step(ip.end_stops, ip.mass_kg, self.dt_s, "integrated.end_stops")
         _check_stop_step(sp.end_stops, sp.mass_kg, self.dt_s, "simplified.end_stops")
         exc = self.excitation
-        _require(
+        require(
             exc.kind != "replay" or bool(exc.replay.path),
             "excitation.kind is replay but excitation.replay.path is empty (expected a CSV)",
         )
