@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import ctypes
 import ctypes.util
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -193,11 +194,16 @@ class VirtualClock(Clock):
 _PR_SET_TIMERSLACK = 29
 
 
+@functools.cache
+def libc() -> ctypes.CDLL:
+    """The C library, loaded once, with errno kept (prctl, mlockall, ...). Raises OSError."""
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
 def _set_timer_slack_ns(ns: int) -> bool:
     """Set this thread's timer slack (prctl PR_SET_TIMERSLACK); True on success."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+        return libc().prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hal.base import CHANNELS, Health
+from hal.base import CHANNELS, Health, libc
 from hal.params import ConfigError, iter_params
 from regenctl.control.mapping import Branch
 from regenctl.log import log_drops
@@ -146,11 +146,9 @@ _MCL_FUTURE = 2
 def _mlockall() -> str:
     """mlockall(MCL_CURRENT | MCL_FUTURE); '' on success, else the error text."""
     import ctypes
-    import ctypes.util
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+        if libc().mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
             return ""
         return os.strerror(ctypes.get_errno())
     except (OSError, AttributeError) as exc:
@@ -205,12 +203,8 @@ def realtime_undo(st: RealtimeState) -> None:
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setaffinity(0, range(os.cpu_count() or 1))
     if st.memory_locked:  # a process that goes on (a test, a tool) must not stay locked
-        import ctypes
-        import ctypes.util
-
         with contextlib.suppress(OSError, AttributeError):
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            if libc.munlockall() == 0:
+            if libc().munlockall() == 0:
                 st.memory_locked = False
     gc.enable()
 
