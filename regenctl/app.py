@@ -30,7 +30,7 @@ from hal.base import (
     VirtualClock,
     WallClock,
 )
-from hal.params import to_plain
+from hal.params import ConfigError, check, to_plain
 from regenctl.config import Config
 from regenctl.control.controller import Controller
 from regenctl.control.laws import (
@@ -47,6 +47,26 @@ from regenctl.telemetry import TelemetryWriter, replace_path
 DEFAULT_SIM_DURATION_S = 60.0
 
 
+def _check_law_bounds(c: Any, law: Law, spec: str) -> None:
+    """A law given as a spec obeys the bounds its config keys have (``control.gains``,
+    ``control.skyhook_c_ns_m``, ``control.fixed_ohm``); ValueError ``'<spec>': <key>: <what>``."""
+    changes: dict[str, Any] = {}
+    if isinstance(law, HInfinityLaw):
+        changes["gains"] = tuple(law.gains)
+    elif isinstance(law, SkyhookLaw):
+        changes["skyhook_c_ns_m"] = law.c_sky_ns_m
+    elif law.fixed_re_ohm is not None:
+        changes["fixed_ohm"] = law.fixed_re_ohm
+    if not changes:
+        return
+    try:
+        check(dataclasses.replace(c, **changes), "control")
+    except ConfigError as exc:
+        raise ValueError(f"{spec!r}: {exc.key}: {exc.message}") from None
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{spec!r}: {exc}") from None
+
+
 def build_law(cfg: Config, spec: str | None = None) -> Law:
     """The law from the config, or from a command-line ``spec`` (``hinf``, ``fixed:10``, ...).
 
@@ -61,6 +81,7 @@ def build_law(cfg: Config, spec: str | None = None) -> Law:
                 f"{spec!r}: resistance {fixed:g} Ohm is outside the rheostat's range "
                 f"[{c.model.r_min:g}, {c.model.r_max:g}] Ohm"
             )
+        _check_law_bounds(c, law, spec)
         return law
     if c.law == "hinf":
         return HInfinityLaw(gains=c.gains)

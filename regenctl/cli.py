@@ -73,38 +73,12 @@ def _err(text: str) -> None:
         sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - replaces stderr for good
 
 
-def _check_law_bounds(cfg: Any, law: Any, spec: str) -> None:
-    """A law from the command line obeys the bounds its config keys have (control.gains,
-    control.skyhook_c_ns_m, control.fixed_ohm within the model's resistance range)."""
-    import dataclasses
-
-    from hal.params import ConfigError, check
-    from regenctl.control.laws import HInfinityLaw, SkyhookLaw
-
-    changes: dict[str, Any] = {}
-    if isinstance(law, HInfinityLaw):
-        changes["gains"] = tuple(law.gains)
-    elif isinstance(law, SkyhookLaw):
-        changes["skyhook_c_ns_m"] = law.c_sky_ns_m
-    elif getattr(law, "fixed_re_ohm", None) is not None:
-        changes["fixed_ohm"] = law.fixed_re_ohm
-    if not changes:
-        return
-    try:
-        check(dataclasses.replace(cfg.control, **changes), "control")
-    except ConfigError as exc:
-        raise UsageError(f"--controller: {spec!r}: {exc.key}: {exc.message}") from None
-    except (ValueError, TypeError) as exc:
-        raise UsageError(f"--controller: {spec!r}: {exc}") from None
-
-
 def _check_run_args(args: argparse.Namespace, cfg: Any) -> None:
     """Reject what the config makes invalid: a law out of range, a run shorter than a cycle."""
     from regenctl import app
 
     if getattr(args, "controller", None):
-        law = _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
-        _check_law_bounds(cfg, law, args.controller)
+        _parsed("--controller", lambda spec: app.build_law(cfg, spec), args.controller)
     if args.duration is not None and args.duration < cfg.period_s:
         raise UsageError(
             f"--duration: {args.duration:g} s is shorter than one control period "
@@ -502,13 +476,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     controllers = _parsed("--controllers", report.parse_controllers, args.controllers)
     for spec in controllers:
         if spec != "best-fixed":
-            law = _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
-            try:
-                _check_law_bounds(cfg, law, spec)
-            except UsageError as exc:
-                raise UsageError(
-                    f"--controllers: {str(exc).removeprefix('--controller: ')}"
-                ) from None
+            _parsed("--controllers", lambda sp: app.build_law(cfg, sp), spec)
     dwells = _parsed("--dwells", _frequencies, args.dwells) if args.dwells else None
     if args.plots:
         import os
@@ -580,8 +548,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, detect=detect))
     log = configure("warning", cfg.logging.format, cfg.logging.path)
     law = _parsed("--controller", lambda sp: app.build_law(cfg, sp), args.controller)
-    if args.controller:
-        _check_law_bounds(cfg, law, args.controller)
     clock = WallClock(spin_s=cfg.loop.spin_s) if args.realtime else VirtualClock()
     sensors = TraceSensorSource(args.trace, cfg.hal.section("can"), clock)
     drive = RecordingDrive(clock)
