@@ -159,8 +159,8 @@ class LatencyRing:
         return out
 
 
-class CanSensorSource(SensorSource):
-    """Sensor channels from the frames of the DBC (see the module docstring)."""
+class _SessionUser:
+    """One user of a shared :class:`CanSession`: open and close acquire and release it once."""
 
     def __init__(self, session: CanSession) -> None:
         self.session = session
@@ -175,6 +175,10 @@ class CanSensorSource(SensorSource):
         if self._open:
             self._open = False
             self.session.release()
+
+
+class CanSensorSource(_SessionUser, SensorSource):
+    """Sensor channels from the frames of the DBC (see the module docstring)."""
 
     def read(self) -> Sample:
         s = self.session
@@ -185,25 +189,14 @@ class CanSensorSource(SensorSource):
         return self.session.diagnostics()
 
 
-class CanRheostatDrive(RheostatDrive):
+class CanRheostatDrive(_SessionUser, RheostatDrive):
     """The rheostat motor controller on CAN: ``RHEO_CMD`` out, ``RHEO_STATUS`` back."""
 
     def __init__(self, session: CanSession) -> None:
-        self.session = session
-        self._open = False
+        super().__init__(session)
         self.commands_sent = 0
         self.commands_clipped = 0
         self.commands_failed = 0
-
-    def open(self) -> None:
-        if not self._open:
-            self.session.acquire()
-            self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self._open = False
-            self.session.release()
 
     def command_angle(self, angle_deg: float) -> None:
         """Send one command frame. An angle outside the DBC range [0, 100] deg is clipped (and
