@@ -21,8 +21,8 @@ import time
 
 from hal.sim.excitation import parse_scenario
 from hal.sim.params import SimSeatParams
-from regenctl.evaluation.bound import BoundParams, compute_bound, sim_for
-from regenctl.evaluation.compare import STANDARD_RANDOM_SCENARIO, STANDARD_SEED
+from regenctl.studies.bound.optimum import BoundParams, compute_bound, sim_for
+from regenctl.studies.evaluation.compare import STANDARD_RANDOM_SCENARIO, STANDARD_SEED
 
 #: (plant, friction on, rate limit deg/s)
 CASES: tuple[tuple[str, bool, float], ...] = (

@@ -32,9 +32,9 @@ import time
 from typing import Any
 
 from hal.sim.excitation import parse_scenario
-from regenctl import app
-from regenctl.config import Config, load_config
-from regenctl.evaluation import compare, report
+from regenctl.runtime import app
+from regenctl.runtime.config import Config, load_config
+from regenctl.studies.evaluation import compare, report
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SECTIONS = ("tables", "levels", "rheostat", "cabin", "seeds", "dwells", "speed")
@@ -276,7 +276,7 @@ def section_dwells(cfg: Config, plots_dir: str | None) -> None:
         print("\n".join(md_table(rows, freqs, lambda v: f"{v:.2f}")))
         print()
         if plots_dir:
-            from regenctl.evaluation import plots
+            from regenctl.studies.evaluation import plots
 
             path = plots.plot_transmissibility(
                 {

@@ -32,9 +32,9 @@ import time
 
 import numpy as np
 
-from regenctl import app
-from regenctl.config import Config
-from regenctl.control.laws import parse_controller
+from regenctl.runtime import app
+from regenctl.runtime.config import Config
+from regenctl.runtime.control.laws import parse_controller
 
 LAWS = ("hinf", "skyhook", "lq", "lq:energy=0.3", "plan", "plan:horizon=16,tau=0.2")
 
@@ -129,7 +129,7 @@ def row_config(plant: str, f0_n: float, rate_deg_s: float) -> Config:
 
 def table() -> None:
     from hal.sim.excitation import parse_scenario
-    from regenctl.evaluation import compare
+    from regenctl.studies.evaluation import compare
 
     exc = parse_scenario(compare.STANDARD_RANDOM_SCENARIO)
     print("3. standard random scenario, seat FW-RMS (m/s^2); % against best fixed\n")
@@ -159,8 +159,8 @@ def table() -> None:
 def tune_rows() -> None:
     """Tune the plan law on every row (16 + 2 x 8 candidates, all cores), print the specs."""
     from hal.sim.excitation import parse_scenario
-    from regenctl import tune
-    from regenctl.evaluation import compare
+    from regenctl.studies import tune
+    from regenctl.studies.evaluation import compare
 
     exc = [parse_scenario(compare.STANDARD_RANDOM_SCENARIO)]
     with tune.LocalExecutor() as ex:

@@ -23,10 +23,10 @@ import subprocess
 import tempfile
 
 from hal.base import WallClock
-from regenctl import app
-from regenctl.config import Config, load_config
-from regenctl.loop import ControlLoop
-from regenctl.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter
+from regenctl.runtime import app
+from regenctl.runtime.config import Config, load_config
+from regenctl.runtime.loop import ControlLoop
+from regenctl.runtime.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

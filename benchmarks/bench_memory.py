@@ -5,8 +5,8 @@ resident set (``ru_maxrss``) after the run, with the wall time. Modes:
 
   simulate   what ``regenctl simulate`` does: the loop in virtual time on the simulated seat,
              the seat's 1 kHz true record streamed into the on-the-fly figures
-             (``app.simulate(stream_truth=True)`` + ``simulation_summary``).
-  kept       the same run keeping the whole true record (``stream_truth=False``, what
+             (``app.simulate(stream_truth=TruthAccumulator(dt))`` + ``simulation_summary``).
+  kept       the same run keeping the whole true record (no ``stream_truth`` sink, what
              ``evaluate`` still does per run): the growth streaming removes, ~150 kB per s.
   evaluate   one controller's run as ``regenctl evaluate`` does it (``compare.simulate_run``
              with H1): the evaluated window streams into a WindowAccumulator.
@@ -31,23 +31,24 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CHILD = r"""
 import json, os, resource, sys, time
 mode, duration, tmp = sys.argv[1], float(sys.argv[2]), sys.argv[3]
-from regenctl import app
-from regenctl.config import load_config
+from regenctl.runtime import app
+from regenctl.runtime.config import load_config
 cfg = load_config(os.path.join(sys.argv[4], "config", "sim.yaml"))
 t0 = time.perf_counter()
 if mode in ("simulate", "kept"):
-    from regenctl.evaluation.runs import simulation_summary
-    sim = app.simulate(cfg, duration_s=duration, stream_truth=(mode == "simulate"))
+    from regenctl.studies.evaluation.runs import TruthAccumulator, simulation_summary
+    sink = TruthAccumulator(cfg.hal.sim.dt_s) if mode == "simulate" else None
+    sim = app.simulate(cfg, duration_s=duration, stream_truth=sink)
     summary = simulation_summary(sim)
     extra = {"fw_rms_seat_acc": summary["fw_rms_seat_acc"], "cycles": summary["cycles"]}
 elif mode == "evaluate":
-    from regenctl.evaluation import compare
+    from regenctl.studies.evaluation import compare
     run = compare.simulate_run(cfg, cfg.hal.sim.excitation, "hinf", "hinf", duration, 5.0, h1=True)
     extra = {"fw_rms": round(run.metrics["fw_rms"], 6)}
 else:
     from hal.base import VirtualClock
-    from regenctl.log import configure, shutdown
-    from regenctl.telemetry import TelemetryWriter, replace_path
+    from regenctl.runtime.log import configure, shutdown
+    from regenctl.runtime.telemetry import TelemetryWriter, replace_path
     log = configure("info", "json", os.path.join(tmp, "events.log"))
     clock = VirtualClock()
     sensors, drive = app.build_hal(cfg, clock, log=log)

@@ -13,7 +13,7 @@ place, next to the code that uses it:
 * :func:`load_yaml` reads a file strictly (duplicate keys rejected, YAML 1.2 numbers).
 
 It lives in ``hal`` so a backend, or the bench's plant process, can load its own section without
-importing the controller; ``regenctl.config`` assembles the daemon's whole file from it.
+importing the controller; ``regenctl.runtime.config`` assembles the daemon's whole file from it.
 
 A class may take over its own building by defining ``__schema_build__(data, prefix)`` (a
 classmethod); a field whose metadata has ``sections=True`` holds a mapping of name -> section

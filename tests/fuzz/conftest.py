@@ -86,8 +86,8 @@ def run_cli(prop: str, argv: Sequence[str]) -> Outcome:
 
     Fails (raises AssertionError) on a crash, a hang or an error that is not one clean line.
     """
-    from regenctl import log as rlog
     from regenctl.cli import main
+    from regenctl.runtime import log as rlog
 
     out, err = io.StringIO(), io.StringIO()
     tally = TALLY[prop]

@@ -17,8 +17,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hal.params import ConfigError, check
-from regenctl import app, cli
-from regenctl.config import Config
+from regenctl import cli
+from regenctl.runtime import app
+from regenctl.runtime.config import Config
 
 from .conftest import FUZZ, TALLY, run_cli
 
@@ -40,7 +41,7 @@ class _Stub:
 
 @pytest.fixture
 def stub(monkeypatch, fuzz_dir):
-    from regenctl.evaluation import compare
+    from regenctl.studies.evaluation import compare
 
     monkeypatch.chdir(fuzz_dir)
     s = _Stub()

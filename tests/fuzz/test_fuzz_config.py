@@ -17,7 +17,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hal.params import iter_params
-from regenctl.config import Config
+from regenctl.runtime.config import Config
 
 from .conftest import FUZZ, run_cli
 

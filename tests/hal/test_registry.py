@@ -73,7 +73,7 @@ def test_hal_section_errors_name_the_key() -> None:
 
 
 def test_live_keys_come_from_the_declarations() -> None:
-    from regenctl.config import Config
+    from regenctl.runtime.config import Config
 
     keys = live_keys(Config())
     assert "control.gains" in keys and "control.fail_safe_ohm" in keys

@@ -12,9 +12,9 @@ from hal.base import Health, VirtualClock
 from hal.can.backend import create
 from hal.can.node import SeatCanNode
 from hal.registry import BuildContext
-from regenctl import app
-from regenctl.config import Config
-from regenctl.control.mapping import Branch
+from regenctl.runtime import app
+from regenctl.runtime.config import Config
+from regenctl.runtime.control.mapping import Branch
 
 from .conftest import make_params
 from .test_bus_errors import RecordingLog

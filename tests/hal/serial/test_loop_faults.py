@@ -1,6 +1,6 @@
 """The daemon's loop with the rheostat on a serial line that stops answering, then disappears and
 comes back: the loop keeps cycling, each episode is logged (start and clear), the drive reconnects
-and the device gets commands again. (An integration test of hal.serial with regenctl.loop.)
+and the device gets commands again. (An integration test of hal.serial with regenctl.runtime.loop.)
 
 Real time (a pty and a wall clock) for about 1.6 s; the fault phases are switched by the loop's
 own cycle count, so a VM stall shifts them but cannot skip them. No timed assertions.
@@ -14,9 +14,9 @@ from pathlib import Path
 
 from hal.base import ALL_OK, Sample, SensorSource, WallClock
 from hal.serial.backend import SerialRheostatDrive
-from regenctl.app import build_controller, build_law
-from regenctl.config import load_config
-from regenctl.loop import ControlLoop
+from regenctl.runtime.app import build_controller, build_law
+from regenctl.runtime.config import load_config
+from regenctl.runtime.loop import ControlLoop
 
 from .conftest import Motor, params, start_device
 

@@ -1,0 +1,679 @@
+"""``regenctl tune``: search a law's parameters for the best ride comfort, on many cores.
+
+The objective is the mean of the seat's ISO 2631-1 Wk a_w (``--metric fw_rms``, default) or VDV
+(``--metric vdv``) over the chosen scenarios (each a :func:`hal.sim.excitation.parse_scenario`
+string), subject to a bound on the largest deflection and on the end-stop hits in every
+scenario; a candidate that breaks a bound is infeasible and never chosen.
+
+Search (deterministic for a given ``--search-seed``): a scrambled Sobol batch over the
+parameter box (log-scaled where the range spans decades), then ``rounds`` batches in a box
+half as wide around the best so far. Every candidate x scenario is one simulation
+(:func:`regenctl.studies.evaluation.compare.simulate_run`), a pure function of its inputs: the road
+and the sensor noise are seeded, so a simulation gives the same figures on any worker.
+
+Executors (:class:`Executor`): local processes (``concurrent.futures.ProcessPoolExecutor``, all
+cores by default) or a Dask distributed cluster (``--scheduler ADDR``; the ``distributed``
+package). Results come back in submission order whichever ran them, so the same search gives
+the same best, seed for seed.
+
+``--write FILE`` stores the best law in a config file: ``control.law`` and the law's keys
+(``control.lq.*``, ``control.gains``, ...), each edited in place (:func:`set_yaml_key`) so the
+file's comments and layout stay.
+
+``--tradeoff`` sweeps the LQ law's energy knob (lambda in [0, 1]) instead and prints (and with
+``--plot PNG`` draws) a_w against the mean harvested power.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Laws ``tune`` knows, with their searchable keys and default ranges (lo, hi, log scale).
+SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
+    "lq": {
+        "q": (10.0, 1e5, True),
+        "rho": (1e-3, 10.0, True),
+        "lead": (0.0, 0.04, False),
+    },
+    "plan": {
+        "q": (100.0, 1e4, True),
+        "rho": (1e-2, 10.0, True),
+        "horizon": (6.0, 20.0, False),
+        "tau": (0.0, 0.3, False),
+    },
+    "hinf": {"k1": (-2000.0, 8000.0, False), "k2": (-3000.0, 0.0, False)},
+    "skyhook": {"c": (0.0, 5000.0, False)},
+    "fixed": {"ohm": (0.0, 50.0, False)},
+}
+#: Every key each law's spec takes (searchable or fixed with ``--set``).
+LAW_KEYS: dict[str, tuple[str, ...]] = {
+    "lq": ("q", "rho", "energy", "harvest", "lead"),
+    "plan": ("q", "rho", "horizon", "friction", "tau"),
+    "hinf": ("k1", "k2"),
+    "skyhook": ("c",),
+    "fixed": ("ohm",),
+}
+
+#: Keys that take whole numbers (rounded when searched).
+INT_KEYS = frozenset({"horizon"})
+
+Progress = Callable[[int, int, Any], None] | None
+
+
+def _int_or_float(key: str, value: float) -> float | int:
+    return round(value) if key in INT_KEYS else float(value)
+
+
+def law_spec(law: str, values: dict[str, float]) -> str:
+    """The :func:`regenctl.runtime.control.laws.parse_controller` form of ``law`` with
+    ``values``."""
+    if law in ("lq", "plan"):
+        return f"{law}:" + ",".join(
+            f"{k}={_int_or_float(k, values[k])!r}" for k in LAW_KEYS[law] if k in values
+        )
+    if law == "hinf":
+        return f"hinf:{values['k1']!r},{values['k2']!r}"
+    if law == "skyhook":
+        return f"skyhook:{values['c']!r}"
+    if law == "fixed":
+        return f"fixed:{values['ohm']!r}"
+    raise ValueError(f"unknown law {law!r}; expected one of {sorted(SPACES)}")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One simulation: a config, a floor motion and a law, evaluated after ``settle_s``."""
+
+    cfg: Any
+    excitation: Any
+    spec: str
+    duration_s: float
+    settle_s: float
+
+
+def run_job(job: Job) -> dict[str, float]:
+    """Simulate ``job`` and return its figures (a pure function: same job, same figures)."""
+    from regenctl.studies.evaluation import compare
+
+    r = compare.simulate_run(
+        job.cfg,
+        job.excitation,
+        job.spec,
+        job.spec,
+        job.duration_s,
+        job.settle_s,
+        keep_traces=False,
+    )
+    m = r.metrics
+    keys = ("fw_rms", "vdv", "max_deflection_m", "end_stop_hits", "power_rms_w", "energy_j")
+    out = {k: float(m[k]) for k in keys}
+    out["mean_power_w"] = out["energy_j"] / job.duration_s
+    return out
+
+
+class Executor:
+    """Runs a function over items, results in submission order; reports each completion."""
+
+    def map(
+        self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress = None
+    ) -> list:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release workers."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """Local worker processes (``workers`` default: every core; 1 runs in this process)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or os.cpu_count() or 1
+        self._pool: Any = None
+
+    def map(
+        self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress = None
+    ) -> list:
+        items = list(items)
+        out: list[Any] = [None] * len(items)
+        if self.workers <= 1:
+            for i, item in enumerate(items):
+                out[i] = fn(item)
+                if progress:
+                    progress(i + 1, len(items), out[i])
+            return out
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers)
+        futures = {self._pool.submit(fn, item): i for i, item in enumerate(items)}
+        for done, fut in enumerate(as_completed(futures), 1):
+            out[futures[fut]] = fut.result()
+            if progress:
+                progress(done, len(items), out[futures[fut]])
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+class DaskExecutor(Executor):
+    """A Dask distributed cluster: ``address`` of its scheduler, or a ``distributed.Client``."""
+
+    def __init__(self, address: Any) -> None:
+        from distributed import Client
+
+        self._own = not isinstance(address, Client)
+        self.client = Client(address) if self._own else address
+
+    def map(
+        self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress = None
+    ) -> list:
+        from distributed import as_completed
+
+        items = list(items)
+        # pure=False: every item is its own task even when two are equal
+        futures = [self.client.submit(fn, item, pure=False) for item in items]
+        index = {f.key: i for i, f in enumerate(futures)}
+        out: list[Any] = [None] * len(items)
+        for done, fut in enumerate(as_completed(futures), 1):
+            out[index[fut.key]] = fut.result()
+            if progress:
+                progress(done, len(items), out[index[fut.key]])
+        return out
+
+    def close(self) -> None:
+        if self._own:
+            self.client.close()
+
+
+def make_executor(scheduler: str | None = None, workers: int | None = None) -> Executor:
+    """Dask when a scheduler address is given, else local processes."""
+    return DaskExecutor(scheduler) if scheduler else LocalExecutor(workers)
+
+
+@dataclass
+class Candidate:
+    """One parameter set and its figures over the scenarios."""
+
+    values: dict[str, float]
+    spec: str
+    per_scenario: list[dict[str, float]] = field(default_factory=list)
+    objective: float = math.inf
+    feasible: bool = False
+
+    def line(self, metric: str) -> str:
+        worst_h = max(r["max_deflection_m"] for r in self.per_scenario)
+        hits = sum(int(r["end_stop_hits"]) for r in self.per_scenario)
+        power = sum(r["mean_power_w"] for r in self.per_scenario) / len(self.per_scenario)
+        tag = "" if self.feasible else "  (infeasible)"
+        return (
+            f"{self.spec}: mean {metric} {self.objective:.4f}, max deflection "
+            f"{1000 * worst_h:.1f} mm, end-stop hits {hits}, mean power {power:.2f} W{tag}"
+        )
+
+
+@dataclass
+class TuneResult:
+    """Every candidate tried (in order) and the best feasible one (None if none was)."""
+
+    law: str
+    metric: str
+    candidates: list[Candidate]
+    best: Candidate | None
+
+
+def _sobol(n: int, dims: int, seed: int) -> Any:
+    from scipy.stats import qmc
+
+    m = max(1, math.ceil(math.log2(max(n, 1))))
+    pts = qmc.Sobol(d=dims, scramble=True, seed=seed).random_base2(m)
+    return pts[:n]
+
+
+def _scale(u: float, lo: float, hi: float, log: bool) -> float:
+    if log:
+        return math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
+    return lo + u * (hi - lo)
+
+
+def _unscale(x: float, lo: float, hi: float, log: bool) -> float:
+    if hi == lo:
+        return 0.5
+    if log:
+        return (math.log(x) - math.log(lo)) / (math.log(hi) - math.log(lo))
+    return (x - lo) / (hi - lo)
+
+
+def tune(
+    cfg: Any,
+    scenarios: Sequence[Any],
+    law: str = "lq",
+    space: dict[str, tuple[float, float, bool]] | None = None,
+    fixed: dict[str, float] | None = None,
+    metric: str = "fw_rms",
+    max_deflection_m: float = 0.055,
+    max_hits: int = 0,
+    duration_s: float = 60.0,
+    settle_s: float = 5.0,
+    initial: int = 16,
+    rounds: int = 2,
+    per_round: int = 8,
+    search_seed: int = 0,
+    executor: Executor | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Search ``law``'s parameters (module docstring). ``scenarios``: ExcitationParams.
+
+    Raises:
+        ValueError: an unknown law, metric or key, or an empty box.
+    """
+    if law not in SPACES:
+        raise ValueError(f"unknown law {law!r}; expected one of {sorted(SPACES)}")
+    if metric not in ("fw_rms", "vdv"):
+        raise ValueError(f"metric must be fw_rms or vdv, got {metric!r}")
+    fixed = dict(fixed or {})
+    box = dict(SPACES[law] if space is None else space)
+    for k in list(box) + list(fixed):
+        if k not in LAW_KEYS[law]:
+            raise ValueError(f"{law} has no parameter {k!r}; it has {list(LAW_KEYS[law])}")
+    for k in fixed:
+        box.pop(k, None)
+    for k, (lo, hi, log) in box.items():
+        if not lo <= hi or (log and lo <= 0):
+            raise ValueError(f"bad range for {k}: [{lo}, {hi}]{' log' if log else ''}")
+    if not scenarios:
+        raise ValueError("no scenarios")
+    keys = list(box)
+    ex = executor or LocalExecutor()
+    candidates: list[Candidate] = []
+
+    def evaluate(points: Iterable[dict[str, float]], stage: str) -> None:
+        batch = [
+            Candidate(values={**p, **fixed}, spec=law_spec(law, {**p, **fixed})) for p in points
+        ]
+        jobs = [Job(cfg, exc, c.spec, duration_s, settle_s) for c in batch for exc in scenarios]
+
+        def said(done: int, total: int, _r: Any) -> None:
+            if progress:
+                progress(f"[{stage}] {done}/{total} simulations")
+
+        results = ex.map(run_job, jobs, said)
+        ns = len(scenarios)
+        for i, c in enumerate(batch):
+            c.per_scenario = results[i * ns : (i + 1) * ns]
+            c.objective = sum(r[metric] for r in c.per_scenario) / ns
+            c.feasible = all(
+                r["max_deflection_m"] <= max_deflection_m and r["end_stop_hits"] <= max_hits
+                for r in c.per_scenario
+            )
+            candidates.append(c)
+            if progress:
+                progress(f"[{stage}] {c.line(metric)}")
+
+    def best() -> Candidate | None:
+        ok = [c for c in candidates if c.feasible]
+        return min(ok, key=lambda c: c.objective) if ok else None
+
+    if not keys:
+        evaluate([{}], "fixed")
+        return TuneResult(law, metric, candidates, best())
+    centre = [0.5] * len(keys)
+    width = 1.0
+    for r in range(rounds + 1):
+        n = initial if r == 0 else per_round
+        pts = _sobol(n, len(keys), search_seed + r)
+        points = []
+        for row in pts:
+            p = {}
+            for j, k in enumerate(keys):
+                lo, hi, log = box[k]
+                u = min(max(centre[j] + (row[j] - 0.5) * width, 0.0), 1.0)
+                p[k] = _int_or_float(k, float(f"{_scale(u, lo, hi, log):.4g}"))
+            points.append(p)
+        evaluate(points, f"round {r}")
+        b = best()
+        if b is None:
+            break
+        centre = [_unscale(b.values[k], *box[k]) for k in keys]
+        width *= 0.5
+    return TuneResult(law, metric, candidates, best())
+
+
+def tradeoff(
+    cfg: Any,
+    scenarios: Sequence[Any],
+    base: dict[str, float],
+    energies: Sequence[float],
+    duration_s: float = 60.0,
+    settle_s: float = 5.0,
+    executor: Executor | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[tuple[float, float, float]]:
+    """(lambda, mean a_w, mean harvested power W) of the LQ law for each energy blend."""
+    ex = executor or LocalExecutor()
+    specs = [law_spec("lq", {**base, "energy": float(e)}) for e in energies]
+    jobs = [Job(cfg, exc, s, duration_s, settle_s) for s in specs for exc in scenarios]
+
+    def said(done: int, total: int, _r: Any) -> None:
+        if progress:
+            progress(f"[tradeoff] {done}/{total} simulations")
+
+    res = ex.map(run_job, jobs, said)
+    ns = len(scenarios)
+    out = []
+    for i, e in enumerate(energies):
+        rs = res[i * ns : (i + 1) * ns]
+        out.append(
+            (
+                float(e),
+                sum(r["fw_rms"] for r in rs) / ns,
+                sum(r["mean_power_w"] for r in rs) / ns,
+            )
+        )
+    return out
+
+
+def plot_tradeoff(points: Sequence[tuple[float, float, float]], path: str, title: str) -> None:
+    """PNG of a_w against mean harvested power, each point labelled with its lambda."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    p = [x[2] for x in points]
+    a = [x[1] for x in points]
+    ax.plot(p, a, "o-", color="tab:blue")
+    for lam, aw, pw in points:
+        ax.annotate(f"{lam:g}", (pw, aw), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlabel("mean harvested power (W)")
+    ax.set_ylabel("seat a_w, Wk (m/s^2)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# --- editing one key of a YAML file in place -------------------------------------------------
+
+_KEY_RE = re.compile(r"^(?P<indent>\s*)(?P<key>[A-Za-z_][\w-]*):(?P<rest>.*)$")
+
+
+def _format_value(value: Any) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_format_value(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def set_yaml_key(text: str, dotted: str, value: Any) -> str:
+    """``text`` (a block-style YAML mapping) with ``dotted`` (``control.lq.rho``) set to
+    ``value``. An existing key keeps its line's trailing comment and indentation; a missing
+    key (and missing parent sections) is added at the end of its parent section, indented
+    like its siblings (2 spaces when it has none). Other lines are left as they are.
+    """
+    parts = dotted.split(".")
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines[-1] += "\n"
+    start, end, indent = 0, len(lines), -1  # the parent section's body lines [start, end)
+    for depth, key in enumerate(parts):
+        found = None
+        child_indent = None
+        for i in range(start, end):
+            m = _KEY_RE.match(lines[i])
+            if not m or lines[i].lstrip().startswith("#"):
+                continue
+            ind = len(m.group("indent"))
+            if ind <= indent:
+                break
+            if child_indent is None:
+                child_indent = ind
+            if ind == child_indent and m.group("key") == key:
+                found = i
+                break
+        last = depth == len(parts) - 1
+        if found is None:
+            ci = child_indent if child_indent is not None else indent + 2 if indent >= 0 else 0
+            # insert after the last line of the parent's body (before trailing blank lines)
+            pos = end
+            while pos > start and not lines[pos - 1].strip():
+                pos -= 1
+            new = []
+            for d, k in enumerate(parts[depth:]):
+                pad = " " * (ci + 2 * d)
+                if depth + d == len(parts) - 1:
+                    new.append(f"{pad}{k}: {_format_value(value)}\n")
+                else:
+                    new.append(f"{pad}{k}:\n")
+            lines[pos:pos] = new
+            return "".join(lines)
+        m = _KEY_RE.match(lines[found])
+        assert m is not None
+        ind = len(m.group("indent"))
+        if last:
+            rest = m.group("rest")
+            comment = ""
+            cm = re.search(r"(\s+#.*)$", rest)
+            if cm:
+                comment = cm.group(1)
+            nl = "\n" if lines[found].endswith("\n") else ""
+            lines[found] = f"{m.group('indent')}{key}: {_format_value(value)}{comment}{nl}"
+            return "".join(lines)
+        # the section's body: following lines indented deeper than the key
+        body_end = found + 1
+        while body_end < end:
+            s = lines[body_end]
+            if s.strip() and not s.lstrip().startswith("#") and len(s) - len(s.lstrip()) <= ind:
+                break
+            body_end += 1
+        start, end, indent = found + 1, body_end, ind
+    return "".join(lines)
+
+
+def config_keys_for(law: str, values: dict[str, float]) -> dict[str, Any]:
+    """The config keys that select ``law`` with ``values`` (for ``--write``)."""
+    if law in ("lq", "plan"):
+        from regenctl.runtime.control.lq import SPEC_KEYS
+
+        out: dict[str, Any] = {"control.law": law}
+        for k, v in values.items():
+            out[f"control.lq.{SPEC_KEYS[k]}"] = _int_or_float(k, v)
+        return out
+    if law == "hinf":
+        return {"control.law": "hinf", "control.gains": [values["k1"], values["k2"]]}
+    if law == "skyhook":
+        return {"control.law": "skyhook", "control.skyhook_c_ns_m": values["c"]}
+    return {"control.law": "fixed", "control.fixed_ohm": values["ohm"]}
+
+
+def write_keys(path: str, keys: dict[str, Any]) -> None:
+    """Set ``keys`` in the YAML file ``path`` in place (comments kept), then check that the
+    file still loads as a config; on failure the file is left as it was."""
+    from regenctl.runtime.config import load_config
+
+    with open(path, encoding="utf-8") as f:
+        old = f.read()
+    text = old
+    for k, v in keys.items():
+        text = set_yaml_key(text, k, v)
+    tmp = f"{path}.tune-tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    try:
+        load_config(tmp)
+    except Exception:
+        os.unlink(tmp)
+        raise
+    os.replace(tmp, path)
+
+
+# --- command line -------------------------------------------------------------------------------
+
+
+def _range(text: str) -> tuple[str, tuple[float, float, bool]]:
+    key, eq, rng = text.partition("=")
+    parts = rng.split(":")
+    if not eq or len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "log"):
+        raise argparse.ArgumentTypeError(f"expected KEY=LO:HI[:log], got {text!r}")
+    try:
+        lo, hi = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers in {text!r}") from None
+    return key.strip(), (lo, hi, len(parts) == 3)
+
+
+def _setting(text: str) -> tuple[str, float]:
+    key, _eq, val = text.partition("=")
+    try:
+        return key.strip(), float(val)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected KEY=NUMBER, got {text!r}") from None
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add the ``tune`` subcommand to ``sub`` (an argparse subparsers object)."""
+    t = sub.add_parser(
+        "tune",
+        help="search a law's parameters for the lowest Wk a_w (or VDV) under a stroke bound",
+    )
+    t.add_argument("--config", metavar="FILE", default=None, help="YAML config (plant, model)")
+    t.add_argument("--law", choices=sorted(SPACES), default="lq", help="law to tune (lq)")
+    t.add_argument(
+        "--scenario",
+        metavar="S",
+        action="append",
+        default=None,
+        help="scenario (repeatable; default: the standard random road)",
+    )
+    t.add_argument("--plant", choices=("integrated", "simplified"), default=None)
+    t.add_argument("--seed", type=int, default=None, help="road/noise seed (default: config's)")
+    t.add_argument("--metric", choices=("fw_rms", "vdv"), default="fw_rms")
+    t.add_argument("--duration", type=float, default=60.0, help="evaluated seconds per run")
+    t.add_argument("--settle", type=float, default=5.0, help="seconds before evaluation")
+    t.add_argument(
+        "--max-deflection", type=float, default=0.055, metavar="M", help="stroke bound, m"
+    )
+    t.add_argument("--max-hits", type=int, default=0, help="end-stop hits allowed per scenario")
+    t.add_argument(
+        "--param",
+        type=_range,
+        action="append",
+        default=None,
+        metavar="KEY=LO:HI[:log]",
+        help="search range (repeatable; replaces the law's default box)",
+    )
+    t.add_argument(
+        "--set",
+        type=_setting,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="hold a parameter fixed (repeatable)",
+    )
+    t.add_argument("--initial", type=int, default=16, help="candidates in the first batch")
+    t.add_argument("--rounds", type=int, default=2, help="refinement rounds")
+    t.add_argument("--per-round", type=int, default=8, help="candidates per refinement round")
+    t.add_argument("--search-seed", type=int, default=0)
+    t.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    t.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address")
+    t.add_argument("--write", metavar="FILE", default=None, help="store the best law here")
+    t.add_argument(
+        "--tradeoff",
+        action="store_true",
+        help="sweep the LQ energy knob 0..1 instead; print a_w against harvested power",
+    )
+    t.add_argument("--plot", metavar="PNG", default=None, help="trade-off plot (with --tradeoff)")
+    return t
+
+
+def _scenarios(args: argparse.Namespace, cfg: Any) -> list[Any]:
+    from hal.sim.excitation import parse_scenario
+    from regenctl.studies.evaluation import compare
+
+    texts = args.scenario or [compare.STANDARD_RANDOM_SCENARIO]
+    return [parse_scenario(s) for s in texts]
+
+
+def run_cli(args: argparse.Namespace, cfg: Any) -> int:
+    """Handler of ``regenctl tune`` (``cfg``: the loaded config). Returns the exit code:
+    0 done, 1 no candidate met the bounds, 2 a bad argument."""
+    try:
+        return _run(args, cfg)
+    except ValueError as exc:
+        print(f"error: tune: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, cfg: Any) -> int:
+    from regenctl.runtime import app
+
+    cfg = app.with_overrides(cfg, plant=args.plant, seed=args.seed)
+    scenarios = _scenarios(args, cfg)
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    fixed = dict(args.set or [])
+    with make_executor(args.scheduler, args.workers) as ex:
+        if args.tradeoff:
+            from regenctl.runtime.control.lq import SPEC_KEYS
+
+            base = {k: float(getattr(cfg.control.lq, f)) for k, f in SPEC_KEYS.items()}
+            base.update(fixed)
+            energies = [i / 10 for i in range(11)]
+            pts = tradeoff(cfg, scenarios, base, energies, args.duration, args.settle, ex, say)
+            print("energy  a_w (m/s^2)  mean power (W)")
+            for lam, aw, pw in pts:
+                print(f"{lam:6.2f}  {aw:11.4f}  {pw:14.3f}")
+            if args.plot:
+                plot_tradeoff(pts, args.plot, f"LQ energy blend, {cfg.hal.sim.plant} plant")
+                say(f"wrote {args.plot}")
+            return 0
+        space = dict(args.param) if args.param else None
+        result = tune(
+            cfg,
+            scenarios,
+            args.law,
+            space,
+            fixed,
+            args.metric,
+            args.max_deflection,
+            args.max_hits,
+            args.duration,
+            args.settle,
+            args.initial,
+            args.rounds,
+            args.per_round,
+            args.search_seed,
+            ex,
+            say,
+        )
+    if result.best is None:
+        print("no candidate met the deflection / end-stop bound", file=sys.stderr)
+        return 1
+    print(f"best: {result.best.line(args.metric)}")
+    print(f"tried {len(result.candidates)} candidates x {len(scenarios)} scenarios")
+    if args.write:
+        write_keys(args.write, config_keys_for(args.law, result.best.values))
+        print(f"wrote {args.write}")
+    return 0
