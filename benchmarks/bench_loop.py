@@ -26,7 +26,8 @@ from hal.base import WallClock
 from regenctl.runtime import app
 from regenctl.runtime.config import Config, load_config
 from regenctl.runtime.loop import ControlLoop
-from regenctl.runtime.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter
+from regenctl.runtime.telemetry.schema import COLUMNS
+from regenctl.runtime.telemetry.writer import TelemetryConfig, TelemetryWriter
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -48,7 +48,7 @@ elif mode == "evaluate":
 else:
     from hal.base import VirtualClock
     from regenctl.runtime.log import configure, shutdown
-    from regenctl.runtime.telemetry import TelemetryWriter, replace_path
+    from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
     log = configure("info", "json", os.path.join(tmp, "events.log"))
     clock = VirtualClock()
     sensors, drive = app.build_hal(cfg, clock, log=log)

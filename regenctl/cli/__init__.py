@@ -541,7 +541,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from hal.can.replay import RecordingDrive, TraceSensorSource, compare_commands
     from regenctl.runtime import app
     from regenctl.runtime.log import configure
-    from regenctl.runtime.telemetry import TelemetryWriter, replace_path
+    from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
 
     cfg = _load(args.config)
     # the trace's rheostat followed the recorded commands, not these: no tracking detection

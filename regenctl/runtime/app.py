@@ -41,7 +41,7 @@ from regenctl.runtime.control.laws import (
     parse_controller,
 )
 from regenctl.runtime.loop import ControlLoop, FaultDetection, LiveChange, LoopResult
-from regenctl.runtime.telemetry import TelemetryWriter, replace_path
+from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
 
 #: Length of a simulation whose excitation is endless (random road, sine), s.
 DEFAULT_SIM_DURATION_S = 60.0

@@ -30,7 +30,7 @@ from regenctl.runtime.control.estimator import EstimatorParams
 from regenctl.runtime.control.lq import LQParams
 from regenctl.runtime.control.mapping import MAPPING_RULES
 from regenctl.runtime.control.model import SeatModel
-from regenctl.runtime.telemetry import TelemetryConfig
+from regenctl.runtime.telemetry.writer import TelemetryConfig
 
 __all__ = [
     "Config",
@@ -315,7 +315,7 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
     are taken from the current directory, as the daemon would). Nothing is created. A replay
     floor record the simulated seat would read at start-up is read and checked too.
     """
-    from regenctl.runtime.telemetry import check_writable_file
+    from regenctl.runtime.telemetry.writer import check_writable_file
 
     checks: list[tuple[str, str]] = []
     if telemetry_path is not None:

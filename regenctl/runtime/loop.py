@@ -67,7 +67,18 @@ from hal.base import (
     SensorSource,
 )
 from regenctl.runtime.control.mapping import Branch
-from regenctl.runtime.telemetry import TelemetryWriter
+from regenctl.runtime.telemetry.schema import (
+    FAULT_AUX,
+    FAULT_CONTROLLER,
+    FAULT_FROZEN,
+    FAULT_NONE,
+    FAULT_OVERRUN,
+    FAULT_READ,
+    FAULT_RHEOSTAT,
+    FAULT_SAMPLE,
+    FAULT_WRITE,
+)
+from regenctl.runtime.telemetry.writer import TelemetryWriter
 from regenctl.runtime.timing import DurationStats, window_summary_us
 
 #: Channels the control law needs; any other unhealthy channel is logged but does not stop control.
@@ -83,26 +94,6 @@ _VALUE_FIELDS = (
     ("rheostat_angle", "rheostat_angle_deg"),
 )
 
-FAULT_NONE = 0
-FAULT_READ = 1
-FAULT_SAMPLE = 2
-FAULT_WRITE = 3
-FAULT_RHEOSTAT = 4
-FAULT_OVERRUN = 5
-FAULT_FROZEN = 6
-FAULT_AUX = 7
-FAULT_CONTROLLER = 8
-#: The telemetry ``fault`` column's codes.
-FAULT_NAMES: dict[int, str] = {
-    FAULT_READ: "read_error",
-    FAULT_SAMPLE: "unhealthy_sample",
-    FAULT_WRITE: "write_error",
-    FAULT_RHEOSTAT: "rheostat_tracking",
-    FAULT_OVERRUN: "overrun_storm",
-    FAULT_FROZEN: "frozen_sensor",
-    FAULT_AUX: "aux_channel",
-    FAULT_CONTROLLER: "controller_error",
-}
 _NAN = float("nan")
 _AUX_MASK = _ALL_MASK & ~_CONTROL_MASK
 _ANGLE_BIT = 1 << CHANNEL_INDEX["rheostat_angle"]

@@ -41,7 +41,8 @@ from hal.base import (
     VirtualClock,
 )
 from regenctl.runtime.control.mapping import Branch
-from regenctl.runtime.loop import FAULT_NAMES, ControlLoop
+from regenctl.runtime.loop import ControlLoop
+from regenctl.runtime.telemetry.schema import FAULT_NAMES
 
 _FAIL_SAFE = int(Branch.FAIL_SAFE)
 
@@ -226,7 +227,7 @@ def run_kind(
 ) -> CampaignRow:
     """Run one kind and measure it from its telemetry file."""
     from regenctl.runtime import app
-    from regenctl.runtime.telemetry import TelemetryWriter, replace_path
+    from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
 
     cfg = _sim_faults(cfg, kind, onset_s, duration_s)
     clock = VirtualClock()

@@ -14,7 +14,8 @@ from regenctl.cli import main
 from regenctl.runtime import app
 from regenctl.runtime.config import load_config, parse_config
 from regenctl.runtime.control.mapping import Branch
-from regenctl.runtime.telemetry import COLUMNS, read_telemetry
+from regenctl.runtime.telemetry.reader import read_telemetry
+from regenctl.runtime.telemetry.schema import COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"

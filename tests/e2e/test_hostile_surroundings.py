@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from regenctl.runtime.telemetry import read_telemetry
+from regenctl.runtime.telemetry.reader import read_telemetry
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"
@@ -151,7 +151,7 @@ def test_a_dead_current_sensor_gets_a_fault_code_and_a_count(tmp_path):
     """A channel the law does not need going bad is not invisible (loop fault aux_channel)."""
     import yaml
 
-    from regenctl.runtime.loop import FAULT_AUX
+    from regenctl.runtime.telemetry.schema import FAULT_AUX
 
     doc = yaml.safe_load(SIM_YAML.read_text())
     doc.setdefault("loop", {})["lock_memory"] = False

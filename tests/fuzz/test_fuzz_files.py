@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from hal.sim.excitation import MAX_REPLAY_S, ReplayError, ReplayExcitation
 from hal.sim.params import ReplayParams
-from regenctl.runtime.telemetry import COLUMNS
+from regenctl.runtime.telemetry.schema import COLUMNS
 
 from .conftest import FUZZ, count, run_cli, watchdog
 

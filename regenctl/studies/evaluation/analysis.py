@@ -1,8 +1,8 @@
 """The ride figures of a recorded telemetry CSV (``regenctl analyze``).
 
-Reads a 100 Hz telemetry file (:func:`regenctl.runtime.telemetry.read_telemetry`), keeps the healthy
-segments only (fault periods are excluded, not interpolated), and gives the ISO 2631-1 figures
-of paper Eq. 25 per segment and combined, the harvesting figures, the resistance wanted /
+Reads a 100 Hz telemetry file (:func:`regenctl.runtime.telemetry.reader.read_telemetry`), keeps the
+healthy segments only (fault periods are excluded, not interpolated), and gives the ISO 2631-1
+figures of paper Eq. 25 per segment and combined, the harvesting figures, the resistance wanted /
 commanded / measured, and optional plots with the excluded spans shaded.
 """
 
@@ -241,8 +241,9 @@ def analyze_telemetry(
     Raises:
         ValueError: too few rows, or no healthy segment long enough.
     """
-    from regenctl.runtime.loop import CONTROL_CHANNELS, FAULT_AUX, FAULT_NAMES
-    from regenctl.runtime.telemetry import read_telemetry
+    from regenctl.runtime.loop import CONTROL_CHANNELS
+    from regenctl.runtime.telemetry.reader import read_telemetry
+    from regenctl.runtime.telemetry.schema import FAULT_AUX, FAULT_NAMES
 
     p = params or TelemetryParams()
     data = read_telemetry(path)

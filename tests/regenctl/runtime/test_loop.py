@@ -10,7 +10,8 @@ import pytest
 
 from hal.base import ALL_OK, CHANNEL_INDEX, HalIOError, Health, Sample, VirtualClock
 from regenctl.runtime.control.mapping import Branch
-from regenctl.runtime.loop import FAULT_AUX, FAULT_READ, FAULT_SAMPLE, FAULT_WRITE, ControlLoop
+from regenctl.runtime.loop import ControlLoop
+from regenctl.runtime.telemetry.schema import FAULT_AUX, FAULT_READ, FAULT_SAMPLE, FAULT_WRITE
 
 
 class EventLog:

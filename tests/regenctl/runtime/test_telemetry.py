@@ -4,7 +4,9 @@ import csv
 
 import pytest
 
-from regenctl.runtime.telemetry import COLUMNS, TelemetryConfig, TelemetryWriter, read_telemetry
+from regenctl.runtime.telemetry.reader import read_telemetry
+from regenctl.runtime.telemetry.schema import COLUMNS
+from regenctl.runtime.telemetry.writer import TelemetryConfig, TelemetryWriter
 
 
 def _row(i):
@@ -170,7 +172,7 @@ def test_file_removed_while_running_is_detected_counted_and_reopened(tmp_path):
 def test_a_second_writer_on_the_same_file_is_refused_naming_the_holder(tmp_path):
     import os
 
-    from regenctl.runtime.telemetry import TelemetryBusy
+    from regenctl.runtime.telemetry.writer import TelemetryBusy
 
     path = tmp_path / "t.csv"
     first = TelemetryWriter(TelemetryConfig(), path)
@@ -200,7 +202,7 @@ def test_a_second_process_on_the_same_file_is_refused(tmp_path):
     path = tmp_path / "t.csv"
     code = (
         "import sys\n"
-        "from regenctl.runtime.telemetry import TelemetryConfig, TelemetryWriter\n"
+        "from regenctl.runtime.telemetry.writer import TelemetryConfig, TelemetryWriter\n"
         "w = TelemetryWriter(TelemetryConfig(), sys.argv[1])\n"
         "try:\n"
         "    w.open()\n"

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from regenctl.runtime.telemetry import COLUMNS
+from regenctl.runtime.telemetry.schema import COLUMNS
 from regenctl.studies.evaluation import analysis
 from regenctl.studies.evaluation.iso2631 import weighting_gain
 

@@ -1,0 +1,170 @@
+"""Reading a telemetry CSV back (``regenctl analyze``, the tests), checked against the schema."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from regenctl.runtime.telemetry.schema import COLUMN_LIMITS, COLUMNS, INTEGER_COLUMNS
+
+#: Largest telemetry file :func:`read_telemetry` loads (bytes); a daemon's files rotate far below.
+MAX_READ_BYTES = 2_000_000_000
+#: The cycle numbers of a record may span at most this many periods per row (plus
+#: :data:`MAX_EXTRA_PERIODS`): the analysis lays the rows on the cycle grid, and a huge jump
+#: (a corrupted or hand-edited cycle) must not allocate terabytes.
+MAX_PERIODS_PER_ROW = 10
+MAX_EXTRA_PERIODS = 1_000_000
+
+
+class TelemetryFileError(ValueError):
+    """A telemetry file that cannot be analysed. ``str()`` gives ``<file>: [line N: ]<what>``."""
+
+
+def _bad_line(name: str, rows: list[str], ncols: int, first_line: int) -> str:
+    """Message for the first row that does not parse as ``ncols`` numbers."""
+    for i, row in enumerate(rows):
+        cells = row.rstrip("\r\n").split(",")
+        if len(cells) != ncols:
+            return f"line {first_line + i}: {len(cells)} cells, expected {ncols}"
+        for j, cell in enumerate(cells):
+            try:
+                float(cell)
+            except ValueError:
+                return f"line {first_line + i}: column {j + 1}: not a number: {cell[:40]!r}"
+            if "_" in cell or cell.strip() != cell:
+                return f"line {first_line + i}: column {j + 1}: not a plain number: {cell[:40]!r}"
+    return "cells that are not numbers"
+
+
+def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES):
+    """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name.
+
+    A last line cut short (the daemon was killed or lost power mid-write) is dropped, so a
+    record is readable up to its last complete row. Everything else that is wrong is an error
+    (:class:`TelemetryFileError`, a ValueError naming the file and the line), never a silent
+    substitution: not a regular file (a directory, FIFO or device), larger than ``max_bytes``,
+    missing or repeated columns, no rows, a repeated header (two records joined), a cell that is
+    not a plain number, ``t_s`` or ``cycle`` not finite or not strictly increasing (time running
+    backwards), a whole-number column with a fraction or out of range, a finite value beyond
+    :data:`COLUMN_LIMITS`, cycle numbers spanning far more periods than there are rows.
+    """
+    import stat
+
+    import numpy as np
+
+    name = os.fspath(path)
+
+    def fail(what: str) -> TelemetryFileError:
+        return TelemetryFileError(f"{name}: {what}")
+
+    try:
+        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise fail("no such file") from None
+    except OSError as exc:
+        raise fail(f"cannot read: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO, socket or device"
+            raise fail(f"not a regular file ({kind})")
+        if st.st_size > max_bytes:
+            raise fail(f"{st.st_size} bytes, more than the {max_bytes} read at once")
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            fd = -1
+            raw = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise fail(f"cannot read: {exc.strerror or exc}") from None
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(raw) > max_bytes:
+        raise fail(f"more than the {max_bytes} bytes read at once")
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise fail(f"line {line}: not ASCII text (byte {exc.start})") from None
+    del raw
+    lines = text.splitlines(keepends=True)
+    del text
+    header = lines[0].strip().split(",") if lines else []
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise fail(
+            "not a regenctl telemetry file (missing columns: "
+            f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
+        )
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise fail(f"column {dup[0]!r} appears twice in the header")
+    ncols = len(header)
+    rows = lines[1:]
+    del lines
+    if rows and (not rows[-1].endswith("\n") or rows[-1].count(",") != ncols - 1):
+        rows = rows[:-1]
+    if not rows:
+        raise fail("telemetry file has no rows")
+    head = header[0] + ","
+    for i, row in enumerate(rows):
+        if row.startswith(head) or row.strip() == "":
+            what = "empty line" if row.strip() == "" else "repeated header (two records joined?)"
+            raise fail(f"line {i + 2}: {what}")
+    try:
+        data = np.loadtxt(rows, delimiter=",", dtype=float, ndmin=2, comments=None)
+        if data.shape[1] != ncols:
+            raise ValueError("column count")
+    except ValueError:
+        raise fail(_bad_line(name, rows, ncols, 2)) from None
+    if any("_" in r for r in rows):  # numpy may read 1_000 as 1000; a writer never writes it
+        raise fail(_bad_line(name, rows, ncols, 2))
+    del rows
+    out = {col: np.ascontiguousarray(data[:, j]) for j, col in enumerate(header)}
+    del data
+    n = out["t_s"].size
+
+    def first(mask: np.ndarray) -> int:
+        return int(np.flatnonzero(mask)[0]) + 2  # file line number of the first True
+
+    for col in ("t_s", "cycle"):
+        bad = ~np.isfinite(out[col])
+        if bad.any():
+            raise fail(f"line {first(bad)}: {col} is not finite")
+    for col, lim in COLUMN_LIMITS.items():
+        x = out.get(col)
+        if x is None:
+            continue
+        with np.errstate(invalid="ignore"):
+            bad = np.isfinite(x) & (np.abs(x) > lim)
+        if bad.any():
+            i = first(bad)
+            raise fail(f"line {i}: {col} = {x[i - 2]:g} is out of range (|x| <= {lim:g})")
+    for col, (lo, hi) in INTEGER_COLUMNS.items():
+        x = out.get(col)
+        if x is None:
+            continue
+        fin = np.isfinite(x)
+        with np.errstate(invalid="ignore"):
+            bad = fin & ((x != np.round(x)) | (x < lo) | (x > hi))
+        bad |= ~fin
+        if bad.any():
+            i = first(bad)
+            raise fail(f"line {i}: {col} = {x[i - 2]:.9g} is not a whole number in [{lo}, {hi}]")
+    if n > 1:
+        for col in ("t_s", "cycle"):
+            back = np.diff(out[col]) <= 0
+            if back.any():
+                i = first(back) + 1
+                raise fail(
+                    f"line {i}: {col} does not increase ({out[col][i - 3]:.9g} then "
+                    f"{out[col][i - 2]:.9g}): time runs backwards or rows repeat"
+                )
+        span = out["cycle"][-1] - out["cycle"][0] + 1
+        if span > MAX_PERIODS_PER_ROW * n + MAX_EXTRA_PERIODS:
+            jump = int(np.argmax(np.diff(out["cycle"]))) + 3
+            raise fail(
+                f"cycle numbers span {span:.0f} periods for {n} rows (largest jump at line "
+                f"{jump}): not a continuous record"
+            )
+    return out

@@ -1,0 +1,84 @@
+"""The telemetry row: its columns with their units, how each is written, its value limits, and
+the codes of its ``fault`` column with their names.
+
+One schema for everything that touches a row: the loop builds it in :data:`COLUMNS` order, the
+writer formats it with :data:`ROW_FORMAT`, the reader checks it against :data:`COLUMN_LIMITS` and
+:data:`INTEGER_COLUMNS`, and the analysis names faults with :data:`FAULT_NAMES`.
+"""
+
+from __future__ import annotations
+
+#: The columns, with units in the names (SI; degrees at the rheostat; us for timing).
+COLUMNS: tuple[str, ...] = (
+    "t_s",  # cycle deadline on the loop's clock, s
+    "cycle",  # cycle index on the time grid (skipped periods leave gaps)
+    "h_m",  # deflection h = zs - zv (x1), m
+    "h_dot_mps",  # estimated deflection rate h', m/s
+    "zs_dot_est_mps",  # estimated seat absolute velocity (x2), m/s
+    "seat_acc_mps2",  # measured seat acceleration zs'', m/s^2
+    "base_acc_mps2",  # measured base acceleration zv'', m/s^2
+    "u_n",  # desired force u = K X (Eq. 18), N
+    "u_lim2_n",  # force at 0 Ohm (Eq. 22), N
+    "branch",  # mapping branch (regenctl.runtime.control.mapping.Branch)
+    "re_cmd_ohm",  # resistance wanted (Eq. 23-24), Ohm
+    "angle_cmd_deg",  # rheostat angle commanded after the rate limit, deg
+    "angle_meas_deg",  # rheostat angle measured, deg
+    "current_a",  # current through Re, A
+    "voltage_v",  # voltage across Re, V
+    "power_w",  # harvested power P = Ue Ie, W
+    "health",  # bit mask of unhealthy channels (bit i = hal.base.CHANNELS[i]); 0 = all OK
+    "fault",  # the first fault code that applied (FAULT_NAMES below); 0 none
+    "lateness_us",  # wake-up lateness against the deadline, us
+    "read_us",  # HAL read duration, us
+    "compute_us",  # estimate + law + map duration, us
+    "write_us",  # HAL write (rheostat command) duration, us
+    "missed",  # periods skipped just before this cycle
+    "u_dev_n",  # force the device gives at the commanded angle (model, Eq. 24 right side), N
+)
+
+#: Columns that hold whole numbers (written with ``%d``).
+INTEGER_COLUMN_NAMES: frozenset[str] = frozenset({"cycle", "branch", "health", "fault", "missed"})
+
+#: printf-style format of one row (whole numbers as ``%d``, the rest with 9 significant digits).
+ROW_FORMAT = ",".join("%d" if c in INTEGER_COLUMN_NAMES else "%.9g" for c in COLUMNS)
+
+#: Largest cycle number accepted (2**53: exact in a float64).
+MAX_CYCLE = 2**53
+#: Largest magnitude of each numeric column (SI): far beyond any real seat, these only catch
+#: corrupt data whose figures would overflow (a^4 in the VDV) and print as inf or NaN.
+#: NaN and infinities are allowed outside ``t_s`` and ``cycle`` (a missing channel is NaN);
+#: the analysis counts them as unhealthy samples.
+COLUMN_LIMITS: dict[str, float] = {
+    c: 1e10 if c == "t_s" else 1e6 if c.endswith("acc_mps2") else 1e12 if c.endswith("_us") else 1e9
+    for c in COLUMNS
+    if c not in INTEGER_COLUMN_NAMES
+}
+#: Whole-number columns and their inclusive ranges.
+INTEGER_COLUMNS: dict[str, tuple[int, int]] = {
+    "cycle": (0, MAX_CYCLE),
+    "branch": (-1000, 1000),
+    "health": (0, 2**31 - 1),
+    "fault": (0, 255),
+    "missed": (0, MAX_CYCLE),
+}
+
+FAULT_NONE = 0
+FAULT_READ = 1
+FAULT_SAMPLE = 2
+FAULT_WRITE = 3
+FAULT_RHEOSTAT = 4
+FAULT_OVERRUN = 5
+FAULT_FROZEN = 6
+FAULT_AUX = 7
+FAULT_CONTROLLER = 8
+#: The telemetry ``fault`` column's codes.
+FAULT_NAMES: dict[int, str] = {
+    FAULT_READ: "read_error",
+    FAULT_SAMPLE: "unhealthy_sample",
+    FAULT_WRITE: "write_error",
+    FAULT_RHEOSTAT: "rheostat_tracking",
+    FAULT_OVERRUN: "overrun_storm",
+    FAULT_FROZEN: "frozen_sensor",
+    FAULT_AUX: "aux_channel",
+    FAULT_CONTROLLER: "controller_error",
+}
