@@ -1,10 +1,10 @@
 """``regenctl status``: what a running daemon is doing, from its status socket.
 
-The daemon (:class:`regenctl.runtime.daemon.StatusServer`) answers every connection with one JSON
-document; this client prints it as text (default), as JSON (``--json``) or again every
+The daemon (:class:`regenctl.runtime.service.status.StatusServer`) answers every connection
+with one JSON document; this client prints it as text (default), as JSON (``--json``) or again every
 ``--watch`` seconds. The socket is ``--socket``, else the one the config names
 (``daemon.status_socket``), else the runtime directory's default
-(:func:`regenctl.runtime.daemon.default_status_path`).
+(:func:`regenctl.runtime.service.status.default_status_path`).
 
 Exit status: 0, or 1 when no daemon answers (``error: <socket>: <why>``).
 """
@@ -18,7 +18,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from regenctl.runtime.daemon import default_status_path, read_status
+from regenctl.runtime.service.status import default_status_path, read_status
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

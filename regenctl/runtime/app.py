@@ -7,7 +7,7 @@ too. Two ways to run the same loop:
 
 * :func:`run_realtime`: wall clock, the daemon (``regenctl run``); the service concerns (signals,
   sd_notify and watchdog, SIGHUP reload, status socket, real-time setup) are
-  :mod:`regenctl.runtime.daemon`'s, which this module composes with the loop.
+  :mod:`regenctl.runtime.service.daemon`'s, which this module composes with the loop.
 * :func:`simulate`: virtual clock, as fast as it goes, with the simulated seat recording its true
   state at the plant's internal rate for evaluation (``regenctl simulate``).
 """
@@ -251,11 +251,12 @@ def run_realtime(
 ) -> LoopResult:
     """Run the daemon on the wall clock until ``duration_s`` or SIGINT/SIGTERM.
 
-    The loop is built here; :class:`regenctl.runtime.daemon.Daemon` adds sd_notify, the watchdog,
-    the SIGHUP reload of ``config_path``, the status socket and the real-time setup around it.
+    The loop is built here; :class:`regenctl.runtime.service.daemon.Daemon` adds sd_notify, the
+    watchdog, the SIGHUP reload of ``config_path``, the status socket and the real-time setup
+    around it.
     """
     from regenctl.runtime.config import load_config
-    from regenctl.runtime.daemon import Daemon
+    from regenctl.runtime.service.daemon import Daemon
 
     clock = WallClock(spin_s=cfg.loop.spin_s)
     sensors, drive = build_hal(cfg, clock, log=log)

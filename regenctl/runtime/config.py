@@ -11,7 +11,7 @@ Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl
                 ``serial``), see :mod:`hal.config` and :mod:`hal.registry`
     telemetry:  CSV path, rotation, flush interval, batch size
     logging:    level, format, destination
-    daemon:     status socket, watchdog (``regenctl.runtime.daemon``)
+    daemon:     status socket, watchdog (``regenctl.runtime.service.daemon``)
 
 Every key has a type, unit, default, bounds and a description, declared once next to the code
 that uses it (``hal.params.param``); unknown keys are rejected; an error names the file, the key
@@ -205,7 +205,7 @@ class LoggingConfig:
 
 @dataclass(frozen=True)
 class DaemonConfig:
-    """The service around the loop (``regenctl.runtime.daemon``)."""
+    """The service around the loop (``regenctl.runtime.service.daemon``)."""
 
     status_socket: str = param(
         "",

@@ -39,9 +39,9 @@ Each kind is logged when it starts, while it lasts and when it clears, at most o
 ``fault_log_interval_s`` (see :class:`FaultLog`). Telemetry still gets its row; the row's
 ``fault`` column holds the first code of :data:`FAULT_NAMES` that applied.
 
-Seams for the daemon (:mod:`regenctl.runtime.daemon`), none of which costs the cycle more than a
-function call: ``after_cycle(snapshot)`` after every cycle, ``after_stats(stats)`` after every
-stats line, :attr:`ControlLoop.snapshot` / :attr:`ControlLoop.stats` (immutable
+Seams for the daemon (:mod:`regenctl.runtime.service.daemon`), none of which costs the cycle more
+than a function call: ``after_cycle(snapshot)`` after every cycle, ``after_stats(stats)`` after
+every stats line, :attr:`ControlLoop.snapshot` / :attr:`ControlLoop.stats` (immutable
 :class:`LoopSnapshot` / :class:`StatsSnapshot`, replaced by one assignment, readable from any
 thread), and :meth:`ControlLoop.apply`, the one path for a live change, at a cycle boundary.
 """

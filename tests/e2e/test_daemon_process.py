@@ -109,7 +109,7 @@ class DaemonProc:
         )
 
     def status(self) -> dict:
-        from regenctl.runtime.daemon import read_status
+        from regenctl.runtime.service.status import read_status
 
         return read_status(self.status_path)
 

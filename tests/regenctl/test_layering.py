@@ -153,4 +153,5 @@ def test_the_known_circles_are_still_there_until_broken() -> None:
 
 def test_the_graph_sees_lazy_imports() -> None:
     """The check is only worth something if it reads imports inside functions too."""
-    assert "regenctl.runtime.daemon" in GRAPH["regenctl.runtime.app"]  # imported in run_realtime
+    # imported in run_realtime
+    assert "regenctl.runtime.service.daemon" in GRAPH["regenctl.runtime.app"]

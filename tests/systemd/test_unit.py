@@ -86,7 +86,7 @@ def test_vehicle_unit_refuses_wx_memory_and_ip_and_allows_only_its_devices():
 def test_daemon_on_can_and_serial_does_not_import_numba():
     """MemoryDenyWriteExecute=yes holds only while nothing JIT-compiles in the daemon."""
     code = (
-        "import sys, regenctl.cli, regenctl.runtime.app, regenctl.runtime.daemon, "
+        "import sys, regenctl.cli, regenctl.runtime.app, regenctl.runtime.service.daemon, "
         "regenctl.runtime.config as c; "
         "c.load_config(None); print('numba' in sys.modules)"
     )

@@ -10,16 +10,11 @@ import pytest
 from hal.base import VirtualClock
 from regenctl.runtime import app
 from regenctl.runtime.config import Config, parse_config
-from regenctl.runtime.daemon import (
-    Daemon,
-    Notifier,
-    RealtimeState,
-    config_diff,
-    default_status_path,
-    realtime_setup,
-    realtime_undo,
-)
 from regenctl.runtime.loop import FaultDetection
+from regenctl.runtime.service.daemon import Daemon, config_diff
+from regenctl.runtime.service.notify import Notifier
+from regenctl.runtime.service.realtime import RealtimeState, realtime_setup, realtime_undo
+from regenctl.runtime.service.status import default_status_path
 
 
 class Log:
@@ -228,7 +223,7 @@ def _locked_kb() -> int:
 
 def test_memory_locked_for_a_run_is_unlocked_after_it() -> None:
     """A process that goes on after a run (a test, a tool) must not stay mlockall'ed."""
-    from regenctl.runtime.daemon import RealtimeState, lock_memory, realtime_undo
+    from regenctl.runtime.service.realtime import RealtimeState, lock_memory, realtime_undo
 
     st = RealtimeState()
     lock_memory(st)

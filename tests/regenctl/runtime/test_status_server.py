@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from regenctl.runtime import daemon as dmod
-from regenctl.runtime.daemon import StatusServer, read_status
+from regenctl.runtime.service import status as dmod
+from regenctl.runtime.service.status import StatusServer, read_status
 
 ROOT = Path(__file__).resolve().parents[3]
 

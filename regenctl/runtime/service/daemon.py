@@ -1,5 +1,6 @@
 """The service around the control loop: signals, sd_notify and watchdog, SIGHUP reload, the
-status socket and the real-time setup.
+status socket and the real-time setup (the parts: :mod:`.notify`, :mod:`.realtime`,
+:mod:`.status`).
 
 :mod:`regenctl.runtime.app` (the composition root) builds the HAL, the controller and the
 :class:`~regenctl.runtime.loop.ControlLoop`; :class:`Daemon` attaches to the loop's seams and
@@ -29,189 +30,31 @@ sd_notify (systemd's protocol, written here in a few lines: one datagram per mes
 from __future__ import annotations
 
 import contextlib
-import gc
-import json
 import math
 import os
-import selectors
 import signal
-import socket
-import stat
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hal.base import CHANNELS, Health, libc
+from hal.base import CHANNELS, Health
 from hal.params import ConfigError, iter_params
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.log import log_drops
 from regenctl.runtime.loop import ControlLoop, LiveChange, LoopSnapshot, StatsSnapshot
-
-#: GIL switch interval for the daemon: a background thread hands the GIL back within 0.5 ms
-#: (Python's default is 5 ms) when the control thread wakes.
-SWITCH_INTERVAL_S = 0.0005
-#: Longest a status client may take to accept its answer before it is dropped, s.
-STATUS_SEND_TIMEOUT_S = 1.0
-#: Most status answers rendered per second (a connection flood gets a cached answer).
-STATUS_RENDER_INTERVAL_S = 0.1
-
-
-# --- sd_notify ------------------------------------------------------------------------------
-class Notifier:
-    """sd_notify over a datagram socket; every send is non-blocking and never raises.
-
-    ``address`` defaults to ``$NOTIFY_SOCKET``; without one, every send is a no-op (``enabled``
-    False). ``watchdog_interval_s`` is how often to send ``WATCHDOG=1`` (a quarter of
-    ``$WATCHDOG_USEC``), or None when systemd did not ask for it (or asked another PID).
-    """
-
-    def __init__(self, address: str | None = None, env: dict[str, str] | None = None) -> None:
-        env = dict(os.environ) if env is None else env
-        address = env.get("NOTIFY_SOCKET", "") if address is None else address
-        self.address: str | bytes = ""
-        self.sent = 0
-        self.dropped = 0
-        self.last_error = ""
-        self._sock: socket.socket | None = None
-        if address:
-            self.address = "\0" + address[1:] if address.startswith("@") else address
-            try:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-                self._sock.setblocking(False)
-            except OSError as exc:
-                self.last_error = str(exc)
-                self._sock = None
-        self.watchdog_interval_s: float | None = None
-        usec = env.get("WATCHDOG_USEC", "")
-        pid = env.get("WATCHDOG_PID", "")
-        if usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid())):
-            self.watchdog_interval_s = int(usec) / 4e6
-
-    @property
-    def enabled(self) -> bool:
-        """True when there is a socket to notify."""
-        return self._sock is not None
-
-    def send(self, *lines: str) -> bool:
-        """Send one datagram of ``lines``; False when disabled, full or failed (counted)."""
-        sock = self._sock
-        if sock is None:
-            return False
-        try:
-            sock.sendto("\n".join(lines).encode(), socket.MSG_DONTWAIT, self.address)
-        except OSError as exc:  # BlockingIOError when the listener does not read: drop it
-            self.dropped += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
-            return False
-        self.sent += 1
-        return True
-
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-
-# --- real-time setup ------------------------------------------------------------------------
-@dataclass
-class RealtimeState:
-    """What the real-time setup got; ``degraded`` lists every refusal (shown in the status)."""
-
-    policy: str = "SCHED_OTHER"
-    priority: int = 0
-    cpu: int | None = None
-    memory_locked: bool = False
-    gc: str = "default"
-    degraded: list[str] = field(default_factory=list)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "policy": self.policy,
-            "priority": self.priority,
-            "cpu": self.cpu,
-            "memory_locked": self.memory_locked,
-            "gc": self.gc,
-            "degraded": list(self.degraded),
-        }
-
-
-_MCL_CURRENT = 1
-_MCL_FUTURE = 2
-
-
-def _mlockall() -> str:
-    """mlockall(MCL_CURRENT | MCL_FUTURE); '' on success, else the error text."""
-    import ctypes
-
-    try:
-        if libc().mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
-            return ""
-        return os.strerror(ctypes.get_errno())
-    except (OSError, AttributeError) as exc:
-        return str(exc)
-
-
-def lock_memory(st: RealtimeState) -> None:
-    """mlockall for the whole process, before the loop starts (it takes about a second with
-    numba's code mapped: never inside the cycle). A refusal goes to ``st.degraded``."""
-    error = _mlockall()
-    if error:
-        st.degraded.append(f"mlockall refused: {error}")
-    else:
-        st.memory_locked = True
-
-
-def realtime_setup(
-    priority: int, cpu: int, log: Any, st: RealtimeState | None = None
-) -> RealtimeState:
-    """Make the calling thread the control thread: SCHED_FIFO at ``priority`` (0: keep normal
-    scheduling), pinned to ``cpu`` (-1: any), the collector off (the loop calls
-    :func:`collect_in_slack` instead). Every refusal (also an earlier :func:`lock_memory`'s) is
-    logged as an error and recorded in ``degraded``; the daemon runs on without it."""
-    st = st or RealtimeState()
-    if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            st.policy, st.priority = "SCHED_FIFO", priority
-        except (OSError, AttributeError) as exc:
-            st.degraded.append(f"SCHED_FIFO {priority} refused: {exc}")
-    if cpu >= 0:
-        try:
-            os.sched_setaffinity(0, {cpu})
-            st.cpu = cpu
-        except (OSError, AttributeError, ValueError) as exc:
-            st.degraded.append(f"pinning to CPU {cpu} refused: {exc}")
-    gc.disable()
-    st.gc = "off in the cycle; generations 0-1 collected right after a stats line"
-    for text in st.degraded:
-        log.error("realtime_degraded", detail=text)
-    log.info("realtime", **st.as_dict())
-    return st
-
-
-def realtime_undo(st: RealtimeState) -> None:
-    """Back to normal scheduling on every CPU, memory unlocked and the collector on (when the
-    run is over)."""
-    if st.policy == "SCHED_FIFO":
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    if st.cpu is not None:
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    if st.memory_locked:  # a process that goes on (a test, a tool) must not stay locked
-        with contextlib.suppress(OSError, AttributeError):
-            if libc().munlockall() == 0:
-                st.memory_locked = False
-    gc.enable()
-
-
-def collect_in_slack() -> None:
-    """Collect the young generations now, in the slack right after a cycle (~0.1-1.6 ms)."""
-    gc.collect(1)
+from regenctl.runtime.service.notify import Notifier
+from regenctl.runtime.service.realtime import (
+    SWITCH_INTERVAL_S,
+    RealtimeState,
+    collect_in_slack,
+    lock_memory,
+    realtime_setup,
+    realtime_undo,
+)
+from regenctl.runtime.service.status import StatusServer, default_status_path
 
 
 # --- config reload --------------------------------------------------------------------------
@@ -229,197 +72,11 @@ def config_diff(running: Any, started: Any, new: Any) -> tuple[list[str], list[s
     return live, restart
 
 
-# --- status ---------------------------------------------------------------------------------
-def default_status_path(configured: str = "", env: dict[str, str] | None = None) -> Path:
-    """The status socket: ``configured``, else status.sock under the runtime directory."""
-    if configured:
-        return Path(configured)
-    env = dict(os.environ) if env is None else env
-    if env.get("RUNTIME_DIRECTORY"):
-        return Path(env["RUNTIME_DIRECTORY"].split(":")[0]) / "status.sock"
-    if env.get("XDG_RUNTIME_DIR"):
-        return Path(env["XDG_RUNTIME_DIR"]) / "regenctl" / "status.sock"
-    return Path(f"/tmp/regenctl-{os.getuid()}") / "status.sock"
-
-
 def _num(x: float, nd: int = 4) -> float | None:
     return round(x, nd) if isinstance(x, (int, float)) and math.isfinite(x) else None
 
 
 _MODES = {int(Branch.FAIL_SAFE): "fail_safe", int(Branch.FIXED): "fixed"}
-
-
-def _json_safe(obj: Any) -> Any:
-    """``obj`` with every non-finite float as None (JSON has no NaN), tuples as lists."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
-class StatusServer:
-    """A Unix stream socket (mode 0660) that answers each connection with one JSON document.
-
-    The client need not send anything; whatever it sends is read and thrown away. The answer is
-    rendered at most every :data:`STATUS_RENDER_INTERVAL_S` (a flood of connections gets the
-    cached one) and sent without blocking; then the server shuts its side and reads (discarding)
-    until the client closes. A client that takes nothing, or does not close, for
-    :data:`STATUS_SEND_TIMEOUT_S` is dropped; beyond ``max_clients`` open connections a new one
-    is closed at once. All of it runs in this server's own thread at normal priority.
-    """
-
-    def __init__(self, path: Path, render: Callable[[], dict[str, Any]], max_clients: int = 8):
-        self.path = Path(path)
-        self.render = render
-        self.max_clients = max_clients
-        self.served = 0
-        self.refused = 0
-        self._sel = selectors.DefaultSelector()
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._wake_r, self._wake_w = os.pipe()
-        self._stop = False
-        self._cache: bytes = b""
-        self._cache_t = -math.inf
-        self._clients: dict[socket.socket, list[Any]] = {}
-
-    def start(self) -> None:
-        """Bind (replacing a stale socket file), chmod 0660 and start serving."""
-        self.path.parent.mkdir(parents=True, exist_ok=True, mode=0o750)
-        with contextlib.suppress(FileNotFoundError):
-            if stat.S_ISSOCK(os.lstat(self.path).st_mode):
-                os.unlink(self.path)
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-        old = os.umask(0o117)
-        try:
-            sock.bind(str(self.path))
-        finally:
-            os.umask(old)
-        os.chmod(self.path, 0o660)
-        sock.listen(16)
-        sock.setblocking(False)
-        self._sock = sock
-        self._sel.register(sock, selectors.EVENT_READ, "accept")
-        self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
-        self._thread = threading.Thread(target=self._serve, name="regenctl-status", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop serving and remove the socket file."""
-        self._stop = True
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"x")
-        if self._thread is not None:
-            self._thread.join(2.0)
-        for c in list(self._clients):
-            self._drop(c)
-        if self._sock is not None:
-            self._sock.close()
-            with contextlib.suppress(OSError):
-                os.unlink(self.path)
-        for fd in (self._wake_r, self._wake_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def _answer(self) -> bytes:
-        now = time.monotonic()
-        if now - self._cache_t >= STATUS_RENDER_INTERVAL_S:
-            try:
-                text = json.dumps(_json_safe(self.render()), allow_nan=False, default=str)
-            except Exception as exc:  # a bug in rendering must not kill the server
-                text = json.dumps({"error": f"{type(exc).__name__}: {exc}"})
-            self._cache = (text + "\n").encode()
-            self._cache_t = now
-        return self._cache
-
-    def _drop(self, c: socket.socket) -> None:
-        self._clients.pop(c, None)
-        with contextlib.suppress(KeyError, ValueError):
-            self._sel.unregister(c)
-        c.close()
-
-    def _serve(self) -> None:
-        while not self._stop:
-            timeout = STATUS_SEND_TIMEOUT_S if self._clients else None
-            for key, events in self._sel.select(timeout):
-                if key.data == "wake":
-                    return
-                if key.data == "accept":
-                    self._accept()
-                    continue
-                c = key.fileobj
-                assert isinstance(c, socket.socket)
-                try:
-                    self._handle(c, events)
-                except Exception:  # whatever went wrong with one client, serve the others
-                    self._drop(c)
-            now = time.monotonic()
-            for c, (_buf, since, _eof) in list(self._clients.items()):
-                if now - since > STATUS_SEND_TIMEOUT_S:
-                    self._drop(c)
-
-    def _handle(self, c: socket.socket, events: int) -> None:
-        if events & selectors.EVENT_READ:
-            try:
-                eof = not c.recv(4096)  # whatever a client sends is thrown away
-            except OSError:
-                eof = True
-            if eof:  # the client closed: done with it
-                self._drop(c)
-                return
-        if events & selectors.EVENT_WRITE and c in self._clients:
-            self._send(c)
-
-    def _accept(self) -> None:
-        assert self._sock is not None
-        try:
-            c, _ = self._sock.accept()
-        except OSError:
-            return
-        if len(self._clients) >= self.max_clients:
-            self.refused += 1
-            c.close()
-            return
-        c.setblocking(False)
-        self._clients[c] = [self._answer(), time.monotonic(), False]
-        self._sel.register(c, selectors.EVENT_READ | selectors.EVENT_WRITE)
-
-    def _send(self, c: socket.socket) -> None:
-        st = self._clients[c]
-        try:
-            n = c.send(st[0])
-        except BlockingIOError:
-            return
-        except OSError:
-            self._drop(c)
-            return
-        st[0] = st[0][n:]
-        st[1] = time.monotonic()  # progress: the send timeout counts from here
-        if not st[0]:
-            # answered: end our side and wait (reading) for the client to close. Closing now
-            # with its garbage unread would reset the connection and lose the answer.
-            self.served += 1
-            st[2] = True
-            with contextlib.suppress(OSError):
-                c.shutdown(socket.SHUT_WR)
-            self._sel.modify(c, selectors.EVENT_READ)
-
-
-def read_status(path: str | os.PathLike[str], timeout_s: float = 2.0) -> dict[str, Any]:
-    """Connect to a daemon's status socket and return its JSON document (OSError if none)."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(os.fspath(path))
-        chunks = []
-        while True:
-            b = s.recv(65536)
-            if not b:
-                break
-            chunks.append(b)
-    return json.loads(b"".join(chunks))
 
 
 # --- the daemon -----------------------------------------------------------------------------

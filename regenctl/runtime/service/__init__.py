@@ -1,0 +1,3 @@
+"""The vehicle daemon's service concerns around the control loop (:mod:`.daemon`): sd_notify
+(:mod:`.notify`), the real-time setup (:mod:`.realtime`) and the status socket (:mod:`.status`).
+"""
