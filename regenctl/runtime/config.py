@@ -216,6 +216,14 @@ class DaemonConfig:
         8, lo=0, hi=256, doc="status connections served at once (0: no status socket)"
     )
     watchdog: bool = param(True, doc="send WATCHDOG=1 when systemd asks for it (WatchdogSec=)")
+    device_retry_max_s: float = param(
+        10.0,
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+        doc="a device missing at start (CAN interface, serial port) is tried again after 0.5 s, "
+        "doubling up to this; 0: no wait, the daemon exits at once (status 3)",
+    )
 
 
 @dataclass(frozen=True)
