@@ -166,14 +166,20 @@ def build_hal(
 
 
 @contextmanager
-def _opened(*devices: Any) -> Iterator[None]:
-    opened = []
+def _opened(*devices: Any, open_device: Callable[[Any], None] | None = None) -> Iterator[list]:
+    """Open ``devices`` in order (``open_device(d)``, default ``d.open()``); yield the list of
+    those opened; close them in reverse order, also when an open or the run raised (a stop
+    signal during start-up raises wherever the main thread is)."""
+    opened: list[Any] = []
     try:
         for d in devices:
             if d not in opened:
-                d.open()
+                if open_device is None:
+                    d.open()
+                else:
+                    open_device(d)
                 opened.append(d)
-        yield
+        yield opened
     finally:
         for d in reversed(opened):
             d.close()
@@ -211,16 +217,19 @@ def execute(
     loop: ControlLoop,
     telemetry: TelemetryWriter | None,
     duration_s: float | None,
+    open_device: Callable[[Any], None] | None = None,
 ) -> LoopResult:
     """Open the HAL and telemetry, run the loop, close both (also on error); count rows.
 
-    However the run ends (its duration, a stop request, an exception), the rheostat is left at
-    the fail-safe resistance before the devices close (:meth:`ControlLoop.park`).
+    However the run ends (its duration, a stop request, an exception, a stop signal while the
+    telemetry opens), the rheostat is left at the fail-safe resistance before the devices close
+    (:meth:`ControlLoop.park`), once it was opened. ``open_device`` opens each device (the
+    daemon's waits for a missing one).
     """
-    with _opened(loop.sensors, loop.rheostat):
-        if telemetry is not None:
-            telemetry.open()
+    with _opened(loop.sensors, loop.rheostat, open_device=open_device):
         try:
+            if telemetry is not None:
+                telemetry.open()
             result = loop.run(duration_s)
         finally:
             loop.park()
@@ -290,7 +299,7 @@ def run_realtime(
     for text in cfg.warnings():
         log.warning("config_warning", detail=text)
     with daemon.attached():
-        result = execute(loop, telemetry, duration_s)
+        result = execute(loop, telemetry, duration_s, open_device=daemon.open_device)
     if telemetry is not None and telemetry.error is not None:
         log.error("telemetry_error", error=str(telemetry.error))
     return result
