@@ -30,6 +30,7 @@ sd_notify (systemd's protocol, written here in a few lines: one datagram per mes
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
 import signal
@@ -40,8 +41,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from hal.base import CHANNELS, Health
+from hal.base import CHANNELS, HalInitError, Health
 from hal.params import ConfigError, iter_params
+from regenctl.runtime import signals
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.log import log_drops
 from regenctl.runtime.loop import ControlLoop, LiveChange, LoopSnapshot, StatsSnapshot
@@ -55,6 +57,33 @@ from regenctl.runtime.service.realtime import (
     realtime_undo,
 )
 from regenctl.runtime.service.status import StatusServer, default_status_path
+
+#: First wait before a missing device is tried again, s (doubled up to daemon.device_retry_max_s).
+DEVICE_RETRY_FIRST_S = 0.5
+#: errno values that mean "the device is not there (yet)": the open is tried again.
+_MISSING = frozenset(
+    {errno.ENOENT, errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EACCES, errno.EIO}
+)
+
+
+def device_missing(exc: BaseException) -> bool:
+    """True when a HAL open failed because its device is absent (a CAN interface not there,
+    a serial port missing or not yet accessible): worth waiting for. A bad DBC, a port locked
+    by another daemon (EBUSY) or a bad value is not."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        code = getattr(e, "errno", None)
+        if code is None:
+            code = getattr(e, "error_code", None)  # python-can's CanInitializationError
+        if isinstance(code, int) and code in _MISSING:
+            return True
+        text = str(e)
+        if "No such device" in text or "No such file or directory" in text:
+            return True
+        e = e.__cause__ or e.__context__
+    return False
 
 
 # --- config reload --------------------------------------------------------------------------
@@ -123,8 +152,12 @@ class Daemon:
         self.ready = False
         self.stopping = False
         self.stop_signal = ""
-        self.reloads = {"requested": 0, "applied": 0, "rejected": 0}
+        #: requested: SIGHUPs (or calls) taken; started: reloads run (each gets the next id)
+        self.reloads = {"requested": 0, "started": 0, "applied": 0, "rejected": 0}
         self.last_reload: dict[str, Any] = {}
+        #: what the start-up waits for (a missing device), or None
+        self.waiting: dict[str, Any] | None = None
+        self._signals = signals.current()
         self.restart_pending: list[str] = []
         self.status_path: Path | None = None
         self.status: StatusServer | None = None
@@ -138,6 +171,8 @@ class Daemon:
     def _after_cycle(self, snap: LoopSnapshot) -> None:
         if self._first:
             self._first = False
+            if self._signals is not None:  # from now on a stop sets flags, SIGHUP reloads
+                self._signals.running(self._request_stop, self._reload_event.set)
             dc = self.cfg_started.loop
             self.rt = realtime_setup(dc.realtime_priority, dc.cpu, self.log, self.rt)
         if not self.ready and snap.fault == 0 and snap.branch != Branch.FAIL_SAFE:
@@ -176,7 +211,10 @@ class Daemon:
     # A handler only sets flags and sends a datagram: logging from it could re-enter a write
     # the main thread was in the middle of; the signal is logged by whoever acts on it.
     def _on_stop(self, signum: int, _frame: Any) -> None:
-        self.stop_signal = signal.Signals(signum).name
+        self._request_stop(signum)
+
+    def _request_stop(self, signum: int) -> None:
+        self.stop_signal = signals.signal_name(signum)
         self.stopping = True
         self.notify.send("STOPPING=1")
         self.loop.request_stop()
@@ -204,19 +242,24 @@ class Daemon:
         applied together at the next cycle boundary.
         """
         self.reloads["requested"] += 1
+        self.reloads["started"] += 1
+        rid = self.reloads["started"]
         mono_us = time.clock_gettime_ns(time.CLOCK_MONOTONIC) // 1000
         self.notify.send("RELOADING=1", f"MONOTONIC_USEC={mono_us}")
         t = time.time()
+        self.last_reload = {"id": rid, "at": t, "result": "validating"}
         if not self.config_path:
-            return self._rejected(t, "error: no config file to reload (started without --config)")
+            return self._rejected(
+                rid, t, "error: no config file to reload (started without --config)"
+            )
         try:
             new = self.load(self.config_path)
             live, restart = config_diff(self.cfg_live, self.cfg_started, new)
             change = self.make_change(new, None)
         except ConfigError as exc:
-            return self._rejected(t, f"error: {exc}")
+            return self._rejected(rid, t, f"error: {exc}")
         except (ValueError, OSError) as exc:
-            return self._rejected(t, f"error: {self.config_path}: {exc}")
+            return self._rejected(rid, t, f"error: {self.config_path}: {exc}")
         self.restart_pending = restart
         if restart:
             self.log.warning(
@@ -233,21 +276,29 @@ class Daemon:
             self.law_spec = change.law.spec() if change.law is not None else self.law_spec
             self.reloads["applied"] += 1
             self.last_reload = {
+                "id": rid,
                 "at": t,
                 "result": "applied",
+                "applied_at": time.time(),
                 "changed": live,
                 "restart_pending": restart,
             }
             self.notify.send("READY=1", "STATUS=reloaded")
-            self.log.info("reloaded", changed=live, restart_pending=restart, law=self.law_spec)
+            self.log.info(
+                "reloaded", reload=rid, changed=live, restart_pending=restart, law=self.law_spec
+            )
 
+        # until the loop takes it over at its next cycle boundary (and calls done there)
+        self.last_reload = {"id": rid, "at": t, "result": "pending", "changed": live}
         self.loop.apply(change._replace(done=done))
         return True
 
-    def _rejected(self, t: float, text: str) -> bool:
+    def _rejected(self, rid: int, t: float, text: str) -> bool:
         self.reloads["rejected"] += 1
-        self.last_reload = {"at": t, "result": "rejected", "error": text}
-        self.log.error("reload_rejected", error=text, detail="the running config stays in place")
+        self.last_reload = {"id": rid, "at": t, "result": "rejected", "error": text}
+        self.log.error(
+            "reload_rejected", reload=rid, error=text, detail="the running config stays in place"
+        )
         self.notify.send("READY=1", "STATUS=reload rejected: " + text[:200])
         return False
 
@@ -278,9 +329,12 @@ class Daemon:
             "reload": {**self.reloads, "last": self.last_reload},
             "restart_pending": self.restart_pending,
             "log_lines_dropped": log_drops(),
+            "signals": dict(self._signals.counts) if self._signals is not None else {},
         }
         if snap is None:
-            doc["mode"] = "starting"
+            doc["mode"] = "waiting_for_device" if self.waiting else "starting"
+            if self.waiting:
+                doc["waiting_for"] = dict(self.waiting)
         else:
             doc.update(
                 mode=_MODES.get(int(snap.branch), "control"),
@@ -312,6 +366,61 @@ class Daemon:
         doc["hal"] = hal
         return doc
 
+    # -- devices (main thread, start-up) ----------------------------------------------------------
+    def open_device(self, device: Any) -> None:
+        """``device.open()``, tried again with a back-off while the device is missing.
+
+        The wait starts at :data:`DEVICE_RETRY_FIRST_S` and doubles up to
+        ``daemon.device_retry_max_s`` (0: no wait, the error goes up at once). Each try logs
+        ``waiting_for_device`` (warning) with the error, the status document shows
+        ``mode: waiting_for_device`` and ``waiting_for``, and systemd gets ``STATUS=`` and
+        ``EXTEND_TIMEOUT_USEC=`` (the start-up timeout is pushed past the next try). A stop
+        signal during the wait ends it at once (exit 0).
+        """
+        limit = float(getattr(self.cfg_started.daemon, "device_retry_max_s", 10.0))
+        delay = DEVICE_RETRY_FIRST_S
+        attempts = 0
+        since = time.time()
+        name = type(getattr(device, "sensors", device)).__name__
+        while True:
+            try:
+                device.open()
+            except HalInitError as exc:
+                if limit <= 0 or not device_missing(exc):
+                    raise
+                attempts += 1
+                delay = min(delay, limit)
+                self.waiting = {
+                    "device": name,
+                    "error": str(exc),
+                    "attempts": attempts,
+                    "since": since,
+                    "next_try_s": delay,
+                }
+                self.log.warning(
+                    "waiting_for_device",
+                    device=name,
+                    error=str(exc),
+                    attempts=attempts,
+                    next_try_s=delay,
+                )
+                self.notify.send(
+                    f"STATUS=waiting for device: {str(exc)[:200]}",
+                    f"EXTEND_TIMEOUT_USEC={int((delay + 10.0) * 1e6)}",
+                )
+                if self._signals is not None:
+                    self._signals.sleep(delay)
+                else:
+                    time.sleep(delay)
+                delay *= 2
+                continue
+            if self.waiting is not None:
+                self.log.info(
+                    "device_ready", device=name, attempts=attempts + 1, waited_s=time.time() - since
+                )
+                self.waiting = None
+            return
+
     # -- lifecycle -----------------------------------------------------------------------------
     @contextlib.contextmanager
     def attached(self) -> Iterator[Daemon]:
@@ -320,7 +429,9 @@ class Daemon:
         loop.after_cycle = self._after_cycle
         loop.after_stats = self._after_stats
         in_main = threading.current_thread() is threading.main_thread()
-        if in_main:
+        if self._signals is not None:
+            self._signals.log = self.log  # the watcher logs through the non-blocking sink
+        elif in_main:  # a library call (a test): handlers for this run only
             for s, h in (
                 (signal.SIGTERM, self._on_stop),
                 (signal.SIGINT, self._on_stop),
@@ -356,6 +467,8 @@ class Daemon:
             realtime_undo(self.rt)
             for s, h in self._old_handlers.items():
                 signal.signal(s, h)
+            if self._signals is not None:
+                self._signals.stopped()
             self._reload_event.set()
             if self.status is not None:
                 self.status.stop()

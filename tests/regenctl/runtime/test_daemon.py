@@ -233,3 +233,78 @@ def test_memory_locked_for_a_run_is_unlocked_after_it() -> None:
     realtime_undo(st)
     assert not st.memory_locked
     assert _locked_kb() == 0
+
+
+class MissingThenThere:
+    """A device whose open fails as a missing serial port would, ``misses`` times."""
+
+    def __init__(self, misses: int, error: BaseException | None = None):
+        self.misses = misses
+        self.error = error
+        self.opens = 0
+
+    def open(self):
+        from hal.base import HalInitError
+
+        self.opens += 1
+        if self.opens <= self.misses:
+            cause = self.error or FileNotFoundError(2, "No such file or directory")
+            raise HalInitError("serial rheostat: cannot open '/dev/ttyUSB0'") from cause
+
+
+def test_a_missing_device_is_tried_again_with_a_back_off_and_said_in_status_and_log(
+    tmp_path, listener, monkeypatch
+):
+    from regenctl.runtime.service import daemon as dmod
+
+    cfg, loop = sim_loop(tmp_path)
+    d = make_daemon(cfg, loop, Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "notify.sock")}))
+    waits, docs = [], []
+
+    def sleep(s):
+        waits.append(s)
+        docs.append(d.status_doc())
+
+    monkeypatch.setattr(dmod.time, "sleep", sleep)
+    dev = MissingThenThere(misses=6)
+    d.open_device(dev)
+    assert dev.opens == 7
+    assert waits == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0]  # doubling up to daemon.device_retry_max_s
+    assert docs[0]["mode"] == "waiting_for_device"
+    assert "/dev/ttyUSB0" in docs[0]["waiting_for"]["error"]
+    assert docs[-1]["waiting_for"]["attempts"] == 6
+    assert d.waiting is None and d.status_doc()["mode"] == "starting"
+    lines = [e for e in d.log.events if e[1] == "waiting_for_device"]
+    assert len(lines) == 6 and lines[0][0] == "warning"
+    assert d.log.named("device_ready")
+    msgs = received(listener)
+    assert msgs[0].startswith("STATUS=waiting for device:")
+    assert "EXTEND_TIMEOUT_USEC=10500000" in msgs[0]  # the start timeout outlasts the wait
+
+
+@pytest.mark.parametrize(
+    "cause",
+    [PermissionError(16, "Device or resource busy"), ValueError("bad DBC"), None],
+)
+def test_what_is_not_a_missing_device_fails_at_once(tmp_path, cause):
+    import errno
+
+    from hal.base import HalInitError
+
+    cfg, loop = sim_loop(tmp_path)
+    d = make_daemon(cfg, loop, Notifier(env={}))
+    if cause is not None and isinstance(cause, PermissionError):
+        cause.errno = errno.EBUSY  # locked by another daemon: waiting would hide it
+    dev = MissingThenThere(misses=1, error=cause or RuntimeError("driver says no"))
+    with pytest.raises(HalInitError):
+        d.open_device(dev)
+    assert dev.opens == 1
+
+
+def test_no_wait_when_device_retry_max_s_is_0(tmp_path):
+    from hal.base import HalInitError
+
+    cfg, loop = sim_loop(tmp_path, daemon={"status_max_clients": 0, "device_retry_max_s": 0})
+    d = make_daemon(cfg, loop, Notifier(env={}))
+    with pytest.raises(HalInitError):
+        d.open_device(MissingThenThere(misses=1))
