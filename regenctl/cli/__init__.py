@@ -27,6 +27,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from regenctl.runtime import signals
+
 DEFAULT_CONFIG = "config/sim.yaml"
 
 
@@ -630,6 +632,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``regenctl`` console script; returns the exit status."""
+    signals.install(argv)  # first: every signal handled or blocked from here on (a daemon)
     try:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # a usage error (one line, printed) or --help
