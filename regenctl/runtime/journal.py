@@ -25,6 +25,7 @@ heavy import.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import json
 import os
@@ -168,7 +169,8 @@ class JournalSocket:
     Counters: ``sent``, ``failed``, ``last_error``.
     """
 
-    def __init__(self, path: str = JOURNAL_SOCKET, timeout_s: float = 1.0) -> None:
+    def __init__(self, path: str | None = None, timeout_s: float = 1.0) -> None:
+        path = JOURNAL_SOCKET if path is None else path
         self.path = path
         self.sent = 0
         self.failed = 0
@@ -270,11 +272,12 @@ class JournalSocket:
 _SHARED: JournalSocket | None = None
 
 
-def shared() -> JournalSocket | None:
-    """The process's journal connection when standard error is a journal stream (else None)."""
+def shared(fd: int = 2) -> JournalSocket | None:
+    """The process's journal connection when ``fd`` (standard error) is a journal stream
+    (else None)."""
     global _SHARED
-    if _SHARED is None and under_journald():
-        js = JournalSocket()
+    if _SHARED is None and under_journald(fd):
+        js = JournalSocket(JOURNAL_SOCKET)
         if not js.connected:
             return None
         _SHARED = js
@@ -369,4 +372,5 @@ def route_stdio(summary_event: str = "run_summary") -> bool:
         sys.stderr.flush()
     sys.stdout = JournalText(js, "info", summary_event, 1)  # type: ignore[assignment]
     sys.stderr = JournalText(js, "error", "error", 2)  # type: ignore[assignment]
+    atexit.register(js.settle)  # the last entries read while the process is still there
     return True

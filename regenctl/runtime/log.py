@@ -10,6 +10,11 @@ drains the queue to the file descriptor. When the queue is full the line is drop
 counted; a write that fails is counted too, and the next line that gets through is preceded
 by a ``log_lines_dropped`` line saying how many were lost. ``log_drops()`` gives the count for
 the daemon's status.
+
+Under journald (``$JOURNAL_STREAM`` names standard error) the writer thread sends each line as
+a native journal entry instead (:mod:`regenctl.runtime.journal`): the priority of its level,
+``SYSLOG_IDENTIFIER=regenctl``, the event's keys as fields, the JSON line as ``MESSAGE``. Off
+journald the JSON lines are written as they always were.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import time
 from typing import Any, TextIO
 
 import structlog
+
+from regenctl.runtime import journal
 
 _LEVELS = {
     "debug": logging.DEBUG,
@@ -55,9 +62,16 @@ class LogSink:
     """
 
     def __init__(
-        self, fd: int, fmt: str = "json", max_lines: int = QUEUE_LINES, owns_fd: bool = False
+        self,
+        fd: int,
+        fmt: str = "json",
+        max_lines: int = QUEUE_LINES,
+        owns_fd: bool = False,
+        journal_socket: journal.JournalSocket | None = None,
     ):
         self.fd = fd
+        #: where the lines go as journal entries (None: written to ``fd``)
+        self.journal = journal_socket
         self.fmt = fmt
         self.owns_fd = owns_fd
         self.lines_queued = 0
@@ -67,7 +81,7 @@ class LogSink:
         self.errors = 0
         self.last_error: str | None = None
         self._reported = 0  # drops already reported in a log_lines_dropped line
-        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=max_lines)
+        self._queue: queue.Queue[tuple[bytes, str] | None] = queue.Queue(maxsize=max_lines)
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
         self._thread.start()
@@ -78,14 +92,14 @@ class LogSink:
         return self.dropped_full + self.dropped_error
 
     # -- any thread ------------------------------------------------------------------------
-    def write(self, line: str) -> None:
-        """Queue one line (a newline is added). Never raises, never blocks."""
+    def write(self, line: str, level: str = "info") -> None:
+        """Queue one line (a newline is added) of ``level``. Never raises, never blocks."""
         if self._closed:
             self.dropped_full += 1
             return
         try:
             data = (line + "\n").encode("utf-8", "replace")
-            self._queue.put_nowait(data)
+            self._queue.put_nowait((data, level))
             self.lines_queued += 1
         except queue.Full:
             self.dropped_full += 1
@@ -103,13 +117,24 @@ class LogSink:
             return False
         self._thread.join(timeout_s)
         done = not self._thread.is_alive()
+        if self.journal is not None:  # read by journald while this process is still there
+            self.journal.settle(timeout_s)
         if done and self.owns_fd:
             with contextlib.suppress(OSError):
                 os.close(self.fd)
         return done
 
     # -- writer thread ---------------------------------------------------------------------
-    def _write_all(self, data: bytes) -> bool:
+    def _write_all(self, data: bytes, level: str = "warning") -> bool:
+        js = self.journal
+        if js is not None:
+            line = data.decode("utf-8", "replace").rstrip("\n")
+            message, level, fields = journal.entry_for_line(line, level)
+            if js.send(message, level, fields):
+                return True
+            self.errors += 1
+            self.last_error = js.last_error
+            return False
         view = memoryview(data)
         try:
             while view:
@@ -141,30 +166,49 @@ class LogSink:
 
     def _run(self) -> None:
         while True:
-            data = self._queue.get()
-            if data is None:
+            item = self._queue.get()
+            if item is None:
                 return
+            data, level = item
             if self.dropped > self._reported:
                 seen = self.dropped
                 if self._write_all(self._drop_report()):
                     self._reported = seen
-            if self._write_all(data):
+            if self._write_all(data, level):
                 self.lines_written += 1
             else:
                 self.dropped_error += 1
 
 
 class _SinkLogger:
-    """The structlog logger: every level method hands the rendered line to the sink."""
+    """The structlog logger: every level method hands the rendered line, with its level (the
+    journal's priority), to the sink."""
 
     def __init__(self, sink: LogSink) -> None:
         self._sink = sink
 
     def msg(self, message: str) -> None:
-        self._sink.write(message)
+        self._sink.write(message, "info")
 
-    log = debug = info = warning = warn = error = err = critical = fatal = exception = msg
-    failure = msg
+    log = info = msg
+
+    def debug(self, message: str) -> None:
+        self._sink.write(message, "debug")
+
+    def warning(self, message: str) -> None:
+        self._sink.write(message, "warning")
+
+    warn = warning
+
+    def error(self, message: str) -> None:
+        self._sink.write(message, "error")
+
+    err = exception = failure = error
+
+    def critical(self, message: str) -> None:
+        self._sink.write(message, "critical")
+
+    fatal = critical
 
 
 _SINK: LogSink | None = None
@@ -247,7 +291,8 @@ def configure(
         if fd is not None:
             with contextlib.suppress(OSError, ValueError):
                 out.flush()
-            _SINK = LogSink(fd, fmt)
+            js = journal.shared(fd) if journal.under_journald(fd) else None
+            _SINK = LogSink(fd, fmt, journal_socket=js)
             logger = _SinkLogger(_SINK)
         else:
             logger = structlog.WriteLogger(out)
