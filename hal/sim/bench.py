@@ -571,23 +571,61 @@ class _PrintLog:
         self._emit("error", event, **kw)
 
 
+def _number(kind: type, lo: float, hi: float, what: str, above: bool = False) -> Any:
+    """An argparse type: a finite ``kind`` (float or int) in [lo, hi] ((lo, hi] with ``above``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = math.nan
+        low = value <= lo if above else value < lo
+        if not math.isfinite(value) or low or value > hi:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    return parse
+
+
 def add_plant_options(ap: argparse.ArgumentParser) -> None:
-    """The plant's own options, shared by ``regenctl plant`` and ``python -m hal.sim.bench``."""
-    ap.add_argument("--no-wait", action="store_true", help="start the plant at once")
+    """The plant process's options, for ``regenctl plant`` and ``python -m hal.sim.bench``."""
+    ap.add_argument(
+        "--config", metavar="FILE", required=True, help="the bench config (config/bench.yaml)"
+    )
+    ap.add_argument(
+        "--duration",
+        metavar="S",
+        type=_number(float, 0.0, 30 * 86400.0, "seconds (a number > 0, at most 30 days)", True),
+        default=None,
+        help="run time, s (default: until SIGINT/SIGTERM)",
+    )
+    ap.add_argument(
+        "--record",
+        metavar="CSV",
+        default=None,
+        help="the plant's truth per period (and every serial command, in CSV.serial.csv)",
+    )
+    ap.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="start the seat at once, not at the first rheostat command",
+    )
     ap.add_argument(
         "--lead-s",
-        type=float,
-        default=None,
         metavar="S",
-        help="publish this long before the daemon's deadline (default 0.0006)",
+        type=_number(float, 0.0, 1.0, "seconds (a number in [0, 1])"),
+        default=None,
+        help="publish this long before each of the daemon's deadlines (0.0006)",
     )
-    ap.add_argument("--no-line-delay", action="store_true", help="reply at once (no 8N1 line time)")
+    ap.add_argument(
+        "--no-line-delay", action="store_true", help="serial replies at once (no 8N1 line time)"
+    )
     ap.add_argument(
         "--realtime-priority",
-        type=int,
-        default=None,
         metavar="N",
-        help="SCHED_FIFO priority of the plant's threads (default 0: normal scheduling)",
+        type=_number(int, 0, 99, "a whole number in [0, 99]"),
+        default=None,
+        help="SCHED_FIFO priority of the plant's threads (needs CAP_SYS_NICE)",
     )
 
 
@@ -610,9 +648,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m hal.sim.bench", description=__doc__.splitlines()[0]
     )
-    ap.add_argument("--config", required=True, metavar="FILE")
-    ap.add_argument("--duration", type=float, default=None, metavar="S")
-    ap.add_argument("--record", default=None, metavar="CSV", help="write the plant's truth here")
     add_plant_options(ap)
     args = ap.parse_args(argv)
     log = _PrintLog()

@@ -1,89 +1,70 @@
-"""``regenctl bound``: its arguments and handler (kept apart from
-:mod:`regenctl.studies.bound.optimum` so that building the CLI parser imports neither numba nor
-scipy)."""
+"""``regenctl bound``: the comfort bound of the config's seat (the computation is
+:mod:`regenctl.studies.bound.optimum`, imported by :func:`run`: numba and scipy stay out of the
+parser)."""
 
 from __future__ import annotations
 
 import argparse
-import math
-from typing import Any
+import json
+import sys
+
+from regenctl.cli import common
+
+DESCRIPTION = (
+    "Minimise the seat's Wk a_w over the resistance commanded at each control "
+    "period with the whole excitation known in advance (a bound on any causal law, not a "
+    "law): adjoint gradient through the plant, L-BFGS-B from two starts, figure replayed "
+    "on the true plant."
+)
+#: Longest --duration, s: the bound holds the whole window's trajectory in memory.
+MAX_DURATION_S = 1e5
 
 
-def _number(lo: float, hi: float, integer: bool = False) -> Any:
-    """An argparse type: a finite number in [lo, hi] (lo excluded when it is 0 for floats)."""
-
-    def parse(text: str) -> float | int:
-        try:
-            value: float | int = int(text) if integer else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        ok = math.isfinite(value) and lo <= value <= hi and (integer or lo > 0 or value > 0)
-        if not ok:
-            left = "(" if not integer and lo == 0 else "["
-            raise argparse.ArgumentTypeError(
-                f"expected a number in {left}{lo:g}, {hi:g}], got {text}"
-            )
-        return value
-
-    return parse
-
-
-def add_parser(sub: Any, config_help: str) -> None:
-    """The ``bound`` subcommand's arguments (``regenctl bound``)."""
-    b = sub.add_parser(
-        "bound",
-        help="comfort bound: the clairvoyant optimum of the resistance sequence",
-        description="Minimise the seat's Wk a_w over the resistance commanded at each control "
-        "period with the whole excitation known in advance (a bound on any causal law, not a "
-        "law): adjoint gradient through the plant, L-BFGS-B from two starts, figure replayed "
-        "on the true plant.",
-    )
-    b.add_argument("--config", metavar="FILE", default=None, help=config_help)
-    b.add_argument(
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    common.add_config(p)
+    p.add_argument(
         "--scenario", metavar="S", default=None, help="as for simulate (default: the config's)"
     )
-    b.add_argument("--plant", choices=("integrated", "simplified"), default=None)
-    b.add_argument(
+    p.add_argument("--plant", choices=common.PLANTS, default=None)
+    p.add_argument(
         "--duration",
         metavar="S",
-        type=_number(0.0, 1e5),
+        type=common.number(0.0, MAX_DURATION_S, above=True, what="seconds", unit="s"),
         default=None,
         help="evaluated length, s (default: the excitation's, or 60 s)",
     )
-    b.add_argument(
-        "--seed", type=_number(0, 2**63 - 1, integer=True), default=None, help="seed of the road"
-    )
-    b.add_argument(
+    p.add_argument("--seed", type=common.seed, default=None, help="seed of the road")
+    p.add_argument(
         "--no-friction", action="store_true", help="the plant without Coulomb friction (f0 = 0)"
     )
-    b.add_argument(
+    p.add_argument(
         "--rate-limit",
         metavar="DEG_S",
-        type=_number(1.0, 1e5),
+        type=common.number(1.0, 1e5),
         default=None,
         help="rheostat motor rate limit, deg/s (default: hal.sim.rheostat.rate_limit_deg_s)",
     )
-    b.add_argument(
+    p.add_argument(
         "--maxiter",
-        type=_number(1, 100000, integer=True),
+        type=common.number(1, 100000, integer=True),
         default=None,
         help="L-BFGS-B iterations per start (default 2000)",
     )
-    b.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def run_command(args: Any, cfg: Any) -> int:
-    """``regenctl bound``: print the bound for the config's seat (``cfg`` already loaded)."""
-    import json
-    import sys
-
+def run(args: argparse.Namespace) -> int:
+    """Print the bound for the config's seat."""
     from hal.sim.excitation import make_excitation, parse_scenario
     from regenctl.studies.bound.optimum import BoundParams, compute_bound, sim_for
     from regenctl.studies.evaluation import compare
 
+    cfg = common.load(args.config)
     sim = sim_for(cfg.hal.sim, args.plant, args.seed, args.no_friction, args.rate_limit)
     base = getattr(sim, "excitation", None) or getattr(cfg.hal, "excitation", None)
-    exc = parse_scenario(args.scenario, base) if args.scenario else base
+    exc = (
+        common.parsed("--scenario", parse_scenario, args.scenario, base) if args.scenario else base
+    )
     settle = compare.default_settle_s(exc)
     if args.duration is not None:
         duration = float(args.duration)

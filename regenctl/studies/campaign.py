@@ -1,6 +1,6 @@
 """The fault campaign: every fault kind on the simulated seat, one command, one table.
 
-``regenctl campaign`` (or ``python -m regenctl.studies.campaign``) runs the daemon's loop, exactly
+``regenctl campaign`` (:mod:`regenctl.cli.campaign`) runs the daemon's loop, exactly
 as it is built for ``regenctl run`` (controller, fault detection with overrun storms, telemetry to
 a real CSV file), in virtual time on the simulated seat, once per fault kind. Each fault starts at
 ``onset_s`` and lasts ``duration_s``; the seat rides the config's road (the standard random road
@@ -20,11 +20,8 @@ the file (cycles run minus rows read back).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
-import json
-import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -350,74 +347,3 @@ def markdown_table(rows: Sequence[CampaignRow]) -> str:
             f"| {rec} | {r.rows_lost} |"
         )
     return "\n".join(lines)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The campaign's options (shared by ``regenctl campaign`` and ``-m``)."""
-    p.add_argument(
-        "--config", metavar="FILE", default=None, help="config (default config/sim.yaml)"
-    )
-    p.add_argument("--onset", type=float, default=3.0, metavar="S", help="fault start, s")
-    p.add_argument("--fault-duration", type=float, default=3.0, metavar="S", help="fault length, s")
-    p.add_argument("--seconds", type=float, default=9.0, metavar="S", help="run length, s")
-    p.add_argument("--only", default=None, metavar="KIND[,KIND]", help="run only these kinds")
-    p.add_argument("--json", action="store_true", help="print JSON rows instead of the table")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the campaign from parsed arguments; 1 when a kind did not fail safe or recover."""
-    import os
-
-    from regenctl.runtime.config import load_config
-
-    path = args.config or ("config/sim.yaml" if os.path.exists("config/sim.yaml") else None)
-    cfg = load_config(path)
-    if not (
-        args.onset >= 0
-        and args.fault_duration > 0
-        and args.seconds > args.onset + args.fault_duration
-    ):
-        print(
-            "error: need 0 <= --onset and --onset + --fault-duration < --seconds", file=sys.stderr
-        )
-        return 2
-    kinds = KINDS
-    if args.only:
-        wanted = set(args.only.split(","))
-        unknown = wanted - {k.name for k in KINDS}
-        if unknown:
-            known = ", ".join(k.name for k in KINDS)
-            print(
-                f"error: --only: unknown kinds {sorted(unknown)} (known: {known})", file=sys.stderr
-            )
-            return 2
-        kinds = tuple(k for k in KINDS if k.name in wanted)
-    progress = (
-        (lambda name: print(f"  {name}", file=sys.stderr, flush=True))
-        if sys.stderr.isatty()
-        else None
-    )
-    rows = run_campaign(cfg, kinds, args.onset, args.fault_duration, args.seconds, progress)
-    if args.json:
-        print(json.dumps([r.as_dict() for r in rows]))
-    else:
-        print(markdown_table(rows))
-    bad = [
-        r
-        for r in rows
-        if not r.recovered
-        or r.rows_lost
-        or (r.fail_safe_expected and r.cycles_to_fail_safe is None)
-        or r.cycles_to_detect is None
-    ]
-    return 1 if bad else 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="regenctl campaign", description=__doc__.splitlines()[0])
-    add_arguments(p)
-    return run(p.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -22,15 +22,15 @@ file's comments and layout stay.
 
 ``--tradeoff`` sweeps the LQ law's energy knob (lambda in [0, 1]) instead and prints (and with
 ``--plot PNG`` draws) a_w against the mean harvested power.
+
+This module is the computation; the command line is :mod:`regenctl.cli.tune`.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import re
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -525,155 +525,3 @@ def write_keys(path: str, keys: dict[str, Any]) -> None:
         os.unlink(tmp)
         raise
     os.replace(tmp, path)
-
-
-# --- command line -------------------------------------------------------------------------------
-
-
-def _range(text: str) -> tuple[str, tuple[float, float, bool]]:
-    key, eq, rng = text.partition("=")
-    parts = rng.split(":")
-    if not eq or len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "log"):
-        raise argparse.ArgumentTypeError(f"expected KEY=LO:HI[:log], got {text!r}")
-    try:
-        lo, hi = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers in {text!r}") from None
-    return key.strip(), (lo, hi, len(parts) == 3)
-
-
-def _setting(text: str) -> tuple[str, float]:
-    key, _eq, val = text.partition("=")
-    try:
-        return key.strip(), float(val)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected KEY=NUMBER, got {text!r}") from None
-
-
-def add_parser(sub: Any) -> argparse.ArgumentParser:
-    """Add the ``tune`` subcommand to ``sub`` (an argparse subparsers object)."""
-    t = sub.add_parser(
-        "tune",
-        help="search a law's parameters for the lowest Wk a_w (or VDV) under a stroke bound",
-    )
-    t.add_argument("--config", metavar="FILE", default=None, help="YAML config (plant, model)")
-    t.add_argument("--law", choices=sorted(SPACES), default="lq", help="law to tune (lq)")
-    t.add_argument(
-        "--scenario",
-        metavar="S",
-        action="append",
-        default=None,
-        help="scenario (repeatable; default: the standard random road)",
-    )
-    t.add_argument("--plant", choices=("integrated", "simplified"), default=None)
-    t.add_argument("--seed", type=int, default=None, help="road/noise seed (default: config's)")
-    t.add_argument("--metric", choices=("fw_rms", "vdv"), default="fw_rms")
-    t.add_argument("--duration", type=float, default=60.0, help="evaluated seconds per run")
-    t.add_argument("--settle", type=float, default=5.0, help="seconds before evaluation")
-    t.add_argument(
-        "--max-deflection", type=float, default=0.055, metavar="M", help="stroke bound, m"
-    )
-    t.add_argument("--max-hits", type=int, default=0, help="end-stop hits allowed per scenario")
-    t.add_argument(
-        "--param",
-        type=_range,
-        action="append",
-        default=None,
-        metavar="KEY=LO:HI[:log]",
-        help="search range (repeatable; replaces the law's default box)",
-    )
-    t.add_argument(
-        "--set",
-        type=_setting,
-        action="append",
-        default=None,
-        metavar="KEY=VALUE",
-        help="hold a parameter fixed (repeatable)",
-    )
-    t.add_argument("--initial", type=int, default=16, help="candidates in the first batch")
-    t.add_argument("--rounds", type=int, default=2, help="refinement rounds")
-    t.add_argument("--per-round", type=int, default=8, help="candidates per refinement round")
-    t.add_argument("--search-seed", type=int, default=0)
-    t.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
-    t.add_argument("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address")
-    t.add_argument("--write", metavar="FILE", default=None, help="store the best law here")
-    t.add_argument(
-        "--tradeoff",
-        action="store_true",
-        help="sweep the LQ energy knob 0..1 instead; print a_w against harvested power",
-    )
-    t.add_argument("--plot", metavar="PNG", default=None, help="trade-off plot (with --tradeoff)")
-    return t
-
-
-def _scenarios(args: argparse.Namespace, cfg: Any) -> list[Any]:
-    from hal.sim.excitation import parse_scenario
-    from regenctl.studies.evaluation import compare
-
-    texts = args.scenario or [compare.STANDARD_RANDOM_SCENARIO]
-    return [parse_scenario(s) for s in texts]
-
-
-def run_cli(args: argparse.Namespace, cfg: Any) -> int:
-    """Handler of ``regenctl tune`` (``cfg``: the loaded config). Returns the exit code:
-    0 done, 1 no candidate met the bounds, 2 a bad argument."""
-    try:
-        return _run(args, cfg)
-    except ValueError as exc:
-        print(f"error: tune: {exc}", file=sys.stderr)
-        return 2
-
-
-def _run(args: argparse.Namespace, cfg: Any) -> int:
-    from regenctl.runtime import app
-
-    cfg = app.with_overrides(cfg, plant=args.plant, seed=args.seed)
-    scenarios = _scenarios(args, cfg)
-
-    def say(text: str) -> None:
-        print(text, file=sys.stderr, flush=True)
-
-    fixed = dict(args.set or [])
-    with make_executor(args.scheduler, args.workers) as ex:
-        if args.tradeoff:
-            from regenctl.runtime.control.lq import SPEC_KEYS
-
-            base = {k: float(getattr(cfg.control.lq, f)) for k, f in SPEC_KEYS.items()}
-            base.update(fixed)
-            energies = [i / 10 for i in range(11)]
-            pts = tradeoff(cfg, scenarios, base, energies, args.duration, args.settle, ex, say)
-            print("energy  a_w (m/s^2)  mean power (W)")
-            for lam, aw, pw in pts:
-                print(f"{lam:6.2f}  {aw:11.4f}  {pw:14.3f}")
-            if args.plot:
-                plot_tradeoff(pts, args.plot, f"LQ energy blend, {cfg.hal.sim.plant} plant")
-                say(f"wrote {args.plot}")
-            return 0
-        space = dict(args.param) if args.param else None
-        result = tune(
-            cfg,
-            scenarios,
-            args.law,
-            space,
-            fixed,
-            args.metric,
-            args.max_deflection,
-            args.max_hits,
-            args.duration,
-            args.settle,
-            args.initial,
-            args.rounds,
-            args.per_round,
-            args.search_seed,
-            ex,
-            say,
-        )
-    if result.best is None:
-        print("no candidate met the deflection / end-stop bound", file=sys.stderr)
-        return 1
-    print(f"best: {result.best.line(args.metric)}")
-    print(f"tried {len(result.candidates)} candidates x {len(scenarios)} scenarios")
-    if args.write:
-        write_keys(args.write, config_keys_for(args.law, result.best.values))
-        print(f"wrote {args.write}")
-    return 0

@@ -17,7 +17,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hal.params import ConfigError, check
-from regenctl import cli
+from regenctl.cli import common
 from regenctl.runtime import app
 from regenctl.runtime.config import Config
 
@@ -34,7 +34,7 @@ class _Stub:
     def make(self, name: str):
         def stub(*args, **kwargs):
             self.calls.append((name, args, kwargs))
-            raise cli.UsageError("accepted (stub)")
+            raise common.UsageError("accepted (stub)")
 
         return stub
 
@@ -188,7 +188,7 @@ def test_command_line_values_obey_the_config_bounds_or_give_one_error_line(stub,
     if name in ("simulate", "run_realtime"):
         duration = kwargs.get("duration_s", args[2] if len(args) > 2 else None)
         if duration is not None:
-            assert 0 < duration <= cli.MAX_DURATION_S and math.isfinite(duration)
+            assert 0 < duration <= common.MAX_DURATION_S and math.isfinite(duration)
         spec = kwargs.get("controller_spec", args[4] if len(args) > 4 else None)
         try:
             _law_in_bounds(spec)

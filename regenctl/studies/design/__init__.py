@@ -8,7 +8,8 @@
   force-displacement test records, and of the rheostat motor's rate limit from a step test.
 - :mod:`regenctl.studies.design.records`: reading and writing those records (CSV), and a generator
   that produces them from the simulated seat so that identification round-trips.
-- :mod:`regenctl.cli.design`: the ``regenctl design`` and ``regenctl identify`` subcommands.
+- :mod:`regenctl.cli.design`, :mod:`regenctl.cli.identify`: the ``regenctl design`` and
+  ``regenctl identify`` commands.
 
 None of this is on the daemon's import path: cvxpy (the optional extra ``regenctl[design]``)
 and matplotlib (``regenctl[plots]``) are imported only inside the functions that need them.

@@ -177,27 +177,6 @@ def test_write_keys_leaves_the_file_alone_when_the_result_would_not_load(tmp_pat
     assert not (tmp_path / "c.yaml.tune-tmp").exists()
 
 
-def test_cli_tunes_on_a_dask_scheduler_and_writes_the_best(tmp_path, capsys) -> None:
-    from distributed import LocalCluster
-
-    from regenctl.cli import main
-    from regenctl.runtime.config import load_config
-
-    path = tmp_path / "sim.yaml"
-    shutil.copy(os.path.join(ROOT, "config", "sim.yaml"), path)
-    args = ["tune", "--config", str(path), "--law", "fixed", "--scenario", "sine:freq_hz=1.5"]
-    args += ["--plant", "simplified", "--duration", "1", "--settle", "0.2", "--initial", "2"]
-    args += ["--rounds", "0", "--max-deflection", "1", "--max-hits", "1000"]
-    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
-        assert main([*args, "--scheduler", cluster.scheduler_address, "--write", str(path)]) == 0
-    out = capsys.readouterr()
-    assert "best: fixed:" in out.out and "simulations" in out.err  # progress on stderr
-    best = float(out.out.split("best: fixed:")[1].split(":")[0])
-    cfg = load_config(path)
-    assert cfg.control.law == "fixed" and cfg.control.fixed_ohm == best
-    assert main([*args, "--param", "nope=1:2"]) == 2
-
-
 def test_tradeoff_ends_at_the_fixed_harvesting_resistance() -> None:
     cfg = _cfg()
     pts = tune.tradeoff(

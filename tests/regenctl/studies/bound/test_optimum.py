@@ -175,29 +175,6 @@ def test_sim_for_replaces_friction_rate_and_plant() -> None:
     assert dataclasses.replace(sim, plant="integrated").integrated.f0_n > 0
 
 
-def test_bound_command_prints_the_figures(capsys: pytest.CaptureFixture[str]) -> None:
-    import argparse
-    import json
-
-    from regenctl.cli.bound import add_parser, run_command
-    from regenctl.runtime.config import load_config
-
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers(dest="command"), "config")
-    argv = ["bound", "--scenario", STANDARD_RANDOM_SCENARIO, "--plant", "simplified"]
-    argv += ["--duration", "1", "--no-friction", "--rate-limit", "1000", "--maxiter", "5"]
-    cfg = load_config(None)
-    assert run_command(parser.parse_args(argv), cfg) == 0
-    text = capsys.readouterr().out
-    assert "best fixed:" in text and "bound:" in text and "start mid-range" in text
-    assert run_command(parser.parse_args([*argv, "--json"]), cfg) == 0
-    d = json.loads(capsys.readouterr().out)
-    assert d["plant"] == "simplified" and d["friction_n"] == 0.0
-    assert d["rate_limit_ohm_s"] == pytest.approx(500.0)
-    assert d["bound_aw"] <= d["best_fixed_aw"]
-    assert {s["name"] for s in d["starts"]} == {"best-fixed", "mid-range"}
-
-
 def test_evaluate_with_the_bound_adds_its_row_and_the_captured_shares(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -1,29 +1,16 @@
-"""`regenctl evaluate`, `regenctl analyze` and the ISO figures of `simulate --json`."""
+"""`regenctl evaluate`: Tables 3 and 4, plots, bad arguments."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
-from regenctl.cli import main
-
-ROOT = Path(__file__).resolve().parents[3]
-SIM_YAML = str(ROOT / "config" / "sim.yaml")
-
-
-def _run(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+from .conftest import SIM_YAML, run_main
 
 
 def test_evaluate_prints_table3_and_table4_for_every_controller(capsys):
-    code, out, _ = _run(
+    code, out, _ = run_main(
         [
             "evaluate",
             "--config",
@@ -53,7 +40,7 @@ def test_evaluate_prints_table3_and_table4_for_every_controller(capsys):
 
 
 def test_evaluate_text_and_plots(tmp_path, capsys):
-    code, out, _ = _run(
+    code, out, _ = run_main(
         [
             "evaluate",
             "--config",
@@ -76,32 +63,6 @@ def test_evaluate_text_and_plots(tmp_path, capsys):
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
-def test_analyze_reads_back_a_recorded_run(tmp_path, capsys):
-    tele = tmp_path / "run.csv"
-    code, out, _ = _run(
-        ["simulate", "--config", SIM_YAML, "--duration", "20", "--json", "--telemetry", str(tele)],
-        capsys,
-    )
-    assert code == 0
-    sim = json.loads(out)
-    code, out, _ = _run(["analyze", str(tele), "--json"], capsys)
-    assert code == 0
-    rep = json.loads(out)
-    assert rep["rows"] == sim["cycles"] == 2000
-    assert rep["fs_hz"] == pytest.approx(100.0)
-    # 100 Hz measured signals against the 1 kHz truth: same seat comfort figure within 10 %
-    assert rep["ride"]["fw_rms"] == pytest.approx(sim["fw_rms_seat_acc"], rel=0.10)
-
-
-def test_simulate_json_carries_the_iso_figures(capsys):
-    code, out, _ = _run(["simulate", "--config", SIM_YAML, "--duration", "10", "--json"], capsys)
-    assert code == 0
-    d = json.loads(out)
-    for key in ("fw_rms_seat_acc", "vdv_seat", "seat_ratio", "vdv_ratio", "fw_rms_floor_acc"):
-        assert d[key] > 0
-    assert d["fw_rms_seat_acc"] < d["rms_seat_acc"]
-
-
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -114,14 +75,6 @@ def test_simulate_json_carries_the_iso_figures(capsys):
     ],
 )
 def test_bad_evaluation_arguments_exit_2(argv, message, capsys):
-    code, _, err = _run(argv, capsys)
+    code, _, err = run_main(argv, capsys)
     assert code == 2
     assert message in err
-
-
-def test_analyze_rejects_a_file_that_is_not_telemetry(tmp_path, capsys):
-    bad = tmp_path / "x.csv"
-    bad.write_text("a,b\n1,2\n")
-    code, _, err = _run(["analyze", str(bad)], capsys)
-    assert code == 2
-    assert "error:" in err
