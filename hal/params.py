@@ -497,33 +497,14 @@ _StrictLoader.add_constructor("tag:yaml.org,2002:float", _float)
 
 
 def _read_text(source: str) -> str:
-    """The file's text; refuses what is not a regular file (without blocking on a FIFO)."""
-    import stat
+    """The file's text (:func:`hal.files.read_regular`: a regular file of at most
+    :data:`MAX_FILE_BYTES`, a FIFO or device refused without blocking), as UTF-8."""
+    from hal.files import FileRefused, read_regular
 
     try:
-        fd = os.open(source, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise ConfigError("", "no such file", source) from None
-    except OSError as exc:
-        raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise ConfigError("", "is a directory, not a config file", source)
-        if not stat.S_ISREG(st.st_mode):
-            raise ConfigError("", "not a regular file (a FIFO, socket or device)", source)
-        if st.st_size > MAX_FILE_BYTES:
-            raise ConfigError("", f"{st.st_size} bytes: too large for a config file", source)
-    except BaseException:
-        os.close(fd)
-        raise
-    with os.fdopen(fd, "rb") as f:
-        try:
-            raw = f.read(MAX_FILE_BYTES + 1)
-        except OSError as exc:
-            raise ConfigError("", f"cannot read: {exc.strerror}", source) from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ConfigError("", "too large for a config file", source)
+        raw = read_regular(source, MAX_FILE_BYTES, "config file")
+    except FileRefused as exc:
+        raise ConfigError("", exc.strerror, source) from None
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:

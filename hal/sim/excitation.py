@@ -524,35 +524,23 @@ class ReplayExcitation(Excitation):
                 :data:`REPLAY_LIMITS`, non-monotonic time, a gap in time (see
                 :data:`MAX_REPLAY_GAP_STEPS`), a span longer than :data:`MAX_REPLAY_S`.
         """
-        import os
-        import stat
+        import io
+
+        from hal.files import FileRefused, open_regular
 
         path = Path(p.path)
         if not p.path:
             raise ReplayError("replay: no file given (expected replay:<path.csv>)")
-        try:
-            st = os.stat(path)
-        except (FileNotFoundError, NotADirectoryError):
-            raise ReplayError(f"replay: {path}: no such file") from None
-        except (ValueError, UnicodeError):  # a NUL or a lone surrogate in the name
-            raise ReplayError(f"replay: {p.path!a}: not a valid file name") from None
-        except OSError as exc:
-            raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
-        if not stat.S_ISREG(st.st_mode):
-            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO, socket or device"
-            raise ReplayError(f"replay: {path}: not a regular file ({kind})")
-        if st.st_size > MAX_REPLAY_BYTES:
-            raise ReplayError(
-                f"replay: {path}: {st.st_size} bytes, more than the {MAX_REPLAY_BYTES} read"
-            )
-        try:
-            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # never blocks on a swapped-in FIFO
-            with open(fd, newline="", encoding="utf-8") as fh:
+        try:  # a bounded read: a FIFO or device refused at once, the size checked first
+            with (
+                open_regular(str(path), MAX_REPLAY_BYTES, "replay record") as raw,
+                io.TextIOWrapper(raw, encoding="utf-8", newline="") as fh,
+            ):
                 rows = list(csv.reader(fh))
+        except FileRefused as exc:
+            raise ReplayError(f"replay: {exc}") from None
         except UnicodeDecodeError as exc:
             raise ReplayError(f"replay: {path}: not UTF-8 text (byte {exc.start})") from None
-        except OSError as exc:
-            raise ReplayError(f"replay: {path}: cannot read: {exc.strerror}") from None
         except csv.Error as exc:
             raise ReplayError(f"replay: {path}: not a CSV file: {exc}") from None
         if not rows:

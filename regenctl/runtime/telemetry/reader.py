@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import numpy as np
 
@@ -37,21 +38,35 @@ def _bad_line(name: str, rows: list[str], ncols: int, first_line: int) -> str:
     return "cells that are not numbers"
 
 
-def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES):
+def _warn_on_stderr(text: str) -> None:
+    import sys
+
+    print(f"warning: {text}", file=sys.stderr)
+
+
+def read_telemetry(
+    path: str | os.PathLike[str],
+    max_bytes: int = MAX_READ_BYTES,
+    warn: Callable[[str], None] | None = _warn_on_stderr,
+):
     """Load a telemetry CSV as a dict of float64 numpy arrays keyed by column name.
 
-    A last line cut short (the daemon was killed or lost power mid-write) is dropped, so a
-    record is readable up to its last complete row. Everything else that is wrong is an error
-    (:class:`TelemetryFileError`, a ValueError naming the file and the line), never a silent
-    substitution: not a regular file (a directory, FIFO or device), larger than ``max_bytes``,
-    missing or repeated columns, no rows, a repeated header (two records joined), a cell that is
-    not a plain number, ``t_s`` or ``cycle`` not finite or not strictly increasing (time running
-    backwards), a whole-number column with a fraction or out of range, a finite value beyond
-    :data:`COLUMN_LIMITS`, cycle numbers spanning far more periods than there are rows.
+    A last line without its end of line (the daemon was killed, lost power or found the disk
+    full mid-row) is torn: it is skipped and ``warn`` is called with one line saying so
+    (``<file>: line N: ...``; by default printed as ``warning: ...`` on standard error; None:
+    silent), so a record is readable up to its last complete row. Everything else that is wrong
+    is an error (:class:`TelemetryFileError`, a ValueError naming the file and the line), never
+    a silent substitution: not a regular file (a directory, FIFO or device), larger than
+    ``max_bytes``, missing or repeated columns, no rows, a repeated header (two records joined),
+    a row in the middle with the wrong number of cells (a torn row something was appended to), a
+    cell that is not a plain number, ``t_s`` or ``cycle`` not finite or not strictly increasing
+    (time running backwards), a whole-number column with a fraction or out of range, a finite
+    value beyond :data:`COLUMN_LIMITS`, cycle numbers spanning far more periods than there are
+    rows. The file is read with :func:`hal.files.read_regular`.
     """
-    import stat
-
     import numpy as np
+
+    from hal.files import FileRefused, read_regular
 
     name = os.fspath(path)
 
@@ -59,28 +74,9 @@ def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES
         return TelemetryFileError(f"{name}: {what}")
 
     try:
-        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise fail("no such file") from None
-    except OSError as exc:
-        raise fail(f"cannot read: {exc.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO, socket or device"
-            raise fail(f"not a regular file ({kind})")
-        if st.st_size > max_bytes:
-            raise fail(f"{st.st_size} bytes, more than the {max_bytes} read at once")
-        with os.fdopen(fd, "rb", closefd=True) as f:
-            fd = -1
-            raw = f.read(max_bytes + 1)
-    except OSError as exc:
-        raise fail(f"cannot read: {exc.strerror or exc}") from None
-    finally:
-        if fd >= 0:
-            os.close(fd)
-    if len(raw) > max_bytes:
-        raise fail(f"more than the {max_bytes} bytes read at once")
+        raw = read_regular(name, max_bytes, "telemetry file")
+    except FileRefused as exc:
+        raise fail(exc.strerror) from None
     try:
         text = raw.decode("ascii")
     except UnicodeDecodeError as exc:
@@ -102,8 +98,13 @@ def read_telemetry(path: str | os.PathLike[str], max_bytes: int = MAX_READ_BYTES
     ncols = len(header)
     rows = lines[1:]
     del lines
-    if rows and (not rows[-1].endswith("\n") or rows[-1].count(",") != ncols - 1):
-        rows = rows[:-1]
+    if rows and not rows[-1].endswith("\n"):  # torn: the writer ends every row with it
+        torn = rows.pop()
+        if warn is not None:
+            warn(
+                f"{name}: line {len(rows) + 2}: last row cut short ({len(torn)} bytes, "
+                f"{torn.count(',') + 1} of {ncols} cells, no end of line): skipped"
+            )
     if not rows:
         raise fail("telemetry file has no rows")
     head = header[0] + ","
