@@ -8,33 +8,42 @@ writer formats it with :data:`ROW_FORMAT`, the reader checks it against :data:`C
 
 from __future__ import annotations
 
-#: The columns, with units in the names (SI; degrees at the rheostat; us for timing).
-COLUMNS: tuple[str, ...] = (
-    "t_s",  # cycle deadline on the loop's clock, s
-    "cycle",  # cycle index on the time grid (skipped periods leave gaps)
-    "h_m",  # deflection h = zs - zv (x1), m
-    "h_dot_mps",  # estimated deflection rate h', m/s
-    "zs_dot_est_mps",  # estimated seat absolute velocity (x2), m/s
-    "seat_acc_mps2",  # measured seat acceleration zs'', m/s^2
-    "base_acc_mps2",  # measured base acceleration zv'', m/s^2
-    "u_n",  # desired force u = K X (Eq. 18), N
-    "u_lim2_n",  # force at 0 Ohm (Eq. 22), N
-    "branch",  # mapping branch (regenctl.runtime.control.mapping.Branch)
-    "re_cmd_ohm",  # resistance wanted (Eq. 23-24), Ohm
-    "angle_cmd_deg",  # rheostat angle commanded after the rate limit, deg
-    "angle_meas_deg",  # rheostat angle measured, deg
-    "current_a",  # current through Re, A
-    "voltage_v",  # voltage across Re, V
-    "power_w",  # harvested power P = Ue Ie, W
-    "health",  # bit mask of unhealthy channels (bit i = hal.base.CHANNELS[i]); 0 = all OK
-    "fault",  # the first fault code that applied (FAULT_NAMES below); 0 none
-    "lateness_us",  # wake-up lateness against the deadline, us
-    "read_us",  # HAL read duration, us
-    "compute_us",  # estimate + law + map duration, us
-    "write_us",  # HAL write (rheostat command) duration, us
-    "missed",  # periods skipped just before this cycle
-    "u_dev_n",  # force the device gives at the commanded angle (model, Eq. 24 right side), N
+#: The columns in row order: (name, unit, description). Units are SI (degrees at the rheostat,
+#: us for timing) and also end each name; "" for codes and counts. The loop builds its rows in
+#: this order; the records (MDF4, MCAP) and the live view take their units and channel
+#: descriptions from here.
+COLUMN_SPECS: tuple[tuple[str, str, str], ...] = (
+    ("t_s", "s", "cycle deadline on the loop's clock"),
+    ("cycle", "", "cycle index on the time grid (skipped periods leave gaps)"),
+    ("h_m", "m", "deflection h = zs - zv (x1)"),
+    ("h_dot_mps", "m/s", "estimated deflection rate h'"),
+    ("zs_dot_est_mps", "m/s", "estimated seat absolute velocity (x2)"),
+    ("seat_acc_mps2", "m/s^2", "measured seat acceleration zs''"),
+    ("base_acc_mps2", "m/s^2", "measured base acceleration zv''"),
+    ("u_n", "N", "desired force u = K X (Eq. 18)"),
+    ("u_lim2_n", "N", "force at 0 Ohm (Eq. 22)"),
+    ("branch", "", "mapping branch (regenctl.runtime.control.mapping.Branch)"),
+    ("re_cmd_ohm", "Ohm", "resistance wanted (Eq. 23-24)"),
+    ("angle_cmd_deg", "deg", "rheostat angle commanded after the rate limit"),
+    ("angle_meas_deg", "deg", "rheostat angle measured"),
+    ("current_a", "A", "current through Re"),
+    ("voltage_v", "V", "voltage across Re"),
+    ("power_w", "W", "harvested power P = Ue Ie"),
+    ("health", "", "bit mask of unhealthy channels (bit i = hal.base.CHANNELS[i]); 0 = all OK"),
+    ("fault", "", "the first fault code that applied (FAULT_NAMES below); 0 none"),
+    ("lateness_us", "us", "wake-up lateness against the deadline"),
+    ("read_us", "us", "HAL read duration"),
+    ("compute_us", "us", "estimate + law + map duration"),
+    ("write_us", "us", "HAL write (rheostat command) duration"),
+    ("missed", "", "periods skipped just before this cycle"),
+    ("u_dev_n", "N", "force the device gives at the commanded angle (model, Eq. 24 right side)"),
 )
+#: The column names in row order.
+COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in COLUMN_SPECS)
+#: Unit of each column ("" for codes and counts).
+UNITS: dict[str, str] = {name: unit for name, unit, _ in COLUMN_SPECS}
+#: What each column holds.
+DESCRIPTIONS: dict[str, str] = {name: doc for name, _, doc in COLUMN_SPECS}
 
 #: Columns that hold whole numbers (written with ``%d``).
 INTEGER_COLUMN_NAMES: frozenset[str] = frozenset({"cycle", "branch", "health", "fault", "missed"})
