@@ -123,49 +123,75 @@ def read_telemetry(
     del rows
     out = {col: np.ascontiguousarray(data[:, j]) for j, col in enumerate(header)}
     del data
+    check_telemetry(out, name)
+    return out
+
+
+def check_telemetry(
+    out: dict[str, np.ndarray], name: str, *, row: str = "line", first_row: int = 2
+) -> None:
+    """Check a record's columns (float64 arrays keyed by column name) against the schema.
+
+    The checks of every telemetry record, whatever file it came from (the CSV here, the MDF4 and
+    MCAP records of :mod:`regenctl.studies.export`): every column of :data:`COLUMNS` present, at
+    least one row, ``t_s`` and ``cycle`` finite and strictly increasing, whole-number columns
+    whole and in range, finite values within :data:`COLUMN_LIMITS`, cycle numbers spanning no
+    more periods than the rows can. Raises :class:`TelemetryFileError` (``<name>: <row> N:
+    <what>``, rows numbered from ``first_row``: a CSV's file lines from 2, a record's rows
+    from 1).
+    """
+
+    def fail(what: str) -> TelemetryFileError:
+        return TelemetryFileError(f"{name}: {what}")
+
+    missing = [c for c in COLUMNS if c not in out]
+    if missing:
+        raise fail(
+            "not a regenctl telemetry file (missing columns: "
+            f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
+        )
     n = out["t_s"].size
+    if n == 0 or any(out[c].shape != (n,) for c in COLUMNS):
+        raise fail("telemetry file has no rows" if n == 0 else "columns of unequal length")
 
     def first(mask: np.ndarray) -> int:
-        return int(np.flatnonzero(mask)[0]) + 2  # file line number of the first True
+        return int(np.flatnonzero(mask)[0]) + first_row  # row number of the first True
 
     for col in ("t_s", "cycle"):
         bad = ~np.isfinite(out[col])
         if bad.any():
-            raise fail(f"line {first(bad)}: {col} is not finite")
+            raise fail(f"{row} {first(bad)}: {col} is not finite")
     for col, lim in COLUMN_LIMITS.items():
-        x = out.get(col)
-        if x is None:
-            continue
+        x = out[col]
         with np.errstate(invalid="ignore"):
             bad = np.isfinite(x) & (np.abs(x) > lim)
         if bad.any():
             i = first(bad)
-            raise fail(f"line {i}: {col} = {x[i - 2]:g} is out of range (|x| <= {lim:g})")
+            v = x[i - first_row]
+            raise fail(f"{row} {i}: {col} = {v:g} is out of range (|x| <= {lim:g})")
     for col, (lo, hi) in INTEGER_COLUMNS.items():
-        x = out.get(col)
-        if x is None:
-            continue
+        x = out[col]
         fin = np.isfinite(x)
         with np.errstate(invalid="ignore"):
             bad = fin & ((x != np.round(x)) | (x < lo) | (x > hi))
         bad |= ~fin
         if bad.any():
             i = first(bad)
-            raise fail(f"line {i}: {col} = {x[i - 2]:.9g} is not a whole number in [{lo}, {hi}]")
+            v = x[i - first_row]
+            raise fail(f"{row} {i}: {col} = {v:.9g} is not a whole number in [{lo}, {hi}]")
     if n > 1:
         for col in ("t_s", "cycle"):
             back = np.diff(out[col]) <= 0
             if back.any():
                 i = first(back) + 1
                 raise fail(
-                    f"line {i}: {col} does not increase ({out[col][i - 3]:.9g} then "
-                    f"{out[col][i - 2]:.9g}): time runs backwards or rows repeat"
+                    f"{row} {i}: {col} does not increase ({out[col][i - first_row - 1]:.9g} then "
+                    f"{out[col][i - first_row]:.9g}): time runs backwards or rows repeat"
                 )
         span = out["cycle"][-1] - out["cycle"][0] + 1
         if span > MAX_PERIODS_PER_ROW * n + MAX_EXTRA_PERIODS:
-            jump = int(np.argmax(np.diff(out["cycle"]))) + 3
+            jump = int(np.argmax(np.diff(out["cycle"]))) + first_row + 1
             raise fail(
-                f"cycle numbers span {span:.0f} periods for {n} rows (largest jump at line "
+                f"cycle numbers span {span:.0f} periods for {n} rows (largest jump at {row} "
                 f"{jump}): not a continuous record"
             )
-    return out
