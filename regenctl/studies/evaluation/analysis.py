@@ -1,6 +1,7 @@
-"""The ride figures of a recorded telemetry CSV (``regenctl analyze``).
+"""The ride figures of a recorded telemetry file (``regenctl analyze``).
 
-Reads a 100 Hz telemetry file (:func:`regenctl.runtime.telemetry.reader.read_telemetry`), keeps the
+Reads a 100 Hz telemetry record, CSV, MDF4 or MCAP (:func:`regenctl.studies.export.read_record`,
+checked as :func:`regenctl.runtime.telemetry.reader.read_telemetry` checks a CSV), keeps the
 healthy segments only (fault periods are excluded, not interpolated), and gives the ISO 2631-1
 figures of paper Eq. 25 per segment and combined, the harvesting figures, the resistance wanted /
 commanded / measured, and optional plots with the excluded spans shaded.
@@ -194,7 +195,8 @@ def analyze_telemetry(
     title: str | None = None,
     params: TelemetryParams | None = None,
 ) -> dict[str, Any]:
-    """ISO 2631-1 figures of a recorded run (telemetry CSV of :mod:`regenctl.runtime.telemetry`).
+    """ISO 2631-1 figures of a recorded run (telemetry CSV of :mod:`regenctl.runtime.telemetry`, or
+    the MDF4 / MCAP record ``regenctl export`` made of it).
 
     The seat (``seat_acc_mps2``) and floor (``base_acc_mps2``) accelerations are evaluated at
     the rate implied by ``t_s`` (the median step; 100 Hz for the daemon), on the healthy part
@@ -217,7 +219,7 @@ def analyze_telemetry(
     step.
 
     Args:
-        path: telemetry CSV.
+        path: telemetry CSV, MDF4 or MCAP record.
         plots_dir: when given, write the plot set there (paths under ``"plots"``).
         deg_per_ohm: rheostat rotation per Ohm, to turn the commanded and measured angles into
             resistances.
@@ -242,11 +244,11 @@ def analyze_telemetry(
         ValueError: too few rows, or no healthy segment long enough.
     """
     from regenctl.runtime.loop import CONTROL_CHANNELS
-    from regenctl.runtime.telemetry.reader import read_telemetry
     from regenctl.runtime.telemetry.schema import FAULT_AUX, FAULT_NAMES
+    from regenctl.studies.export import read_record
 
     p = params or TelemetryParams()
-    data = read_telemetry(path)
+    data = read_record(path)  # CSV, MDF4 or MCAP, checked alike
     t_all = data["t_s"]
     keep = t_all >= t_all[0] + settle_s if t_all.size else t_all.astype(bool)
     d = {k: v[keep] for k, v in data.items()}
