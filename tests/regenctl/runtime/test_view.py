@@ -1,0 +1,217 @@
+"""The live view: a real WebSocket client speaking the Foxglove SDK's protocol subscribes and gets
+the rows the loop handed over, equal to them; slow, stalled and crashed clients change nothing for
+the loop's side; the hand-off is bounded; a port in use is one clear error."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+import struct
+import sys
+import time
+
+import pytest
+import websockets
+
+from regenctl.runtime.records.messages import TOPIC_ROW, TOPIC_STATUS, row_values
+from regenctl.runtime.telemetry.schema import COLUMNS
+from regenctl.runtime.view import LiveView, ViewConfig, ViewError
+
+#: The subprotocol of foxglove-sdk's server (foxglove-sdk 0.30; the older foxglove-websocket
+#: package spoke "foxglove.websocket.v1").
+SUBPROTOCOL = "foxglove.sdk.v1"
+
+
+def _row(k: int, t0: float = 1000.0) -> tuple:
+    row = [0.0] * len(COLUMNS)
+    row[0], row[1] = t0 + k * 0.01, k
+    row[COLUMNS.index("h_m")] = 0.001 * k
+    row[COLUMNS.index("current_a")] = math.nan if k % 7 == 0 else 0.1 * k
+    row[COLUMNS.index("fault")] = 7 if k % 7 == 0 else 0
+    row[COLUMNS.index("health")] = 8 if k % 7 == 0 else 0
+    row[COLUMNS.index("branch")] = 1
+    return tuple(row)
+
+
+def _same(a: tuple, b: list[float]) -> bool:
+    return all((x != x and y != y) or x == y for x, y in zip(a, b, strict=True))
+
+
+class Client:
+    """A minimal client of the Foxglove WebSocket protocol (JSON control, binary message data)."""
+
+    def __init__(self, ws) -> None:
+        self.ws = ws
+        self.channels: dict[str, dict] = {}
+        self.subs: dict[int, str] = {}
+
+    @classmethod
+    async def connect(cls, port: int) -> Client:
+        ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
+        c = cls(ws)
+        while len(c.channels) < 2:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            if msg["op"] == "advertise":
+                c.channels.update({ch["topic"]: ch for ch in msg["channels"]})
+        return c
+
+    async def subscribe(self, *topics: str) -> None:
+        subs = []
+        for i, topic in enumerate(topics, start=len(self.subs) + 1):
+            self.subs[i] = topic
+            subs.append({"id": i, "channelId": self.channels[topic]["id"]})
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        await asyncio.sleep(0.3)  # the server applies it asynchronously
+
+    async def messages(self, topic: str, n: int, timeout_s: float = 20.0) -> list[tuple[int, dict]]:
+        """The next ``n`` messages on ``topic``: (log time ns, decoded JSON)."""
+        out: list[tuple[int, dict]] = []
+        end = time.monotonic() + timeout_s
+        while len(out) < n:
+            data = await asyncio.wait_for(self.ws.recv(), max(0.1, end - time.monotonic()))
+            if isinstance(data, bytes):
+                op, sub, t_ns = struct.unpack_from("<BIQ", data)
+                assert op == 1
+                if self.subs[sub] == topic:
+                    out.append((t_ns, json.loads(data[13:])))
+        return out
+
+
+def _config(**kw) -> ViewConfig:
+    return ViewConfig(enabled=True, port=0, **kw)
+
+
+def test_a_subscribed_client_receives_every_row_equal_to_the_one_handed_over():
+    rows = [_row(k) for k in range(300)]
+
+    async def go(view: LiveView) -> list[tuple[int, dict]]:
+        c = await Client.connect(view.port)
+        schema = json.loads(c.channels[TOPIC_ROW]["schema"])
+        assert schema["title"] == "regenctl.TelemetryRow"
+        assert c.channels[TOPIC_ROW]["encoding"] == "json"
+        await c.subscribe(TOPIC_ROW)
+        for r in rows:
+            view.offer(r)
+        got = await c.messages(TOPIC_ROW, len(rows))
+        await c.ws.close()
+        return got
+
+    with LiveView(_config(), wall_offset_s=1.7e9) as view:
+        got = asyncio.run(go(view))
+    assert [msg["cycle"] for _, msg in got] == list(range(300))
+    for r, (t_ns, msg) in zip(rows, got, strict=True):
+        assert _same(r, row_values(msg))
+        assert t_ns == round((r[0] + 1.7e9) * 1e9)
+    assert got[7][1]["fault_name"] == "aux_channel" and got[7][1]["unhealthy"] == ["current"]
+    assert view.rows_dropped == 0 and view.errors == 0
+
+
+def test_decimation_publishes_every_nth_row():
+    async def go(view: LiveView) -> list[int]:
+        c = await Client.connect(view.port)
+        await c.subscribe(TOPIC_ROW)
+        for k in range(30):
+            view.offer(_row(k))
+        got = await c.messages(TOPIC_ROW, 10)
+        await c.ws.close()
+        return [msg["cycle"] for _, msg in got]
+
+    with LiveView(_config(decimation=3)) as view:
+        assert asyncio.run(go(view)) == list(range(0, 30, 3))
+    assert view.rows_offered == 30 and view.rows_published == 10
+
+
+def test_the_status_document_goes_out_as_strict_json_with_the_views_counters():
+    doc = {"mode": "control", "u_n": math.nan, "timing_us": {"lateness": {"p99_us": 12.5}}}
+
+    async def go(view: LiveView) -> dict:
+        c = await Client.connect(view.port)
+        await c.subscribe(TOPIC_STATUS)
+        ((_, msg),) = await c.messages(TOPIC_STATUS, 1)
+        await c.ws.close()
+        return msg
+
+    with LiveView(_config(status_interval_s=0.05), status=lambda: doc) as view:
+        msg = asyncio.run(go(view))
+    assert msg["mode"] == "control" and msg["u_n"] is None
+    assert msg["timing_us"]["lateness"]["p99_us"] == 12.5
+    assert set(msg["view"]) >= {"rows_offered", "rows_published", "rows_dropped"}
+
+
+def test_a_client_that_never_reads_stalls_nothing_and_a_reading_one_still_gets_the_latest():
+    """A stalled client (subscribed, never reading: its TCP window fills) loses messages of its
+    own backlog; the loop's side (offer) and the other client go on."""
+    n = 20000
+
+    async def go(view: LiveView) -> int:
+        stalled = await Client.connect(view.port)
+        stalled.ws.transport.pause_reading()  # never reads again: the kernel buffers fill
+        await stalled.subscribe(TOPIC_ROW)
+        reader = await Client.connect(view.port)
+        await reader.subscribe(TOPIC_ROW)
+        for k in range(n):
+            view.offer(_row(k))
+            if k % 1000 == 0:
+                await asyncio.sleep(0.01)  # let the view's thread and the reader run
+        last = -1
+        while last < n - 1:  # the reader keeps up, whatever the stalled one does
+            ((_, msg),) = await reader.messages(TOPIC_ROW, 1)
+            last = msg["cycle"]
+        await reader.ws.close()
+        stalled.ws.transport.abort()  # and then it crashes
+        return last
+
+    with LiveView(_config(queue_rows=n, client_backlog=64)) as view:
+        assert asyncio.run(go(view)) == n - 1
+        view.offer(_row(n))  # the view still works after the crash
+        deadline = time.monotonic() + 10
+        while view.rows_published < n + 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    assert view.rows_published == n + 1 and view.errors == 0
+
+
+def test_the_hand_off_is_bounded_and_counts_what_it_drops():
+    view = LiveView(_config(queue_rows=100))  # not started: nothing takes the rows
+    for k in range(1000):
+        view.offer(_row(k))
+    assert len(view._queue) == 100 and view.rows_dropped == 900
+    assert view._queue[0][1] == 900  # the newest rows are kept
+
+
+def test_a_bad_row_is_counted_and_the_next_ones_go_on():
+    async def go(view: LiveView) -> list[int]:
+        c = await Client.connect(view.port)
+        await c.subscribe(TOPIC_ROW)
+        view.offer(_row(0))
+        view.offer((1.0, 2.0))  # a broken row (a bug upstream)
+        view.offer(_row(2))
+        got = await c.messages(TOPIC_ROW, 2)
+        await c.ws.close()
+        return [msg["cycle"] for _, msg in got]
+
+    with LiveView(_config()) as view:
+        assert asyncio.run(go(view)) == [0, 2]
+    assert view.errors == 1 and "row: ValueError" in view.last_error
+
+
+def test_a_port_in_use_is_one_clear_error():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(ViewError, match=f"view: cannot listen on 127.0.0.1:{port}: ") as err:
+            LiveView(ViewConfig(enabled=True, port=port)).start()
+        assert "\n" not in str(err.value)
+
+
+def test_without_the_sdk_the_view_says_how_to_get_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    with pytest.raises(ViewError, match=r"pip install 'regenctl\[view\]'"):
+        LiveView(_config()).start()
+
+
+def test_a_host_with_blanks_is_refused():
+    with pytest.raises(ValueError, match="host"):
+        ViewConfig(host="127.0.0.1 ")
