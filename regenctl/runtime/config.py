@@ -12,6 +12,7 @@ Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl
     telemetry:  CSV path, rotation, flush interval, batch size
     logging:    level, format, destination
     daemon:     status socket, watchdog (``regenctl.runtime.service.daemon``)
+    view:       the live view, a Foxglove WebSocket server (``regenctl.runtime.view``; off)
 
 Every key has a type, unit, default, bounds and a description, declared once next to the code
 that uses it (``hal.params.param``); unknown keys are rejected; an error names the file, the key
@@ -31,6 +32,7 @@ from regenctl.runtime.control.lq import LQParams
 from regenctl.runtime.control.mapping import MAPPING_RULES
 from regenctl.runtime.control.model import SeatModel
 from regenctl.runtime.telemetry.writer import TelemetryConfig
+from regenctl.runtime.view import ViewConfig
 
 __all__ = [
     "Config",
@@ -236,6 +238,7 @@ class Config:
     telemetry: TelemetryConfig = section(TelemetryConfig)
     logging: LoggingConfig = section(LoggingConfig)
     daemon: DaemonConfig = section(DaemonConfig)
+    view: ViewConfig = section(ViewConfig, doc="live view for the Foxglove app (off by default)")
 
     @property
     def period_s(self) -> float:
@@ -341,6 +344,15 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
             raise ConfigError(
                 key, f"{path!r}: {what}", source if key != "--telemetry" else ""
             ) from None
+    if cfg.view.enabled:
+        import importlib.util
+
+        if importlib.util.find_spec("foxglove") is None:
+            raise ConfigError(
+                "view.enabled",
+                "the live view needs the Foxglove SDK: pip install 'regenctl[view]'",
+                source,
+            )
     hal = cfg.hal
     if "sim" in (hal.sensors, hal.rheostat) and hal.sim.excitation.kind == "replay":
         from hal.sim.excitation import ReplayError, ReplayExcitation

@@ -215,3 +215,30 @@ def test_without_the_sdk_the_view_says_how_to_get_it(monkeypatch):
 def test_a_host_with_blanks_is_refused():
     with pytest.raises(ValueError, match="host"):
         ViewConfig(host="127.0.0.1 ")
+
+
+def test_the_view_section_is_off_by_default_and_checked_like_every_section():
+    from hal.params import ConfigError
+    from regenctl.runtime.config import Config, parse_config
+
+    assert Config().view.enabled is False and Config().view.host == "127.0.0.1"
+    with pytest.raises(ConfigError, match=r"x\.yaml: view\.port: 70000 is above the maximum"):
+        parse_config({"view": {"port": 70000}}, "x.yaml")
+    with pytest.raises(ConfigError, match=r"view\.decimation: 0 is below the minimum 1"):
+        parse_config({"view": {"decimation": 0}}, "x.yaml")
+
+
+def test_check_config_refuses_an_enabled_view_without_the_sdk(monkeypatch):
+    import importlib.util
+
+    from hal.params import ConfigError
+    from regenctl.runtime.config import check_paths, parse_config
+
+    cfg = parse_config({"view": {"enabled": True}, "telemetry": {"enabled": False}})
+    check_paths(cfg, "x.yaml")  # the SDK is installed here
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "foxglove" else real(n, *a)
+    )
+    with pytest.raises(ConfigError, match=r"x\.yaml: view\.enabled: .*regenctl\[view\]"):
+        check_paths(cfg, "x.yaml")
