@@ -4,7 +4,8 @@ Commands:
     run            the daemon in real time (default config: the simulated seat, random road)
     simulate       the same loop in virtual time, as fast as it goes, with a summary
     evaluate       compare controllers on one seeded excitation (ISO 2631-1, Tables 3 and 4)
-    analyze        the same figures from a recorded telemetry CSV
+    analyze        the same figures from a recorded telemetry CSV (or its MDF4 / MCAP record)
+    export         a telemetry CSV as ASAM MDF4 or MCAP, the CAN trace of the run attached
     replay         re-run a recorded CAN trace (BLF, ASC, candump .log) through the controller
     plant          the bench's simulated seat in real time, behind CAN and a serial pty
     bound          the comfort bound: the clairvoyant optimum of the resistance sequence
@@ -54,7 +55,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run the daemon in real time"),
     "simulate": ("simulate", "run the loop in virtual time on the simulated seat"),
     "evaluate": ("evaluate", "compare controllers on one seeded excitation"),
-    "analyze": ("analyze", "ISO 2631-1 figures of a recorded telemetry CSV"),
+    "analyze": ("analyze", "ISO 2631-1 figures of a recorded telemetry CSV, MDF4 or MCAP"),
+    "export": ("export", "a telemetry record as ASAM MDF4 or MCAP (asammdf, CANape, Foxglove)"),
     "bound": ("bound", "comfort bound: the clairvoyant optimum of the resistance sequence"),
     "design": ("design", "H-infinity state feedback from the config's seat model (Eq. 20)"),
     "identify": ("identify", "identify Table 1/2 parameters from force-displacement test records"),

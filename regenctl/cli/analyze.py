@@ -1,4 +1,5 @@
-"""``regenctl analyze TELEMETRY.csv``: the ISO 2631-1 figures of a recorded run."""
+"""``regenctl analyze RECORD``: the ISO 2631-1 figures of a recorded run (the telemetry CSV, or
+its MDF4 / MCAP record made by ``regenctl export``)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ from regenctl.cli import common
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("telemetry", metavar="TELEMETRY.csv")
+    p.add_argument(
+        "telemetry", metavar="RECORD", help="telemetry CSV, or its .mf4 / .mcap (regenctl export)"
+    )
     common.add_config(
         p,
         "the config the run used, for the rheostat's degrees per Ohm "
