@@ -3,8 +3,10 @@
 ``create(role, params, ctx)`` is the registry's factory (``hal.registry``: backend ``can``):
 
 * ``sensors`` -> :class:`CanSensorSource`: each ``read()`` drains the frames that have arrived
-  (``recv(timeout=0)``, never waiting), checks them (DLC, CRC, alive counter, DBC range) and
-  returns the latest value of each channel with its health (see :mod:`hal.can.receiver`);
+  (``recv(timeout=0)``, never waiting), checks them (id format, DLC, CRC, the E2E checks of
+  :mod:`hal.can.e2e`, DBC range) and returns the latest value of each channel with its health
+  (see :mod:`hal.can.receiver`). A frame kind entering or leaving E2E INVALID is logged once
+  (``can_e2e_invalid`` with the reason, ``can_e2e_valid``);
 * ``rheostat`` -> :class:`CanRheostatDrive`: ``command_angle()`` sends ``RHEO_CMD`` (counter and
   CRC filled in); ``feedback()`` reports the measured angle of ``RHEO_STATUS``.
 
@@ -32,6 +34,7 @@ from typing import Any
 from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
 from hal.can.bus import CanLink
 from hal.can.codec import FrameCodec
+from hal.can.e2e import INVALID, E2EState
 from hal.can.params import CanParams
 from hal.can.receiver import ChannelReceiver
 
@@ -44,16 +47,28 @@ class CanSession:
         clock: time for freshness and recovery (the loop's clock).
         log: structlog-style logger or None.
         bus_factory: builds the python-can bus (default ``can.Bus``; tests inject failures).
+        rx_timestamps: judge E2E timing on the frames' receive time stamps (default: when the
+            clock is the wall clock; on a virtual clock the clock's time when drained).
     """
 
     def __init__(
-        self, params: CanParams, clock: Clock, log: Any = None, *, bus_factory: Any = None
+        self,
+        params: CanParams,
+        clock: Clock,
+        log: Any = None,
+        *,
+        bus_factory: Any = None,
+        rx_timestamps: bool | None = None,
     ) -> None:
         self.params = params
         self.clock = clock
         self.log = log
-        self.codec = FrameCodec.from_file(params.dbc)
+        self.codec = FrameCodec.from_file(params.dbc, params.e2e)
         self.receiver = ChannelReceiver(self.codec, params)
+        self._rx_frames = frozenset(self.receiver.frame_ids)
+        self._guards = tuple(self.codec.guards[fid] for fid in self.receiver.frame_ids)
+        self._e2e_seen: dict[int, E2EState] = {}
+        self._rx_stamped = bool(clock.realtime) if rx_timestamps is None else rx_timestamps
         ids = params.receive_ids or self.codec.ids_received_by(params.node)
         if not ids:
             raise HalInitError(
@@ -98,12 +113,50 @@ class CanSession:
         now = self.clock.now()
         frame = self.receiver.frame
         stamp = self.rx_stamp
+        # E2E timing on the frames' own receive time stamps (the kernel's), so frames drained
+        # together keep their spacing; on a virtual clock (tests) the clock's time instead
+        stamped = self._rx_stamped
+        changes = self._e2e_changes()
         for msg in msgs:
             if not msg.is_error_frame:
-                frame(msg.arbitration_id, msg.data, msg.dlc, now)
-                if not stamp >= msg.timestamp:  # also when stamp is NaN
-                    stamp = msg.timestamp
+                ts = msg.timestamp
+                frame(msg.arbitration_id, msg.data, msg.dlc, now, ts if stamped else now)
+                if not stamp >= ts:  # also when stamp is NaN
+                    stamp = ts
         self.rx_stamp = stamp
+        if self._e2e_changes() != changes:
+            self._log_e2e()
+
+    def _e2e_changes(self) -> int:
+        return sum(g.changes for g in self._guards)
+
+    def _log_e2e(self) -> None:
+        """Log each frame kind that entered or left INVALID since the last look (once per
+        change: an attack or a noisy bus does not flood the log)."""
+        for fid, guard in self.codec.guards.items():
+            state = guard.state
+            before = self._e2e_seen.get(fid)
+            if state == before:
+                continue
+            self._e2e_seen[fid] = state
+            if self.log is None or fid not in self._rx_frames:
+                continue
+            name = self.codec.frames[fid].name
+            st = guard.stats
+            if state == INVALID:
+                self.log.warning(
+                    "can_e2e_invalid",
+                    frame=name,
+                    frame_id=f"0x{fid:03X}",
+                    reason=guard.reason,
+                    conflicts=st.conflicts,
+                    wrong_sequence=st.wrong_sequence,
+                    early=st.early,
+                    rate_exceeded=st.rate_exceeded,
+                    corrupted=st.corrupted,
+                )
+            elif before == INVALID:
+                self.log.info("can_e2e_valid", frame=name, frame_id=f"0x{fid:03X}")
 
     def sent_command(self) -> None:
         """A command went out: record the time since the newest frame received before it."""
@@ -115,6 +168,7 @@ class CanSession:
     def diagnostics(self) -> dict[str, int | float | str]:
         d = self.link.diagnostics()
         d.update(self.codec.stats_dict())
+        d.update(self.codec.states_dict())
         st = self.receiver.rheostat_status
         d["rheostat_status"] = "none" if st is None else str(st)
         d.update(self.latency.summary())
@@ -237,12 +291,18 @@ def create(role: str, params: CanParams, ctx: Any) -> SensorSource | RheostatDri
     """Registry factory: the ``sensors`` or ``rheostat`` device of the ``hal.can`` section.
 
     ``ctx`` is a :class:`hal.registry.BuildContext`; both roles share ``ctx.shared["can"]``.
-    ``ctx.options["can.bus_factory"]`` may replace ``can.Bus`` (tests).
+    ``ctx.options["can.bus_factory"]`` may replace ``can.Bus`` (tests);
+    ``ctx.options["can.rx_timestamps"]`` forces E2E timing on (or off) the frames' own time
+    stamps (tests that feed time-stamped frames on a virtual clock).
     """
     session = ctx.shared.get("can")
     if session is None:
         session = CanSession(
-            params, ctx.clock, ctx.log, bus_factory=ctx.options.get("can.bus_factory")
+            params,
+            ctx.clock,
+            ctx.log,
+            bus_factory=ctx.options.get("can.bus_factory"),
+            rx_timestamps=ctx.options.get("can.rx_timestamps"),
         )
         ctx.shared["can"] = session
     if role == "sensors":

@@ -21,6 +21,10 @@ On socketcan the controller's own bus-off recovery is the kernel's: configure it
 ``ip link set can0 type can bitrate 500000 restart-ms 100``; re-opening the socket then finds a
 restarted controller. python-can's socketcan socket receives error frames (bus-off among them).
 
+Only classic data frames with 11-bit ids reach the caller (the DBC has no other kind): a 29-bit
+frame with the same number as a DBC frame, a CAN-FD frame or a remote frame is counted as
+``rx_other_format`` and dropped.
+
 Receive filters: the ids to accept are passed to python-can as ``can_filters`` when the interface
 filters in the kernel or hardware (it overrides ``BusABC._apply_filters``: socketcan, kvaser,
 vector, ...). For interfaces that filter in software (virtual, udp_multicast) the ids are
@@ -152,6 +156,7 @@ class CanLink:
         # counters
         self.rx_frames = 0
         self.rx_filtered = 0
+        self.rx_other_format = 0
         self.tx_frames = 0
         self.tx_errors = 0
         self.tx_timeouts = 0
@@ -297,8 +302,9 @@ class CanLink:
 
     # --- traffic ------------------------------------------------------------------------------
     def drain(self) -> list[can.Message]:
-        """Every frame waiting now (accepted ids and error frames), at most
-        ``max_frames_per_read``; never waits. Empty while the bus is down."""
+        """Every frame waiting now (classic 11-bit data frames of the accepted ids, and error
+        frames), at most ``max_frames_per_read``; never waits. Empty while the bus is down.
+        29-bit, CAN-FD and remote frames are counted (``rx_other_format``) and dropped."""
         if self.state != STATE_ACTIVE:
             if self.state == STATE_DOWN:
                 self._service()
@@ -356,6 +362,10 @@ class CanLink:
                         channel=self.params.channel,
                         error_frames=self.error_frames,
                     )
+            if msg.is_extended_id or msg.is_fd or msg.is_remote_frame:
+                # a 29-bit, CAN-FD or remote frame is no frame of the DBC, whatever its number
+                self.rx_other_format += 1
+                continue
             if soft and msg.arbitration_id not in ids:
                 self.rx_filtered += 1
                 continue
@@ -418,6 +428,7 @@ class CanLink:
             "channel": self.params.channel,
             "rx_frames": self.rx_frames,
             "rx_filtered": self.rx_filtered,
+            "rx_other_format": self.rx_other_format,
             "tx_frames": self.tx_frames,
             "tx_errors": self.tx_errors,
             "tx_timeouts": self.tx_timeouts,

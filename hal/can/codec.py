@@ -12,7 +12,10 @@ Every frame of ``config/seat.dbc`` carries, after AUTOSAR E2E profile 1:
 The signals themselves are packed and unpacked by cantools from the DBC (scaling, sign, byte
 order); this module only fills in the counter, computes the CRC over cantools' bytes and puts it
 into the CRC signal's byte, and checks both on receipt. A frame whose DLC differs from the DBC's
-length or whose CRC does not match is *corrupted* and discarded. A measured signal's raw value
+length or whose CRC does not match is *corrupted* and discarded. The counter, the payload and
+the receive time of each good frame then go through the E2E checks of its kind
+(:class:`hal.can.e2e.FrameGuard`: counter window, repetition, a second sender, timing, the
+NODATA / INIT / VALID / INVALID state). A measured signal's raw value
 32767 (its ``SNA`` choice in the DBC) means "signal not available"; a decoded value outside the
 signal's DBC ``[minimum, maximum]`` is *out of range*.
 
@@ -22,6 +25,7 @@ about 2.5 us (``strict=False``; the range is handled here) per frame, CRC about 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Mapping
@@ -32,6 +36,19 @@ import cantools
 from cantools.database.can import Message, Signal
 
 from hal.base import HalInitError
+from hal.can.e2e import (
+    CONFLICT,
+    CORRUPTED,
+    EARLY,
+    INVALID,
+    OK,
+    REPEATED,
+    UNKNOWN,
+    WRONG_SEQUENCE,
+    FrameGuard,
+    FrameStats,
+)
+from hal.can.params import CanE2EParams
 
 # --- CRC-8 SAE J1850 ---------------------------------------------------------------------------
 _POLY = 0x1D
@@ -70,28 +87,31 @@ def frame_crc(frame_id: int, data: bytes | bytearray, crc_byte: int) -> int:
 
 
 # --- frame descriptions ------------------------------------------------------------------------
-#: Result of :meth:`FrameCodec.decode` for a frame that passed every check.
-OK = 0
-#: The frame's DLC is not the DBC length, or its CRC does not match (or cantools refused it).
-CORRUPTED = 1
-#: The counter did not advance: a repeated frame, its values are not fresh.
-REPEATED = 2
-#: The id is not one this codec decodes.
-UNKNOWN = 3
+# The verdicts of :meth:`FrameCodec.decode` (defined with the E2E checks, re-exported here).
+__all__ = [
+    "CONFLICT",
+    "CORRUPTED",
+    "EARLY",
+    "OK",
+    "REPEATED",
+    "UNKNOWN",
+    "WRONG_SEQUENCE",
+    "FrameCodec",
+    "FrameSpec",
+    "FrameStats",
+    "SignalSpec",
+    "crc8_j1850",
+    "frame_crc",
+    "in_range",
+    "is_classic_standard",
+    "load_dbc",
+]
 
 
-@dataclass
-class FrameStats:
-    """Counters of one frame id (plain ints, readable from another thread)."""
-
-    received: int = 0  # frames with this id that arrived (good or bad)
-    valid: int = 0  # passed DLC, CRC and counter checks
-    lost: int = 0  # frames missed, from counter jumps (a jump of k counts k - 1)
-    repeated: int = 0  # counter unchanged
-    corrupted: int = 0  # DLC or CRC wrong, or undecodable
-    out_of_range: int = 0  # valid frames with a signal outside its DBC range (or SNA)
-    timeouts: int = 0  # times the frame went older than its freshness timeout
-    last_counter: int = -1  # -1: none yet (or resynchronising after a timeout)
+def is_classic_standard(msg: Any) -> bool:
+    """True for a classic CAN data frame with an 11-bit id: the only kind in the DBC. A
+    29-bit frame, a CAN-FD frame or a remote frame with the same number is another frame."""
+    return not (msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame)
 
 
 @dataclass
@@ -189,9 +209,24 @@ def _frame_spec(msg: Message) -> FrameSpec:
 
 def load_dbc(path: str | os.PathLike[str]) -> cantools.database.can.Database:
     """Load a DBC file (strict: overlapping signals are an error). Relative paths resolve
-    against the current directory. Raises HalInitError."""
+    against the current directory. Raises HalInitError.
+
+    A file already loaded, unchanged since (same path, size and modification time), is not
+    parsed again (cantools takes tens of ms; the database is only read afterwards)."""
+    name = os.fspath(path)
     try:
-        db = cantools.database.load_file(os.fspath(path), database_format="dbc", strict=True)
+        st = os.stat(name)
+    except OSError:
+        st = None
+    if st is not None:
+        return _load_dbc(os.path.abspath(name), st.st_size, st.st_mtime_ns)
+    return _load_dbc(name, -1, -1)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_dbc(path: str, size: int, mtime_ns: int) -> cantools.database.can.Database:
+    try:
+        db = cantools.database.load_file(path, database_format="dbc", strict=True)
     except FileNotFoundError:
         raise HalInitError(
             f"DBC file {os.fspath(path)!r} not found (relative paths resolve against the "
@@ -210,8 +245,9 @@ class FrameCodec:
     anywhere.
     """
 
-    def __init__(self, db: cantools.database.can.Database) -> None:
+    def __init__(self, db: cantools.database.can.Database, e2e: CanE2EParams | None = None) -> None:
         self.db = db
+        self.e2e = e2e if e2e is not None else CanE2EParams()
         self.frames: dict[int, FrameSpec] = {}
         for msg in db.messages:
             if msg.is_extended_frame or msg.is_fd or msg.is_container:
@@ -221,13 +257,18 @@ class FrameCodec:
             self.frames[msg.frame_id] = _frame_spec(msg)
         self.by_name: dict[str, FrameSpec] = {f.name: f for f in self.frames.values()}
         self.stats: dict[int, FrameStats] = {fid: FrameStats() for fid in self.frames}
+        #: the E2E checks and state of each frame kind (:mod:`hal.can.e2e`)
+        self.guards: dict[int, FrameGuard] = {
+            fid: FrameGuard(spec.cycle_time_s, self.e2e, self.stats[fid])
+            for fid, spec in self.frames.items()
+        }
         self._tx_counter: dict[int, int] = dict.fromkeys(self.frames, 0)
         #: Frames with an id not in the DBC.
         self.unknown: int = 0
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> FrameCodec:
-        return cls(load_dbc(path))
+    def from_file(cls, path: str | os.PathLike[str], e2e: CanE2EParams | None = None) -> FrameCodec:
+        return cls(load_dbc(path), e2e)
 
     def frame(self, name_or_id: str | int) -> FrameSpec:
         """The frame named (or with id) ``name_or_id``; KeyError otherwise."""
@@ -292,51 +333,59 @@ class FrameCodec:
         return fid, payload
 
     # --- decode -----------------------------------------------------------------------------
-    def decode(
+    def unpack(
         self, frame_id: int, data: bytes | bytearray, dlc: int | None = None
     ) -> tuple[int, dict[str, Any] | None]:
-        """Check and decode one received frame, updating its counters.
-
-        Returns ``(status, values)``: ``(OK, {signal: value})`` for a good frame (a value may be
-        a string, the SNA choice; range checks are the caller's, see :meth:`in_range`);
-        ``(REPEATED, values)`` when the counter did not advance; ``(CORRUPTED, None)``;
-        ``(UNKNOWN, None)``. Never raises for any bytes.
-        """
+        """Check the DLC and CRC of one frame and decode it, without the E2E state: ``(OK,
+        values)``, ``(CORRUPTED, None)`` or ``(UNKNOWN, None)``. Never raises for any bytes."""
         spec = self.frames.get(frame_id)
         if spec is None:
-            self.unknown += 1
             return UNKNOWN, None
-        st = self.stats[frame_id]
-        st.received += 1
         n = len(data)
         if n != spec.length or (dlc is not None and dlc != n):
-            st.corrupted += 1
             return CORRUPTED, None
         if data[spec.crc_byte] != frame_crc(frame_id, data, spec.crc_byte):
-            st.corrupted += 1
             return CORRUPTED, None
         try:
             values = spec.message.decode(bytes(data), decode_choices=True)
         except Exception:  # cantools DecodeError and anything odd: the frame is unusable
-            st.corrupted += 1
             return CORRUPTED, None
-        counter = int(values[spec.counter_signal])
-        last = st.last_counter
-        st.last_counter = counter
-        if last >= 0:
-            delta = (counter - last) & 0x0F
-            if delta == 0:
-                st.repeated += 1
-                return REPEATED, values
-            st.lost += delta - 1
-        st.valid += 1
         return OK, values
 
-    def resync(self, frame_id: int) -> None:
-        """Forget the expected counter of a frame (after a timeout the next one starts anew)."""
-        st = self.stats.get(frame_id)
-        if st is not None:
-            st.last_counter = -1
+    def decode(
+        self,
+        frame_id: int,
+        data: bytes | bytearray,
+        dlc: int | None = None,
+        t_rx: float = math.nan,
+    ) -> tuple[int, dict[str, Any] | None]:
+        """Check and decode one received classic 11-bit frame, with the E2E checks of its kind.
+
+        ``t_rx`` is its receive time stamp, s (NaN: no timing check). Returns ``(verdict,
+        values)``: ``(OK, {signal: value})`` for a frame that passed every check (a value may be
+        a string, the SNA choice; range checks are the caller's, see :func:`in_range`; whether
+        the kind is usable is ``guards[frame_id].state``); ``(REPEATED, values)`` when counter
+        and payload did not change; ``(CONFLICT | WRONG_SEQUENCE | EARLY, values)`` for a
+        frame one sender could not have sent; ``(CORRUPTED, None)``; ``(UNKNOWN, None)``.
+        Never raises for any bytes.
+        """
+        guard = self.guards.get(frame_id)
+        if guard is None:
+            self.unknown += 1
+            return UNKNOWN, None
+        guard.stats.received += 1
+        status, values = self.unpack(frame_id, data, dlc)
+        if status != OK or values is None:
+            guard.corrupted(t_rx)
+            return CORRUPTED, None
+        counter = int(values[self.frames[frame_id].counter_signal])
+        return guard.check(counter, bytes(data), t_rx), values
+
+    def expire(self, frame_id: int) -> None:
+        """The frame kind timed out: the next frame starts a new reference (E2E NODATA)."""
+        guard = self.guards.get(frame_id)
+        if guard is not None:
+            guard.expire()
 
     def next_counter(self, name_or_id: str | int) -> int:
         """The alive counter the next :meth:`encode` of this frame will use."""
@@ -347,8 +396,20 @@ class FrameCodec:
         for fid in self._tx_counter:
             self._tx_counter[fid] = 0
 
+    def states_dict(self) -> dict[str, str]:
+        """The E2E state of each frame kind: ``<FRAME>.e2e`` -> ``NODATA``, ``INIT``, ``VALID``
+        or ``INVALID`` (with the reason after INVALID: ``INVALID conflict``)."""
+        out: dict[str, str] = {}
+        for fid, guard in self.guards.items():
+            state = guard.state.name
+            if guard.state == INVALID and guard.reason:
+                state = f"{state} {guard.reason}"
+            out[f"{self.frames[fid].name}.e2e"] = state
+        return out
+
     def stats_dict(self) -> dict[str, int]:
-        """Flat counters for diagnostics: ``<FRAME>.<counter>``, plus ``unknown_id``."""
+        """Flat counters for diagnostics: ``<FRAME>.<counter>``, plus ``unknown_id`` (E2E states
+        are in :meth:`states`)."""
         out: dict[str, int] = {"unknown_id": self.unknown}
         for fid, st in self.stats.items():
             name = self.frames[fid].name
@@ -356,6 +417,11 @@ class FrameCodec:
             out[f"{name}.lost"] = st.lost
             out[f"{name}.repeated"] = st.repeated
             out[f"{name}.corrupted"] = st.corrupted
+            out[f"{name}.wrong_sequence"] = st.wrong_sequence
+            out[f"{name}.conflicts"] = st.conflicts
+            out[f"{name}.early"] = st.early
+            out[f"{name}.rate_exceeded"] = st.rate_exceeded
+            out[f"{name}.invalid_episodes"] = st.invalid_episodes
             out[f"{name}.out_of_range"] = st.out_of_range
             out[f"{name}.timeouts"] = st.timeouts
         return out

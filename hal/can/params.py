@@ -81,6 +81,67 @@ class CanTimeoutsParams:
 
 
 @dataclass(frozen=True)
+class CanE2EParams:
+    """End-to-end checks of each received frame kind (after AUTOSAR E2E profiles 1 and 2).
+
+    A frame kind is one DBC frame (arbitration id, 11-bit, classic CAN, its DBC length). Its
+    counter must advance as one sender's would: by 1 to ``max_delta_counter`` per frame, never
+    faster than the frame's DBC cycle time allows, never repeating with other contents. See
+    :mod:`hal.can.e2e` for the states (NODATA, INIT, VALID, INVALID) and the verdicts.
+    """
+
+    max_delta_counter: int = param(
+        3,
+        doc="largest accepted alive-counter step between two frames of one kind (1 + frames "
+        "lost; AUTOSAR MaxDeltaCounter); a larger step within the timeout is a wrong sequence",
+        lo=1,
+        hi=14,
+    )
+    early_ratio: float = param(
+        0.5,
+        doc="a frame whose counter advanced by 1 arriving sooner than this fraction of its DBC "
+        "cycle time after the last accepted one is early and discarded: one sender cannot send "
+        "it then (0: no timing check)",
+        lo=0.0,
+        hi=0.95,
+    )
+    init_frames: int = param(
+        2,
+        doc="consecutive good frames before a frame kind is VALID at start and after a "
+        "timeout (the first one sets the reference counter)",
+        lo=1,
+        hi=1000,
+    )
+    recovery_frames: int = param(
+        10,
+        doc="consecutive good frames before an INVALID frame kind is VALID again",
+        lo=1,
+        hi=10000,
+    )
+    window: int = param(
+        10,
+        doc="frames of one kind over which errors are counted (AUTOSAR WindowSize); this many "
+        "frames within window - 2 cycle times are more than one sender sends (INVALID)",
+        lo=3,
+        hi=1000,
+    )
+    max_errors: int = param(
+        2,
+        doc="corrupted frames (CRC, DLC) tolerated within the window; one more makes the kind "
+        "INVALID. A counter repeated with other contents, a wrong sequence or too many frames "
+        "make it INVALID at once (a second sender)",
+        lo=0,
+        hi=999,
+    )
+
+    def __post_init__(self) -> None:
+        require(
+            self.max_errors < self.window,
+            f"max_errors ({self.max_errors}) must be below window ({self.window})",
+        )
+
+
+@dataclass(frozen=True)
 class CanParams:
     """The CAN bus and the frames on it."""
 
@@ -117,6 +178,7 @@ class CanParams:
     )
     signals: CanSignalsParams = section(CanSignalsParams, doc="DBC signal of each channel")
     timeouts: CanTimeoutsParams = section(CanTimeoutsParams, doc="freshness timeout per channel")
+    e2e: CanE2EParams = section(CanE2EParams, doc="end-to-end checks of each received frame kind")
     recovery_interval_s: float = param(
         1.0,
         unit="s",

@@ -6,8 +6,13 @@ time of its frame. :meth:`ChannelReceiver.sample` turns that into a :class:`hal.
 given time:
 
 * a channel whose last valid frame is older than its timeout (or that never had one) is
-  ``STALE``; its value is the last one received (NaN if none). A lost, repeated or corrupted frame
-  does not refresh the channel, so a run of them makes it stale once the timeout passes;
+  ``STALE``; its value is the last one received (NaN if none). A lost, repeated, early or
+  corrupted frame does not refresh the channel, so a run of them makes it stale once the timeout
+  passes;
+* the E2E state of the frame kind that carries the channel (:mod:`hal.can.e2e`) comes next: a
+  kind in ``INIT`` (not yet confirmed by ``e2e.init_frames`` good frames) makes its channels
+  ``STALE``; a kind in ``INVALID`` (a second sender, a wrong sequence, too many errors) makes
+  them ``INVALID``, whatever their last value, until ``e2e.recovery_frames`` good frames;
 * a channel configured ``absent`` is ``MISSING`` (value NaN);
 * a value outside the signal's DBC range is ``OUT_OF_RANGE`` (the value is kept);
 * SNA (signal not available), or a rheostat status ``SENSOR_FAULT`` for the angle, is ``INVALID``
@@ -24,6 +29,7 @@ from typing import Any
 
 from hal.base import CHANNELS, Health, Sample
 from hal.can.codec import OK, FrameCodec, FrameSpec, SignalSpec, in_range
+from hal.can.e2e import INIT, INVALID, FrameGuard
 from hal.can.params import CanParams
 
 _NAN = math.nan
@@ -62,13 +68,8 @@ class ChannelReceiver:
         self._frame_timeout: dict[int, float] = {
             fid: min(self._timeout[i] for i, _ in chans) for fid, chans in self._by_frame.items()
         }
-        # a 4-bit counter tells how many frames were lost only while fewer than 16 were: after
-        # a longer gap (15 cycle times, or the timeout if the DBC gives no cycle time) the
-        # sequence starts anew instead of counting a wrapped jump
-        self._resync_gap: dict[int, float] = {}
-        for fid in self._by_frame:
-            cycle = codec.frames[fid].cycle_time_s
-            self._resync_gap[fid] = 15.0 * cycle if cycle else self._frame_timeout[fid]
+        #: the E2E guard of the frame carrying each channel
+        self._guard: list[FrameGuard] = [codec.guards[fid] for fid in self._frame_of]
         self._frame_t: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
         self._frame_stale: dict[int, bool] = dict.fromkeys(self._by_frame, True)
         self._value = [_NAN] * _N
@@ -81,12 +82,23 @@ class ChannelReceiver:
         """Ids of the frames carrying channels."""
         return tuple(sorted(self._by_frame))
 
-    def frame(self, frame_id: int, data: bytes | bytearray, dlc: int | None, t_s: float) -> int:
-        """Take one received frame (any id, any bytes; never raises). Returns the codec status."""
+    def frame(
+        self,
+        frame_id: int,
+        data: bytes | bytearray,
+        dlc: int | None,
+        t_s: float,
+        t_rx: float | None = None,
+    ) -> int:
+        """Take one received classic 11-bit data frame (any id, any bytes; never raises).
+
+        ``t_s`` is the time it is taken at on the freshness clock (the loop's), ``t_rx`` its
+        receive time stamp for the E2E timing checks (default ``t_s``). Returns the codec's
+        verdict."""
         chans = self._by_frame.get(frame_id)
-        if chans is not None and t_s - self._frame_t[frame_id] > self._resync_gap[frame_id]:
-            self.codec.resync(frame_id)
-        status, values = self.codec.decode(frame_id, data, dlc)
+        if chans is not None and t_s - self._frame_t[frame_id] > self._frame_timeout[frame_id]:
+            self.codec.expire(frame_id)
+        status, values = self.codec.decode(frame_id, data, dlc, t_s if t_rx is None else t_rx)
         if status != OK or values is None or chans is None:
             return status
         self.last_rx_s = t_s
@@ -122,12 +134,18 @@ class ChannelReceiver:
             if not self._frame_stale[fid] and now - t > self._frame_timeout[fid]:
                 self._frame_stale[fid] = True
                 self.codec.stats[fid].timeouts += 1
+                self.codec.expire(fid)
 
     def health(self, index: int, now: float) -> Health:
         """Health of channel ``index`` (of :data:`hal.base.CHANNELS`) at ``now``."""
         if index in self._absent:
             return _MISSING
         if now - self._t[index] > self._timeout[index]:
+            return _STALE
+        state = self._guard[index].state
+        if state == INVALID:
+            return _INVALID
+        if state == INIT:
             return _STALE
         return self._quality[index]
 

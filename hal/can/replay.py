@@ -27,7 +27,7 @@ from typing import Any
 import can
 
 from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
-from hal.can.codec import OK, FrameCodec
+from hal.can.codec import OK, FrameCodec, is_classic_standard
 from hal.can.params import CanParams
 from hal.can.receiver import ChannelReceiver
 
@@ -60,7 +60,7 @@ class TraceSensorSource(SensorSource):
         self.clock = clock
         self.lead_s = float(lead_s)
         self.on_end = on_end
-        self.codec = FrameCodec.from_file(params.dbc)
+        self.codec = FrameCodec.from_file(params.dbc, params.e2e)
         self.receiver = ChannelReceiver(self.codec, params)
         self._ids = frozenset(params.receive_ids or self.codec.ids_received_by(params.node))
         cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
@@ -135,7 +135,7 @@ class TraceSensorSource(SensorSource):
             self.frames_read += 1
             t = msg.timestamp + self._offset
             self.last_ts = msg.timestamp
-            if not msg.is_error_frame and not msg.is_remote_frame:
+            if is_classic_standard(msg):
                 fid = msg.arbitration_id
                 if fid in self._ids:
                     frame(fid, msg.data, msg.dlc, t)
@@ -150,7 +150,7 @@ class TraceSensorSource(SensorSource):
         return self.receiver.sample(now)
 
     def _recorded_command(self, msg: can.Message, t: float) -> None:
-        status, values = self._cmd_codec.decode(msg.arbitration_id, msg.data, msg.dlc)
+        status, values = self._cmd_codec.unpack(msg.arbitration_id, msg.data, msg.dlc)
         if status == OK and values is not None:
             v = values.get(self._cmd_signal)
             if isinstance(v, (int, float)):

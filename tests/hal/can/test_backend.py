@@ -42,6 +42,12 @@ class Rig:
         self.sensors.open()
         self.drive.open()
 
+    def start(self) -> None:
+        """Two periods: the first frames set the E2E reference, the second confirm it
+        (``e2e.init_frames``)."""
+        self.step()
+        assert self.step().healthy
+
     def step(self, publish: bool = True, **overrides: float):
         """One 10 ms period: the clock advances, the node publishes, the daemon reads."""
         self.clock.advance(PERIOD)
@@ -61,6 +67,7 @@ class Rig:
 @pytest.fixture
 def rig():
     r = Rig(make_params())
+    r.start()
     yield r
     r.close()
 
@@ -118,6 +125,9 @@ def test_never_received_is_stale_and_absent_is_missing() -> None:
         assert s.channel_health("deflection") == Health.STALE
         assert math.isnan(s.deflection_m)
         assert s.channel_health("current") == Health.MISSING
+        s = r.step()  # the first frame sets the reference: not confirmed yet
+        assert s.channel_health("deflection") == Health.STALE
+        assert s.deflection_m == pytest.approx(-0.0151, abs=1e-5)
         s = r.step()
         assert s.channel_health("deflection") == Health.OK
         assert s.channel_health("voltage") == Health.MISSING and math.isnan(s.voltage_v)
@@ -133,7 +143,8 @@ def test_late_frames_make_every_channel_stale_then_healthy_again(rig: Rig) -> No
     assert all(h == Health.STALE for h in s.health)
     assert s.deflection_m == pytest.approx(-0.0151, abs=1e-5)  # the last value is kept
     assert rig.drive.feedback()[1] == Health.STALE
-    assert rig.step().healthy
+    assert not rig.step().healthy  # after a timeout, a new reference ...
+    assert rig.step().healthy  # ... confirmed by the next frame
     d = rig.sensors.diagnostics()
     for frame in ("LASER_DEFLECTION", "IMU_ACCEL", "LOAD_POWER", "RHEO_STATUS"):
         assert d[f"{frame}.timeouts"] == 1
@@ -146,8 +157,8 @@ def test_lost_frames_are_counted_and_a_long_gap_is_stale(rig: Rig) -> None:
     seen = [rig.step().channel_health("deflection") for _ in range(5)]
     assert seen[:2] == [Health.OK, Health.OK]  # one or two lost frames pass
     assert seen[3:] == [Health.STALE, Health.STALE]
-    s = rig.step()
-    assert s.healthy
+    assert rig.step().channel_health("deflection") == Health.STALE  # a new reference
+    assert rig.step().healthy
     d = rig.sensors.diagnostics()
     assert d["LASER_DEFLECTION.lost"] == 5
     assert d["IMU_ACCEL.lost"] == 0
@@ -160,9 +171,11 @@ def test_repeated_counters_do_not_refresh_and_are_counted(rig: Rig) -> None:
     assert seen[-1].channel_health("seat_acc") == Health.STALE
     assert seen[-1].channel_health("base_acc") == Health.STALE
     assert seen[-1].channel_health("deflection") == Health.OK
+    assert not rig.step().healthy  # timed out: a new reference, then confirmed
     assert rig.step().healthy
     d = rig.sensors.diagnostics()
     assert d["IMU_ACCEL.repeated"] == 6 and d["IMU_ACCEL.lost"] == 0
+    assert d["IMU_ACCEL.invalid_episodes"] == 0  # a frozen sender is stale, not a spoof
 
 
 @pytest.mark.parametrize("fault", ["corrupt", "truncate"])
@@ -173,10 +186,15 @@ def test_corrupted_frames_are_discarded_counted_then_healthy(rig: Rig, fault: st
     assert seen[-1].channel_health("current") == Health.STALE
     assert seen[-1].channel_health("voltage") == Health.STALE
     assert seen[-1].channel_health("seat_acc") == Health.OK
-    assert rig.step().healthy
+    # 3 errors among the last 10 frames (e2e.max_errors 2): INVALID, and e2e.recovery_frames
+    # good frames make it VALID again
+    recovery = [rig.step().channel_health("current") for _ in range(10)]
+    assert recovery == [Health.INVALID] * 9 + [Health.OK]
     d = rig.sensors.diagnostics()
     assert d["LOAD_POWER.corrupted"] == 6
-    assert d["LOAD_POWER.received"] == 8
+    assert d["LOAD_POWER.received"] == 3 + 6 + 10
+    assert d["LOAD_POWER.invalid_episodes"] == 1
+    assert d["LOAD_POWER.e2e"] == "VALID"
 
 
 def test_out_of_range_and_sna_values(rig: Rig) -> None:
@@ -214,7 +232,7 @@ def test_freshness_timeout_is_per_channel() -> None:
     )
     r = Rig(params)
     try:
-        assert r.step().healthy
+        r.start()
         s = r.step(publish=False)
         assert s.channel_health("deflection") == Health.OK
         s = r.step(publish=False)
@@ -224,7 +242,15 @@ def test_freshness_timeout_is_per_channel() -> None:
         r.close()
 
 
-def test_frame_arrival_to_command_latency_is_recorded(rig: Rig) -> None:
+def test_frame_arrival_to_command_latency_is_recorded() -> None:
+    rig = Rig(make_params())
+    try:
+        _latency_is_recorded(rig)
+    finally:
+        rig.close()
+
+
+def _latency_is_recorded(rig: Rig) -> None:
     d = rig.drive.diagnostics()
     assert d["rx_to_tx_n"] == 0 and math.isnan(d["rx_to_tx_p50_us"])
     rig.drive.command_angle(10.0)  # no frame before it: nothing to measure

@@ -99,6 +99,15 @@ def setup():
     sensors.close()
 
 
+def _feed_confirmed(bus: FakeBus, tx: FrameCodec, clock: VirtualClock, sensors) -> None:
+    """Two sets of the four sensor frames a period apart, the first read at once: the E2E
+    reference and its confirmation (``e2e.init_frames``), so the next read is healthy."""
+    _feed(bus, tx)
+    sensors.read()
+    clock.advance(0.01)
+    _feed(bus, tx)
+
+
 def _feed(bus: FakeBus, tx: FrameCodec) -> None:
     for name, values in (
         ("LASER_DEFLECTION", {"Deflection": 0.01}),
@@ -119,7 +128,7 @@ def _recover(factory: Factory, clock: VirtualClock, sensors, interval: float = 0
 
 def test_receive_error_is_logged_once_and_the_bus_reopened(setup) -> None:
     factory, clock, log, sensors, drive, tx = setup
-    _feed(factory.bus, tx)
+    _feed_confirmed(factory.bus, tx, clock, sensors)
     assert sensors.read().healthy
     first = factory.bus
     first.fail_recv = True
@@ -138,8 +147,11 @@ def test_receive_error_is_logged_once_and_the_bus_reopened(setup) -> None:
     assert "can_bus_recovered" not in log.names()  # not before a frame came through
     clock.advance(0.01)
     _feed(factory.bus, tx)
-    assert sensors.read().healthy
+    sensors.read()  # a new E2E reference after the outage ...
     assert log.names().count("can_bus_recovered") == 1
+    clock.advance(0.01)
+    _feed(factory.bus, tx)
+    assert sensors.read().healthy  # ... confirmed by the next frames
     drive.command_angle(10.0)
     assert len(factory.bus.sent) == 1
     d = sensors.diagnostics()
@@ -208,7 +220,7 @@ def test_a_reopened_bus_that_fails_again_is_the_same_episode(setup) -> None:
     assert len(factory.buses) == 4
     assert log.names().count("can_bus_error") == 1
     _recover(factory, clock, sensors)
-    _feed(factory.bus, tx)
+    _feed_confirmed(factory.bus, tx, clock, sensors)
     assert sensors.read().healthy
     d = sensors.diagnostics()
     assert d["error_episodes"] == 1 and d["reopens"] == 4
@@ -230,13 +242,13 @@ def test_bus_off_error_frame_reopens_the_bus(setup) -> None:
 
 
 def test_other_error_frames_are_counted_and_logged_once_per_episode(setup) -> None:
-    factory, _clock, log, sensors, _drive, tx = setup
+    factory, clock, log, sensors, _drive, tx = setup
     for _ in range(3):
         factory.bus.inbox.append(
             can.Message(arbitration_id=0x04, is_error_frame=True, is_extended_id=False)
         )
     sensors.read()
-    _feed(factory.bus, tx)
+    _feed_confirmed(factory.bus, tx, clock, sensors)
     assert sensors.read().healthy
     assert sensors.diagnostics()["error_frames"] == 3
     assert sensors.diagnostics()["bus_state"] == "active"

@@ -146,7 +146,7 @@ def test_counter_jumps_count_lost_frames_and_a_repeat_is_not_fresh(codec: FrameC
     assert statuses == [OK, OK, OK, REPEATED, OK, OK]
     st = rx.stats[0x130]
     assert (st.lost, st.repeated, st.valid, st.received) == (2 + 1, 1, 5, 6)
-    rx.resync(0x130)  # after a timeout the next frame starts a new sequence
+    rx.expire(0x130)  # after a timeout the next frame starts a new sequence
     assert rx.decode(*frames[2])[0] == OK
     assert st.lost == 3
 

@@ -2,7 +2,8 @@
 
 Run for ``FUZZ_EXAMPLES`` examples (300; ``make test`` runs it as part of the suite). Asserts no
 exception escapes ``read()``, ``read()`` returns (the test has a timeout), and every frame is
-accounted for: filtered by id, or counted for its frame as valid, repeated or corrupted.
+accounted for: filtered by id, or counted for its frame as valid, repeated, corrupted, or one
+of the E2E verdicts (wrong sequence, conflict, early).
 """
 
 from __future__ import annotations
@@ -94,7 +95,14 @@ def test_random_frames_never_escape_read_and_are_all_counted(
         for fid in SENSOR_IDS:
             name = _TX.frames[fid].name
             st_ = sensors.session.codec.stats[fid]
-            assert st_.received == st_.valid + st_.repeated + st_.corrupted
+            assert st_.received == (
+                st_.valid
+                + st_.repeated
+                + st_.corrupted
+                + st_.wrong_sequence
+                + st_.conflicts
+                + st_.early
+            )
             assert d[f"{name}.received"] == st_.received
             total += st_.received
         assert total == len(wanted)

@@ -70,7 +70,10 @@ def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
     sensors.open()
     drive.open()
     try:
-        publish()
+        publish()  # the E2E reference of each frame ...
+        sensors.read()
+        clock.advance(PERIOD)
+        publish()  # ... and its confirmation: the first cycle is healthy
         result = loop.run(4.0)
     finally:
         drive.close()
@@ -79,7 +82,10 @@ def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
     assert result.cycles == 400 and result.missed_deadlines == 0
     fault = [s for s in snaps[150:175] if s.branch == Branch.FAIL_SAFE]
     assert len(fault) >= 15
-    assert all(s.health[1] == Health.STALE for s in fault)
+    # stale once the timeout passed; then INVALID (20 corrupted frames are more than the E2E
+    # window tolerates) until e2e.recovery_frames good frames
+    assert all(s.health[1] in (Health.STALE, Health.INVALID) for s in fault)
+    assert {s.health[1] for s in fault} == {Health.STALE, Health.INVALID}
     before = snaps[50:150]
     after = snaps[200:]
     assert not any(s.branch == Branch.FAIL_SAFE for s in before + after)

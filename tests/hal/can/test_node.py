@@ -143,12 +143,12 @@ def test_skip_leaves_a_counter_gap_counted_as_lost(node_and_peer) -> None:
     node, peer = node_and_peer
     rx = FrameCodec.from_file(DBC)
     node.publish(**VALUES)
-    node.inject("LASER_DEFLECTION", "skip", count=3)
-    for _ in range(4):
+    node.inject("LASER_DEFLECTION", "skip", count=2)  # a step of 3: e2e.max_delta_counter
+    for _ in range(3):
         node.publish(**VALUES)
     ids = [m.arbitration_id for m in _drain(peer) if rx.decode(m.arbitration_id, m.data)[0] == OK]
     assert ids.count(0x110) == 2
-    assert rx.stats[0x110].lost == 3
+    assert rx.stats[0x110].lost == 2
 
 
 def test_inject_rejects_unknown_fault(params: CanParams) -> None:

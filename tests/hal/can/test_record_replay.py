@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import can
@@ -94,15 +95,17 @@ def test_replay_steps_through_the_trace_in_trace_time(tmp_path: Path, suffix: st
         drive.command_angle(12.0)
         clock.advance(0.01)
     src.close()
-    # the first read already has every channel; values follow the trace period by period
-    assert samples[0].healthy
+    # the first read has every channel's first frame (the E2E reference: not confirmed yet,
+    # so stale), the second its next; values follow the trace period by period
+    assert samples[0].health == (Health.STALE,) * 6
     assert samples[0].deflection_m == pytest.approx(0.0, abs=1e-5)
     assert samples[10].deflection_m == pytest.approx(0.010, abs=1e-5)
-    assert all(s.healthy for s in samples[:40])
-    # the 60 ms recording gap: stale after the 30 ms timeout, healthy again after
+    assert all(s.healthy for s in samples[1:40])
+    # the 60 ms recording gap: stale after the 30 ms timeout, a new reference after it, then
+    # healthy again
     gap_health = [s.channel_health("deflection") for s in samples[40:48]]
     assert Health.STALE in gap_health
-    assert samples[48].healthy
+    assert not samples[46].healthy and samples[47].healthy
     assert samples[71].healthy  # one corrupted power frame does not outlast the timeout
     assert ended == [1] and src.finished
     # after the end of the trace the channels age
@@ -144,7 +147,10 @@ def test_live_recording_replays_to_the_same_values(tmp_path: Path) -> None:
     path = tmp_path / "live.blf"
     rig = Rig(make_params(record_path=str(path)))
     try:
-        live = [rig.step(deflection_m=0.002 * k).deflection_m for k in range(5)]
+        live = []
+        for k in range(5):  # 10 ms apart in wall time too: the trace's E2E timing is real
+            live.append(rig.step(deflection_m=0.002 * k).deflection_m)
+            time.sleep(0.01)
         rig.node.inject("LOAD_POWER", "corrupt")
         rig.step(deflection_m=0.0123)
     finally:

@@ -51,6 +51,10 @@ def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
         node.publish(**VALUES)
         if node.send_failures:
             pytest.skip(f"multicast send refused: {node.diagnostics()['last_error']}")
+        # the first set is the E2E reference, the next one a period later confirms it
+        assert _wait(lambda: sensors.read() and sensors.session.codec.stats[0x140].valid)
+        clock.advance(0.01)
+        node.publish(**VALUES)
         sample = _wait(lambda: (s := sensors.read()).healthy and s)
         assert sample, f"no frames arrived: {sensors.diagnostics()}"
         assert sample.deflection_m == pytest.approx(VALUES["deflection_m"], abs=1e-5)
