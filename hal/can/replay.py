@@ -13,6 +13,16 @@ did on the vehicle.
 :class:`RecordingDrive` takes the replayed controller's commands and keeps them (time, angle);
 the trace's own rheostat commands (``RHEO_CMD`` frames recorded from the vehicle's daemon) are
 kept by the source in :attr:`TraceSensorSource.recorded_commands` for comparison.
+
+A trace is hostile input, read bounded (:class:`TraceTimes`): every time stamp finite, the
+first not negative, each not earlier than the one before by more than
+:data:`BACKWARD_TOLERANCE_S` (a frame within it is taken at the previous one's time), no gap
+over :data:`MAX_GAP_S` and no span over :data:`MAX_SPAN_S`. A bad first frame is an init
+error; a bad later one ends the trace there with the reason in :attr:`TraceSensorSource.error`
+(as a file damaged part-way does). A binary trace cut short is reported too: a BLF whose header
+announces more bytes than the file holds (or whose header was never finalised), an ASC without
+its closing ``End TriggerBlock``; the readable frames are replayed and the reason is kept in
+:attr:`TraceSensorSource.error` once the trace ends.
 """
 
 from __future__ import annotations
@@ -30,6 +40,103 @@ from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sam
 from hal.can.codec import OK, FrameCodec, is_classic_standard
 from hal.can.params import CanParams
 from hal.can.receiver import ChannelReceiver
+
+#: A frame may be this much earlier than the one before it (loggers that merge channels reorder
+#: by microseconds), s; it is then taken at the previous one's time. More is an error.
+BACKWARD_TOLERANCE_S = 0.001
+#: The longest gap between two frames of a trace, s (a longer one is not one recording; a
+#: replay would step through it cycle by cycle).
+MAX_GAP_S = 300.0
+#: The longest trace, s (24 h).
+MAX_SPAN_S = 86400.0
+#: BLF file header size: the size python-can writes before it finalises the header.
+_BLF_HEADER_SIZE = 144
+
+
+class TraceError(ValueError):
+    """A trace's time stamps cannot be replayed (not finite, backwards, too long a gap)."""
+
+
+class TraceTimes:
+    """The checks on a trace's time stamps, frame by frame (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.first: float | None = None
+        self.last: float | None = None
+        self.n = 0
+
+    def check(self, t: float) -> float:
+        """The time stamp to use for the next frame (``t``, or the previous one's within the
+        tolerance). Raises TraceError naming the frame (1-based) and what is wrong."""
+        n = self.n + 1
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise TraceError(f"frame {n}: time stamp {t!r} is not a number") from None
+        if not math.isfinite(t):
+            raise TraceError(f"frame {n}: time stamp {t!r} is not finite")
+        first, last = self.first, self.last
+        if first is None or last is None:
+            if t < 0.0:
+                raise TraceError(f"frame {n}: time stamp {t!r} is negative")
+            self.first = self.last = t
+            self.n = n
+            return t
+        if t < last:
+            if last - t > BACKWARD_TOLERANCE_S:
+                raise TraceError(
+                    f"frame {n}: time runs backwards ({t!r} s after {last!r} s; tolerance "
+                    f"{BACKWARD_TOLERANCE_S} s)"
+                )
+            t = last
+        if t - last > MAX_GAP_S:
+            raise TraceError(
+                f"frame {n}: a gap of {t - last:.6g} s after the frame before it (at most "
+                f"{MAX_GAP_S:g} s)"
+            )
+        if t - first > MAX_SPAN_S:
+            raise TraceError(f"frame {n}: the trace spans over {MAX_SPAN_S:g} s")
+        self.last = t
+        self.n = n
+        return t
+
+
+def cut_short(path: str | os.PathLike[str]) -> str:
+    """Why a binary trace looks cut short, or "" (BLF: header size and file size; ASC: the
+    closing ``End TriggerBlock``). Other formats: "" (a cut candump line is a parse error)."""
+    name = os.fspath(path)
+    low = name.lower()
+    try:
+        size = os.path.getsize(name)
+        with open(name, "rb") as f:
+            if low.endswith(".blf"):
+                head = f.read(_BLF_HEADER_SIZE)
+                if len(head) < 64 or head[:4] != b"LOGG":
+                    return ""  # not a BLF header: the reader reports it
+                # LOGG, header size, application, versions..., then file size (uint64)
+                announced = int.from_bytes(head[16:24], "little")
+                if announced == _BLF_HEADER_SIZE and size > _BLF_HEADER_SIZE:
+                    return (
+                        "BLF header never finalised (the recording was not closed, or the "
+                        "file was cut short): the end of the trace may be missing"
+                    )
+                if announced > size:
+                    return (
+                        f"BLF cut short: its header announces {announced} bytes, the file "
+                        f"holds {size}"
+                    )
+                return ""
+            if low.endswith(".asc"):
+                f.seek(max(0, size - 4096))
+                tail = f.read().decode("latin-1").strip().splitlines()
+                if not tail or not tail[-1].strip().lower().startswith("end triggerblock"):
+                    return (
+                        "ASC without its closing 'End TriggerBlock' (cut short, or the "
+                        "recording was not closed): the end of the trace may be missing"
+                    )
+    except OSError:
+        return ""  # unreadable: the reader reports it
+    return ""
 
 
 class TraceSensorSource(SensorSource):
@@ -80,6 +187,8 @@ class TraceSensorSource(SensorSource):
         #: (clock time, angle deg) of the RHEO_CMD frames in the trace
         self.recorded_t = array("d")
         self.recorded_angle = array("d")
+        self._times = TraceTimes()
+        self._cut = ""
 
     def open(self) -> None:
         """Open the trace and read its first frame. Raises HalInitError."""
@@ -99,19 +208,22 @@ class TraceSensorSource(SensorSource):
             self.close()
             raise HalInitError(f"CAN trace {self.path!r} holds no frames")
         self.first_ts = self._next.timestamp
+        self._cut = cut_short(self.path)
 
     def _pull(self) -> can.Message | None:
         """The next frame; None at the end. A file damaged part-way ends the trace there (the
         reason is kept in :attr:`error`); damage before the first frame is an init error."""
         assert self._it is not None
         try:
-            return next(self._it)
+            msg = next(self._it)
+            msg.timestamp = self._times.check(msg.timestamp)
+            return msg
         except StopIteration:
             return None
         except Exception as exc:
             if self.first_ts is None:
                 raise HalInitError(f"cannot read CAN trace {self.path!r}: {exc}") from exc
-            self.error = f"{type(exc).__name__}: {exc}"
+            self.error = str(exc) if isinstance(exc, TraceError) else f"{type(exc).__name__}: {exc}"
             return None
 
     def close(self) -> None:
@@ -145,6 +257,8 @@ class TraceSensorSource(SensorSource):
         self._next = msg
         if msg is None and not self.finished:
             self.finished = True
+            if not self.error and self._cut:
+                self.error = self._cut
             if self.on_end is not None:
                 self.on_end()
         return self.receiver.sample(now)
@@ -191,19 +305,18 @@ class TraceSensorSource(SensorSource):
 
 
 def trace_duration_s(path: str | os.PathLike[str]) -> float:
-    """Time from the first to the last frame of a trace, s (reads the whole file once)."""
-    first = last = None
+    """Time from the first to the last frame of a trace, s (reads the whole file once; the time
+    stamps are checked as a replay checks them). Raises HalInitError."""
+    times = TraceTimes()
     try:
         with can.LogReader(os.fspath(path)) as reader:
             for msg in reader:
-                if first is None:
-                    first = msg.timestamp
-                last = msg.timestamp
+                times.check(msg.timestamp)
     except Exception as exc:
         raise HalInitError(f"cannot read CAN trace {os.fspath(path)!r}: {exc}") from exc
-    if first is None or last is None:
+    if times.first is None or times.last is None:
         raise HalInitError(f"CAN trace {os.fspath(path)!r} holds no frames")
-    return last - first
+    return times.last - times.first
 
 
 class RecordingDrive(RheostatDrive):
