@@ -9,6 +9,7 @@ trace's frame counters and how the replayed commands differ from the ones record
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from regenctl.cli import common
@@ -33,6 +34,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     common.add_controller(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every NaN or infinite float as None: JSON has neither (an undefined
+    figure, such as a command difference with no commands, is null)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             summary[key] = value
     if sensors.error:
         summary["trace_error"] = sensors.error
-    common.print_summary(summary, args.json)
+    common.print_summary(_finite(summary), args.json)
     status = common.telemetry_status(result)
     if sensors.error:
         common.err(
