@@ -3,10 +3,13 @@ the codes of its ``fault`` column with their names.
 
 One schema for everything that touches a row: the loop builds it in :data:`COLUMNS` order, the
 writer formats it with :data:`ROW_FORMAT`, the reader checks it against :data:`COLUMN_LIMITS` and
-:data:`INTEGER_COLUMNS`, and the analysis names faults with :data:`FAULT_NAMES`.
+:data:`INTEGER_COLUMNS`, and the analysis names faults with :data:`FAULT_NAMES` and reads the
+``health`` column's control bits with :data:`CONTROL_MASK`.
 """
 
 from __future__ import annotations
+
+from hal.base import CHANNEL_INDEX
 
 #: The columns in row order: (name, unit, description). Units are SI (degrees at the rheostat,
 #: us for timing) and also end each name; "" for codes and counts. The loop builds its rows in
@@ -45,6 +48,12 @@ UNITS: dict[str, str] = {name: unit for name, unit, _ in COLUMN_SPECS}
 #: What each column holds.
 DESCRIPTIONS: dict[str, str] = {name: doc for name, _, doc in COLUMN_SPECS}
 
+#: Channels the control law needs: one of them unhealthy is an ``unhealthy_sample`` fault (the
+#: controller decides what it means); any other channel unhealthy is an ``aux_channel`` fault.
+CONTROL_CHANNELS: tuple[str, ...] = ("deflection", "seat_acc", "base_acc")
+#: Bits of :data:`CONTROL_CHANNELS` in the ``health`` column (bit i = ``hal.base.CHANNELS[i]``).
+CONTROL_MASK: int = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
+
 #: Columns that hold whole numbers (written with ``%d``).
 INTEGER_COLUMN_NAMES: frozenset[str] = frozenset({"cycle", "branch", "health", "fault", "missed"})
 
@@ -80,7 +89,8 @@ FAULT_OVERRUN = 5
 FAULT_FROZEN = 6
 FAULT_AUX = 7
 FAULT_CONTROLLER = 8
-#: The telemetry ``fault`` column's codes.
+#: The telemetry ``fault`` column's codes (a row holds the first that applied, in the order the
+#: loop checks them; see :mod:`regenctl.runtime.loop`).
 FAULT_NAMES: dict[int, str] = {
     FAULT_READ: "read_error",
     FAULT_SAMPLE: "unhealthy_sample",

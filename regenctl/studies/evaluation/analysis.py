@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from hal.base import CHANNEL_INDEX
 from hal.params import param
 from regenctl.studies.evaluation.iso2631 import CREST_FACTOR_LIMIT, ride_metrics
 from regenctl.studies.evaluation.report import json_floats
@@ -243,8 +242,7 @@ def analyze_telemetry(
     Raises:
         ValueError: too few rows, or no healthy segment long enough.
     """
-    from regenctl.runtime.loop import CONTROL_CHANNELS
-    from regenctl.runtime.telemetry.schema import FAULT_AUX, FAULT_NAMES
+    from regenctl.runtime.telemetry.schema import CONTROL_MASK, FAULT_AUX, FAULT_NAMES
     from regenctl.studies.export import read_record
 
     p = params or TelemetryParams()
@@ -268,7 +266,7 @@ def analyze_telemetry(
 
     fault = d["fault"] if "fault" in d else np.zeros_like(t)
     health = d["health"] if "health" in d else np.zeros_like(t)
-    control_mask = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
+    control_mask = CONTROL_MASK
     health_bits = np.where(np.isfinite(health), health, -1).astype(np.int64)
     row_ok = (
         ((fault == 0) | (fault == FAULT_AUX))
