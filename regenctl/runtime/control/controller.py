@@ -21,8 +21,10 @@ What an unhealthy sample does (:meth:`Controller.step` never raises on sensor tr
 
 Live changes have one path, :meth:`Controller.apply_live` (law, fail-safe resistance, end-stop
 protection, rheostat rate limit; :meth:`Controller.swap_law` and :meth:`Controller.set_gains` are
-short forms of it). They may come from another thread (hot reload): they are stored and take
-effect at the start of the next cycle, all together.
+short forms of it). It applies the change at once, all together or not at all, and keeps no
+mailbox of its own: it is called in the thread that runs the controller, between two cycles. A
+change from another thread (hot reload) goes to the loop's one mailbox,
+:meth:`regenctl.runtime.loop.ControlLoop.apply`, which calls this at the cycle boundary.
 
 End-stop protection (:class:`EndStopParams`, off unless enabled): while the seat moves toward an
 end of the stroke with enough energy to reach that end's zone (the last ``zone_m``), a fixed or
@@ -89,13 +91,6 @@ class EndStopParams:
                 f"end-stop zones overlap: lo_m {self.lo_m:g} + zone_m {self.zone_m:g} must be "
                 f"below hi_m {self.hi_m:g} - zone_m"
             )
-
-
-class _Live(NamedTuple):
-    law: Law | None
-    fail_safe_ohm: float | None
-    end_stop: EndStopParams | None
-    rate_limit_deg_s: float | None
 
 
 class Command(NamedTuple):
@@ -185,7 +180,6 @@ class Controller:
             model.r_max * deg_per_ohm,
         )
         self._law = law
-        self._pending: _Live | None = None
         self.end_stop = end_stop or EndStopParams()
         self._reach2_lo = self._reach2_hi = self._reach2_min = self._inv_omega = 0.0
         self._set_end_stop(self.end_stop)
@@ -194,7 +188,7 @@ class Controller:
 
     @property
     def law(self) -> Law:
-        """The law in use (a pending swap shows after the next cycle)."""
+        """The law in use."""
         return self._law
 
     def apply_live(
@@ -204,10 +198,12 @@ class Controller:
         end_stop: EndStopParams | None = None,
         rate_limit_deg_s: float | None = None,
     ) -> None:
-        """The one path for a live change: from the start of the next cycle, all together.
+        """The one path for a live change: in effect at once, every part together.
 
-        Any argument left None is kept (a pending change not yet applied keeps its other
-        parts). Safe to call from another thread.
+        Any argument left None is kept. A swapped-in law starts from a clean state (its
+        :meth:`~regenctl.runtime.control.laws.Law.reset`). Call it between two cycles, in the
+        thread that runs the controller (the loop does, for a
+        :class:`~regenctl.runtime.loop.LiveChange`); it is not a mailbox.
 
         Raises:
             ValueError: a fail-safe resistance outside [r_min, r_max] or a rate limit that is
@@ -218,29 +214,28 @@ class Controller:
             raise ValueError(f"fail_safe_ohm {fail_safe_ohm} outside [{m.r_min}, {m.r_max}] Ohm")
         if rate_limit_deg_s is not None and not rate_limit_deg_s > 0.0:
             raise ValueError(f"rate limit must be > 0 deg/s, got {rate_limit_deg_s}")
-        old = self._pending
-        if old is not None:
-            law = law if law is not None else old.law
-            fail_safe_ohm = fail_safe_ohm if fail_safe_ohm is not None else old.fail_safe_ohm
-            end_stop = end_stop if end_stop is not None else old.end_stop
-            if rate_limit_deg_s is None:
-                rate_limit_deg_s = old.rate_limit_deg_s
-        self._pending = _Live(law, fail_safe_ohm, end_stop, rate_limit_deg_s)
+        if law is not None:
+            law.reset()
+            self._law = law
+        if fail_safe_ohm is not None:
+            self.fail_safe_ohm = float(fail_safe_ohm)
+        if end_stop is not None:
+            self._set_end_stop(end_stop)
+        if rate_limit_deg_s is not None:
+            self.limiter.max_step_deg = rate_limit_deg_s * self.period_s
 
     def swap_law(self, law: Law) -> None:
-        """Use ``law`` from the start of the next cycle (:meth:`apply_live`)."""
+        """Use ``law`` from now on (:meth:`apply_live`)."""
         self.apply_live(law=law)
 
     def set_gains(self, k1: float, k2: float) -> None:
-        """New H-infinity gains K = [k1, k2] from the next cycle.
+        """New H-infinity gains K = [k1, k2] from now on (:meth:`apply_live`).
 
         Raises:
-            ValueError: when the law in use (or pending) is not an :class:`HInfinityLaw`.
+            ValueError: when the law in use is not an :class:`HInfinityLaw`.
         """
-        pending = self._pending
-        current = pending.law if pending is not None and pending.law is not None else self._law
-        if not isinstance(current, HInfinityLaw):
-            raise ValueError(f"set_gains needs an H-infinity law, the law is {current!r}")
+        if not isinstance(self._law, HInfinityLaw):
+            raise ValueError(f"set_gains needs an H-infinity law, the law is {self._law!r}")
         self.swap_law(HInfinityLaw((k1, k2)))
 
     def resync_rheostat(self) -> None:
@@ -249,8 +244,7 @@ class Controller:
         self.limiter.reset()
 
     def reset(self) -> None:
-        """Forget the estimator state and the rate limiter's position (applies a pending law)."""
-        self._apply_pending()
+        """Forget the estimator state, the rate limiter's position and the law's state."""
         self.estimator.reset()
         self.limiter.reset()
         self._law.reset()
@@ -265,20 +259,6 @@ class Controller:
         else:
             self._reach2_lo = self._reach2_hi = math.inf
         self._reach2_min = min(self._reach2_lo, self._reach2_hi)
-
-    def _apply_pending(self) -> None:
-        pending = self._pending
-        if pending is not None:
-            self._pending = None
-            if pending.law is not None:
-                self._law = pending.law
-                self._law.reset()
-            if pending.fail_safe_ohm is not None:
-                self.fail_safe_ohm = float(pending.fail_safe_ohm)
-            if pending.end_stop is not None:
-                self._set_end_stop(pending.end_stop)
-            if pending.rate_limit_deg_s is not None:
-                self.limiter.max_step_deg = pending.rate_limit_deg_s * self.period_s
 
     def _guard(self, re: float, branch: int) -> tuple[float, int]:
         """End-stop protection: r_min (branch HARD_LIMIT) while the seat moves toward an end
@@ -340,8 +320,6 @@ class Controller:
 
     def step(self, sample: Sample) -> Command:
         """Run one cycle on ``sample`` and return the command (see the module docstring)."""
-        if self._pending is not None:
-            self._apply_pending()
         est = self.estimator
         est.update_sample(sample)
         seed = self._seed(sample)
@@ -396,8 +374,6 @@ class Controller:
         With a sample, the estimator takes it as :meth:`step` would; without one (the read
         failed), it coasts one period.
         """
-        if self._pending is not None:
-            self._apply_pending()
         if sample is None:
             self.estimator.coast()
         else:

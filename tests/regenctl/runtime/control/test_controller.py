@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
 import pytest
@@ -240,27 +239,25 @@ def test_non_finite_force_gives_fail_safe() -> None:
     assert c.estimator.valid  # the estimate itself is fine and kept
 
 
-def test_swap_law_takes_effect_at_the_next_cycle_boundary() -> None:
+def test_swap_law_is_in_effect_at_once_with_a_clean_state() -> None:
+    """No mailbox in the controller: the loop calls it between two cycles (ControlLoop.apply)."""
     c = make()
     samples = list(sine_samples(60))
     for s in samples[:50]:
         c.step(s)
     c.swap_law(FixedResistanceLaw(20.0))
-    assert isinstance(c.law, HInfinityLaw)  # not yet
-    assert c.step(samples[50]).branch == Branch.FIXED
     assert isinstance(c.law, FixedResistanceLaw)
+    assert c.step(samples[50]).branch == Branch.FIXED
 
 
-def test_swap_law_from_another_thread_is_applied_once() -> None:
+def test_apply_live_is_all_or_nothing() -> None:
     c = make()
-    th = threading.Thread(target=c.swap_law, args=(SkyhookLaw(900.0),))
-    th.start()
-    th.join()
-    cmd = None
-    for s in sine_samples(50):
-        cmd = c.step(s)
-    assert c.law == SkyhookLaw(900.0)
-    assert cmd.u_n == pytest.approx(-900.0 * cmd.x2_mps)
+    with pytest.raises(ValueError, match="rate limit"):
+        c.apply_live(law=SkyhookLaw(900.0), fail_safe_ohm=7.0, rate_limit_deg_s=0.0)
+    assert isinstance(c.law, HInfinityLaw) and c.fail_safe_ohm == 5.0
+    c.apply_live(law=SkyhookLaw(900.0), fail_safe_ohm=7.0, rate_limit_deg_s=100.0)
+    assert c.law == SkyhookLaw(900.0) and c.fail_safe_ohm == 7.0
+    assert c.limiter.max_step_deg == pytest.approx(100.0 * c.period_s)
 
 
 def test_set_gains_replaces_the_hinf_gains_and_refuses_other_laws() -> None:
@@ -273,13 +270,11 @@ def test_set_gains_replaces_the_hinf_gains_and_refuses_other_laws() -> None:
         fixed.set_gains(1.0, 2.0)
 
 
-def test_reset_forgets_state_and_applies_a_pending_law() -> None:
+def test_reset_forgets_state() -> None:
     c = make()
     for s in sine_samples(50, angle_of=lambda k: 60.0):
         c.step(s)
-    c.swap_law(FixedResistanceLaw(50.0))
     c.reset()
-    assert isinstance(c.law, FixedResistanceLaw)
     assert not c.estimator.initialised and c.limiter.last_deg is None
 
 

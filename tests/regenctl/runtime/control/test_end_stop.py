@@ -57,15 +57,14 @@ def test_r_min_only_when_the_swing_reaches_a_zone_moving_toward_it(h, h_dot, har
         assert (re, branch) == (50.0, Branch.FIXED)
 
 
-def test_disabled_protection_never_acts_and_apply_live_switches_it_on_at_the_next_cycle():
+def test_disabled_protection_never_acts_and_apply_live_switches_it_on():
     c = controller(enabled=False)
     assert guarded(c, 0.059, 0.5) == (50.0, Branch.FIXED)
     c.apply_live(end_stop=EndStopParams(enabled=True), fail_safe_ohm=7.0)
-    assert guarded(c, 0.059, 0.5) == (50.0, Branch.FIXED)  # pending until the next cycle
-    c._apply_pending()
     assert guarded(c, 0.059, 0.5)[0] == MODEL.r_min and c.fail_safe_ohm == 7.0
     with pytest.raises(ValueError):
         c.apply_live(fail_safe_ohm=80.0)
+    assert c.fail_safe_ohm == 7.0
 
 
 def test_fewer_end_stop_hits_on_the_fig15_sweep_for_the_soft_seat():
