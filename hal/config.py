@@ -60,15 +60,15 @@ class HalConfig:
         where = prefix or "hal"
         if not isinstance(data, Mapping):
             raise ConfigError(where, "expected a mapping of options")
-        known = registry.names()
         roles: dict[str, str] = {}
         for role in ROLE_KEYS:
             value = data.get(role, "sim")
             key = f"{where}.{role}"
             if not isinstance(value, str):
-                raise ConfigError(key, f"expected a backend name ({', '.join(known)})")
-            if value not in known:
-                raise ConfigError(key, f"expected one of {', '.join(known)}; got {value!r}")
+                raise ConfigError(key, f"expected a backend name ({', '.join(registry.names())})")
+            if not registry.known(value):
+                known = ", ".join(registry.names())
+                raise ConfigError(key, f"expected one of {known}; got {value!r}")
             if role not in registry.entry(value).roles:
                 raise ConfigError(key, f"backend {value!r} cannot provide the {role}")
             roles[role] = value
@@ -79,8 +79,8 @@ class HalConfig:
                 continue
             if name in _MOVED:
                 raise ConfigError(key, f"unknown option: {_MOVED[name]}")
-            if not isinstance(name, str) or name not in known:
-                valid = ", ".join((*ROLE_KEYS, *known))
+            if not isinstance(name, str) or not registry.known(name):
+                valid = ", ".join((*ROLE_KEYS, *registry.names()))
                 raise ConfigError(key, f"unknown option (valid here: {valid})")
             sections[name] = build(_section_class(name, key), value, prefix=key)
         for name in roles.values():

@@ -103,9 +103,24 @@ def names() -> tuple[str, ...]:
     return tuple(entries())
 
 
+def _find(name: str) -> BackendEntry | None:
+    """The backend ``name`` or None. The installed distributions are searched for plugins
+    (importlib.metadata, tens of ms) only for a name that is neither built in nor registered."""
+    found = _EXTRA.get(name) or _BUILTIN.get(name)
+    if found is None and not _entry_points_loaded:
+        _load_entry_points()
+        found = _EXTRA.get(name)
+    return found
+
+
+def known(name: str) -> bool:
+    """Whether ``name`` is a backend (built in, registered or an installed plugin)."""
+    return _find(name) is not None
+
+
 def entry(name: str) -> BackendEntry:
     """The backend ``name``; HalInitError naming the known ones otherwise."""
-    found = entries().get(name)
+    found = _find(name)
     if found is None:
         raise HalInitError(f"unknown HAL backend {name!r} (known: {', '.join(names())})")
     return found
