@@ -653,9 +653,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     log = _PrintLog()
     try:
         summary = run_plant(args.config, args.duration, args.record, log, **plant_overrides(args))
-    except (ConfigError, HalInitError) as exc:
+    except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return 78  # EX_CONFIG, as regenctl's commands
+    except HalInitError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3  # the hardware (a port or bus that cannot be opened), as regenctl's commands
     with contextlib.suppress(BrokenPipeError):
         print(summary)
     return 0

@@ -253,7 +253,8 @@ def exit_status(exc: BaseException) -> int:
         return EXIT_USAGE
     if isinstance(exc, ConfigError):
         err(f"error: {exc}")
-        return EXIT_USAGE
+        # a command-line value checked by the config's rules (--telemetry) is a usage error
+        return EXIT_USAGE if exc.key.startswith("--") else EXIT_CONFIG
     if isinstance(exc, HalError):
         if isinstance(exc, ValueError):  # a bad input file (e.g. a replay CSV), not the hardware
             err(f"error: {exc}")

@@ -115,9 +115,13 @@ def run(args: argparse.Namespace) -> int:
         if not args.tradeoff:
             raise common.UsageError("--plot draws the trade-off: give --tradeoff with it")
         common.need_matplotlib("--plot")
+    from hal.params import ConfigError
+
     cfg = common.load(args.config)
     try:
         return _run(args, cfg)
+    except ConfigError:
+        raise  # a config file (--write's): exit 78, as every command
     except ValueError as exc:
         common.err(f"error: tune: {exc}")
         return common.EXIT_USAGE

@@ -179,6 +179,7 @@ def test_command_line_values_obey_the_config_bounds_or_give_one_error_line(stub,
     res = run_cli("cli", [*argv, "--config", SIM_YAML])
     if res.code == 0:
         return
+    assert res.code == 2, res.err  # the config is good: every error is the command line's
     if res.err.strip().splitlines()[-1] != ACCEPTED:
         return  # one clean error line (run_cli checked the form)
     TALLY["cli"]["clean_errors"] -= 1

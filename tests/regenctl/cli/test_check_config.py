@@ -1,7 +1,8 @@
 """`regenctl check-config`: each class of hostile config file is one clean line
 ``error: <file>: <key>: ...`` (numbers too large for a float, deep nesting, non-scalar keys,
 infinities, a FIFO or device as the file, YAML 1.1 numbers in a surprising base, paths
-check-config would pass but start-up could not use), the same line ``run`` gives."""
+check-config would pass but start-up could not use), the same line ``run`` gives, and exit
+status 78 (EX_CONFIG: the service unit does not restart on it)."""
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def test_numbers_a_person_would_not_mean_are_refused_naming_the_key(
     path = tmp_path / "c.yaml"
     path.write_text(text)
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2
+    assert code == 78
     line = one_error_line(err)
     assert line.startswith(f"error: {path}: {key}: "), line
     assert what in line
@@ -63,7 +64,7 @@ def test_structural_hostility_is_one_clean_line(tmp_path, capsys, content, what)
     path = tmp_path / "c.yaml"
     path.write_text(content)
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2
+    assert code == 78
     line = one_error_line(err)
     assert line.startswith(f"error: {path}: ") and what in line
 
@@ -72,7 +73,7 @@ def test_deep_block_nesting_does_not_exhaust_the_recursion(tmp_path, capsys):
     path = tmp_path / "c.yaml"
     path.write_text("".join(f"{'  ' * i}k{i}:\n" for i in range(400)))
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2 and "nesting deeper" in one_error_line(err)
+    assert code == 78 and "nesting deeper" in one_error_line(err)
 
 
 @pytest.mark.parametrize("target", ["/dev/zero", "/dev/null", "dir", "fifo"])
@@ -85,7 +86,7 @@ def test_a_device_directory_or_fifo_as_config_file_is_refused(tmp_path, capsys, 
     with pytest.raises(ConfigError, match=r"not a regular file|is a directory"):
         load_yaml(target)
     code, _, err = run_main(["check-config", target], capsys)
-    assert code == 2 and one_error_line(err).startswith(f"error: {target}: ")
+    assert code == 78 and one_error_line(err).startswith(f"error: {target}: ")
 
 
 @pytest.mark.parametrize(
@@ -104,10 +105,10 @@ def test_paths_start_up_cannot_use_fail_check_config_as_they_would_fail_run(
     path = tmp_path / "c.yaml"
     path.write_text(make(tmp_path))
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2
+    assert code == 78
     assert one_error_line(err).startswith(f"error: {path}: {section}.path: ")
     code, _, err = run_main(["run", "--config", str(path), "--duration", "0.05"], capsys)
-    assert code == 2
+    assert code == 78
     assert one_error_line(err).startswith(f"error: {path}: {section}.path: ")
 
 
@@ -129,7 +130,7 @@ def test_a_replay_record_start_up_could_not_read_fails_check_config(tmp_path, ca
         f"hal:\n  sim:\n    excitation:\n      kind: replay\n      replay:\n        path: {floor}\n"
     )
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2
+    assert code == 78
     line = one_error_line(err)
     assert line.startswith(f"error: {path}: hal.sim.excitation.replay.path: {floor}: line 3")
 
@@ -148,6 +149,6 @@ def test_a_path_no_file_can_have_is_one_clean_line(tmp_path, capsys, key, name):
     path = tmp_path / "c.yaml"
     path.write_text(text)
     code, _, err = run_main(["check-config", str(path)], capsys)
-    assert code == 2
+    assert code == 78
     line = one_error_line(err)
     assert line.startswith(f"error: {path}: {key}: ") and "not a valid file name" in line

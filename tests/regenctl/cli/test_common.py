@@ -49,4 +49,49 @@ def test_a_run_cut_short_by_a_dead_stderr_still_counts_as_its_own_status(capsys,
 
     monkeypatch.setattr("sys.stderr", Dead())
     code = main(["check-config", "/nonexistent.yaml"])
-    assert code == 2  # the error line was lost, the status was not
+    assert code == 78  # the error line was lost, the status was not
+
+
+# --- exit statuses ------------------------------------------------------------------------------
+def test_each_kind_of_error_has_its_exit_status(capsys) -> None:
+    from hal.base import HalError, HalInitError
+    from hal.params import ConfigError
+    from hal.sim.excitation import ReplayError
+    from regenctl.cli import common
+
+    cases = [
+        (common.UsageError("--x: bad"), 2, "error: --x: bad"),
+        (ConfigError("loop.rate_hz", "too fast", "c.yaml"), 78, "error: c.yaml: loop.rate_hz: "),
+        (ConfigError("--telemetry", "'/x': a directory"), 2, "error: --telemetry: "),
+        (HalInitError("/dev/ttyUSB0: no such device"), 3, "error: hardware: /dev/ttyUSB0"),
+        (HalError("bus off"), 3, "error: hardware: bus off"),
+        (ReplayError("replay: f.csv: line 3: x"), 2, "error: replay: f.csv: line 3"),
+        (FileNotFoundError(2, "No such file or directory", "out/x"), 2, "error: out/x: No such"),
+        (KeyboardInterrupt(), 130, ""),
+    ]
+    for exc, status, line in cases:
+        assert common.exit_status(exc) == status, exc
+        err = capsys.readouterr().err
+        assert err.startswith(line) and err.count("\n") == (1 if line else 0), err
+    with pytest.raises(ZeroDivisionError):  # a bug keeps its traceback
+        common.exit_status(ZeroDivisionError("x"))
+
+
+@pytest.mark.parametrize("command", ["run", "simulate", "evaluate", "bound", "tune", "replay x"])
+def test_a_bad_config_file_exits_78_in_every_command(tmp_path, capsys, command) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text("loop:\n  rate_hz: fast\n")
+    code, _, err = run_main([*command.split(), "--config", str(path)], capsys)
+    assert code == 78
+    assert one_error_line(err).startswith(f"error: {path}: loop.rate_hz: ")
+
+
+def test_a_bad_command_line_path_is_2_where_the_same_path_in_the_config_is_78(
+    tmp_path, capsys
+) -> None:
+    code, _, err = run_main(["run", "--duration", "1", "--telemetry", str(tmp_path)], capsys)
+    assert code == 2 and one_error_line(err).startswith("error: --telemetry: ")
+    path = tmp_path / "c.yaml"
+    path.write_text(f"telemetry:\n  path: {tmp_path}\n")
+    code, _, err = run_main(["run", "--duration", "1", "--config", str(path)], capsys)
+    assert code == 78 and one_error_line(err).startswith(f"error: {path}: telemetry.path: ")

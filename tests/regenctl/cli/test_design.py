@@ -124,10 +124,14 @@ def test_pure_gamma_minimisation_warns_of_a_huge_gain(capsys) -> None:
         ["design", "--gains", "1,2,3"],
         ["design", "--max-gain", "0"],
         ["design", "--gains", "1,2", "--write", "x.yaml"],
-        ["design", "--config", "/no/such/file.yaml"],
     ],
 )
 def test_bad_design_arguments_exit_2(argv, capsys) -> None:
     code, _, err = run_main(argv, capsys)
     assert code == 2
     assert "Traceback" not in err
+
+
+def test_a_missing_config_file_exits_78(capsys) -> None:
+    code, _, err = run_main(["design", "--config", "/no/such/file.yaml"], capsys)
+    assert code == 78 and err == "error: /no/such/file.yaml: no such file\n"
