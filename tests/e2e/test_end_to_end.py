@@ -148,7 +148,6 @@ def test_telemetry_has_units_in_every_column_header(tmp_path):
         (["simulate", "--scenario", "earthquake"], "--scenario:"),
         (["simulate", "--scenario", "sine:freq=2"], "--scenario:"),
         (["simulate", "--plant", "quarter"], "invalid choice"),
-        (["run", "--config", "/nonexistent.yaml"], "no such file"),
         (["run", "--controller", "fixed:60", "--duration", "1"], "outside the rheostat's range"),
         (["run", "--duration", "1", "--telemetry", "/proc/no/x.csv"], "error: /proc/no"),
         (["simulate", "--seed", "-1"], "expected a whole number >= 0"),
@@ -163,3 +162,8 @@ def test_bad_command_line_gives_a_clear_error_and_exit_2(argv, message, capsys):
         code = exc.code
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_missing_config_file_exits_78(capsys):
+    assert main(["run", "--config", "/nonexistent.yaml"]) == 78  # EX_CONFIG: no restart
+    assert "no such file" in capsys.readouterr().err

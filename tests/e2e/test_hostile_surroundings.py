@@ -130,7 +130,7 @@ def test_a_fifo_as_config_file_is_refused_at_once(tmp_path):
         proc = subprocess.run(
             _regenctl(*cmd), capture_output=True, text=True, timeout=60, cwd=tmp_path
         )
-        assert proc.returncode == 2
+        assert proc.returncode == 78  # EX_CONFIG
         assert (
             proc.stderr.strip() == f"error: {fifo}: not a regular file (a FIFO, socket or device)"
         )

@@ -5,7 +5,8 @@ directly, under a watchdog (``signal.setitimer``: a case still running after ``H
 hang and fails the test), and classifies the outcome:
 
 * ``accepted``: exit 0 (or the reader returned data, which the test then checks);
-* ``clean_error``: exit 2 with exactly one line on standard error, ``error: ...``;
+* ``clean_error``: exit 2 (a bad command-line value or input file) or 78 (a bad config file)
+  with exactly one line on standard error, ``error: ...``;
 * anything else (a traceback, another exit status, several lines, a hang) fails the test.
 
 Examples per property: ``REGENCTL_FUZZ_EXAMPLES`` (default :data:`DEFAULT_EXAMPLES`, what
@@ -71,10 +72,10 @@ class Outcome:
 
     @property
     def clean_error(self) -> bool:
-        """Exit 2 and one ``error:`` line, after nothing but ``warning:`` lines."""
+        """Exit 2 or 78 and one ``error:`` line, after nothing but ``warning:`` lines."""
         lines = self.err.splitlines()
         return (
-            self.code == 2
+            self.code in (2, 78)
             and len(lines) >= 1
             and lines[-1].startswith("error: ")
             and all(x.startswith("warning: ") for x in lines[:-1])

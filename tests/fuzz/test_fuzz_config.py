@@ -179,7 +179,8 @@ def _check_config(fuzz_dir: str, content: bytes) -> tuple[str, object]:
     res = run_cli("config", ["check-config", path])
     if os.environ.get("REGENCTL_FUZZ_SHOW"):
         print(res.code, res.err.strip()[:200])
-    if res.code == 2:
+    if res.code != 0:
+        assert res.code == 78, res.err  # a config file's error: EX_CONFIG
         assert res.err.startswith(f"error: {path}: "), res.err
         assert "Traceback" not in res.err
     return path, res

@@ -91,10 +91,10 @@ def test_check_config_prints_effective_config(capsys):
     assert "ks_npm: 4600.0" in out
 
 
-def test_check_config_bad_file_exits_2_with_error_line(tmp_path, capsys):
+def test_check_config_bad_file_exits_78_with_error_line(tmp_path, capsys):
     path = tmp_path / "bad.yaml"
     path.write_text("control:\n  gains: [1, 2, 3]\n")
-    assert main(["check-config", str(path)]) == 2
+    assert main(["check-config", str(path)]) == 78  # EX_CONFIG
     err = capsys.readouterr().err
     assert err.strip() == f"error: {path}: control.gains: expected 2 numbers, got 3"
 
