@@ -23,7 +23,7 @@ from typing import Any
 
 from hal import registry
 from hal.base import HalInitError
-from hal.params import ConfigError, build, param
+from hal.params import ConfigError, param
 
 #: Keys of the ``hal`` section that are not backend sections.
 ROLE_KEYS: tuple[str, ...] = ("sensors", "rheostat")
@@ -35,9 +35,11 @@ _MOVED = {
 }
 
 
-def _section_class(name: str, key: str) -> type:
+def _section(name: str, value: Any, key: str) -> Any:
+    """Backend ``name``'s section from ``value``; a backend that cannot be loaded (a broken
+    plugin, a missing library) is a ConfigError of ``key``."""
     try:
-        return registry.params_class(name)
+        return registry.build_section(name, value, key)
     except HalInitError as exc:
         raise ConfigError(key, str(exc)) from None
 
@@ -82,12 +84,10 @@ class HalConfig:
             if not isinstance(name, str) or not registry.known(name):
                 valid = ", ".join((*ROLE_KEYS, *registry.names()))
                 raise ConfigError(key, f"unknown option (valid here: {valid})")
-            sections[name] = build(_section_class(name, key), value, prefix=key)
+            sections[name] = _section(name, value, key)
         for name in roles.values():
             if name not in sections:
-                sections[name] = build(
-                    _section_class(name, f"{where}.{name}"), {}, f"{where}.{name}"
-                )
+                sections[name] = _section(name, {}, f"{where}.{name}")
         return cls(roles["sensors"], roles["rheostat"], sections)
 
     @property

@@ -242,6 +242,7 @@ def exit_status(exc: BaseException) -> int:
     again, with its traceback."""
     from hal.base import HalError
     from hal.params import ConfigError
+    from hal.registry import PluginError
 
     if isinstance(exc, KeyboardInterrupt):
         return EXIT_INTERRUPTED
@@ -251,6 +252,9 @@ def exit_status(exc: BaseException) -> int:
     if isinstance(exc, UsageError):
         err(f"error: {exc}")
         return EXIT_USAGE
+    if isinstance(exc, PluginError):  # a backend the config chose that cannot be loaded
+        err(f"error: {exc}")
+        return EXIT_CONFIG
     if isinstance(exc, ConfigError):
         err(f"error: {exc}")
         # a command-line value checked by the config's rules (--telemetry) is a usage error
