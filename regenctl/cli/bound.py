@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from regenctl.studies.evaluation import compare
 
     cfg = common.load(args.config)
+    common.check_duration(args.duration, cfg)  # the bound's figures need a window of commands
     sim = sim_for(cfg.hal.sim, args.plant, args.seed, args.no_friction, args.rate_limit)
     base = getattr(sim, "excitation", None) or getattr(cfg.hal, "excitation", None)
     exc = (

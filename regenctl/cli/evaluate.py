@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from regenctl.studies.evaluation import compare, plots, report
 
     cfg = app.with_overrides(common.load(args.config), plant=args.plant, seed=args.seed)
+    common.check_duration(args.duration, cfg)
     exc = cfg.hal.sim.excitation
     if args.scenario:
         exc = common.parsed("--scenario", parse_scenario, args.scenario, cfg.hal.sim.excitation)

@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from hal.params import ConfigError
 
     cfg = common.load(args.config)
+    common.check_duration(args.duration, cfg)
     try:
         return _run(args, cfg)
     except ConfigError:

@@ -32,6 +32,7 @@ def test_bound_command_prints_the_figures(capsys, monkeypatch, tmp_path) -> None
     ("argv", "line"),
     [
         (["--duration", "0"], "error: --duration: expected seconds (a number > 0)"),
+        (["--duration", "0.001"], "error: --duration: 0.001 s is shorter than one control period"),
         (["--duration", "1e6"], "error: --duration: 1e+06 s is above the maximum 100000 s"),
         (["--rate-limit", "0.5"], "error: --rate-limit: expected a number >= 1"),
         (["--maxiter", "1.5"], "error: --maxiter: expected a whole number >= 1"),

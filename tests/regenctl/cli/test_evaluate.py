@@ -71,6 +71,7 @@ def test_evaluate_text_and_plots(tmp_path, capsys):
         (["evaluate", "--dwells", "1,abc"], "--dwells:"),
         (["evaluate", "--dwells", "0,2"], "--dwells:"),
         (["evaluate", "--scenario", "quake"], "--scenario:"),
+        (["evaluate", "--duration", "0.001"], "--duration: 0.001 s is shorter than one control"),
         (["analyze", "/nonexistent/telemetry.csv"], "no such file"),
     ],
 )

@@ -35,6 +35,7 @@ def test_cli_tunes_on_a_dask_scheduler_and_writes_the_best(tmp_path, capsys) -> 
     ("argv", "line"),
     [
         (["--duration", "0"], "error: --duration: expected seconds (a number > 0)"),
+        (["--duration", "0.001"], "error: --duration: 0.001 s is shorter than one control period"),
         (["--workers", "0"], "error: --workers: expected a whole number >= 1"),
         (["--initial", "x"], "error: --initial: expected a whole number >= 1"),
         (["--max-deflection", "nan"], "error: --max-deflection: expected a number > 0"),
