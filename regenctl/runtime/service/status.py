@@ -10,6 +10,7 @@ import contextlib
 import json
 import math
 import os
+import select
 import selectors
 import socket
 import stat
@@ -196,15 +197,108 @@ class StatusServer:
             self._sel.modify(c, selectors.EVENT_READ)
 
 
-def read_status(path: str | os.PathLike[str], timeout_s: float = 2.0) -> dict[str, Any]:
-    """Connect to a daemon's status socket and return its JSON document (OSError if none)."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(os.fspath(path))
-        chunks = []
+#: Largest status answer a client accepts, bytes (a document is a few kB).
+MAX_ANSWER_BYTES = 1 << 20
+#: Deepest nesting a client accepts in a status document.
+MAX_DEPTH = 8
+
+
+class StatusError(Exception):
+    """What a status socket answered is not a status document (or nothing came in time)."""
+
+
+def _finite(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"number out of range: {text[:40]}")
+    return v
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _depth(obj: Any, limit: int) -> bool:
+    """True when ``obj`` nests at most ``limit`` containers deep (iteratively: no recursion)."""
+    stack = [(obj, 0)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, (dict, list)):
+            if d >= limit:
+                return False
+            stack.extend((v, d + 1) for v in (o.values() if isinstance(o, dict) else o))
+    return True
+
+
+def parse_status(data: bytes) -> dict[str, Any]:
+    """The JSON object in a status answer; :class:`StatusError` saying what is wrong otherwise
+    (empty, not UTF-8, not JSON, NaN or infinite numbers, too deep, not an object)."""
+    if not data.strip():
+        raise StatusError("empty answer: the socket closed without a status document")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StatusError(f"the answer is not UTF-8 text (byte {exc.start})") from None
+    try:
+        doc = json.loads(text, parse_float=_finite, parse_constant=_no_constant)
+    except RecursionError:
+        raise StatusError("the answer nests too deeply to be a status document") from None
+    except ValueError as exc:  # JSONDecodeError, an integer of too many digits, NaN ...
+        raise StatusError(f"the answer is not a JSON document: {str(exc)[:120]}") from None
+    if not isinstance(doc, dict):
+        kind = {list: "a list", str: "a string", bool: "true/false", type(None): "null"}.get(
+            type(doc), "a number"
+        )
+        raise StatusError(f"the answer is {kind}, not a status document (a JSON object)")
+    if not _depth(doc, MAX_DEPTH):
+        raise StatusError(f"the answer nests deeper than {MAX_DEPTH} levels")
+    return doc
+
+
+def read_status(
+    path: str | os.PathLike[str],
+    timeout_s: float = 2.0,
+    max_bytes: int = MAX_ANSWER_BYTES,
+) -> dict[str, Any]:
+    """Connect to a daemon's status socket and return its JSON object.
+
+    ``timeout_s`` bounds the whole exchange (a server trickling a byte at a time is cut off),
+    ``max_bytes`` the answer. OSError when nothing listens (or the backlog stays full past the
+    deadline: the error says so), :class:`StatusError` when the answer is not a status document.
+    """
+    deadline = time.monotonic() + timeout_s
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+    try:
+        s.setblocking(False)
         while True:
-            b = s.recv(65536)
+            try:
+                s.connect(os.fspath(path))
+                break
+            except (BlockingIOError, InterruptedError):  # EAGAIN: the listen backlog is full
+                if time.monotonic() >= deadline:
+                    raise OSError(
+                        11, f"the daemon's connection backlog stayed full for {timeout_s:g} s"
+                    ) from None
+                time.sleep(0.01)
+        buf = bytearray()
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise StatusError(
+                    f"no complete answer within {timeout_s:g} s ({len(buf)} bytes came)"
+                )
+            r, _, _ = select.select([s], [], [], left)
+            if not r:
+                continue
+            try:
+                b = s.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                continue
             if not b:
                 break
-            chunks.append(b)
-    return json.loads(b"".join(chunks))
+            buf += b
+            if len(buf) > max_bytes:
+                raise StatusError(f"the answer is larger than {max_bytes} bytes")
+    finally:
+        s.close()
+    return parse_status(bytes(buf))
