@@ -49,15 +49,51 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+class StatusSocketBusy(OSError):
+    """Another daemon serves (or holds) this status socket."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__(16, text)  # EBUSY
+
+    def __str__(self) -> str:
+        return str(self.args[1])
+
+
+def _answers(address: str) -> bool:
+    """True when something accepts a connection on ``address`` (a live daemon)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC) as s:
+        s.settimeout(0.5)
+        try:
+            s.connect(address)
+        except BlockingIOError:
+            return True  # listening, backlog full: alive
+        except OSError:
+            return False
+        return True
+
+
 class StatusServer:
     """A Unix stream socket (mode 0660) that answers each connection with one JSON document.
 
     The client need not send anything; whatever it sends is read and thrown away. The answer is
     rendered at most every :data:`STATUS_RENDER_INTERVAL_S` (a flood of connections gets the
     cached one) and sent without blocking; then the server shuts its side and reads (discarding)
-    until the client closes. A client that takes nothing, or does not close, for
-    :data:`STATUS_SEND_TIMEOUT_S` is dropped; beyond ``max_clients`` open connections a new one
-    is closed at once. All of it runs in this server's own thread at normal priority.
+    until the client closes. A client that half-closes (``shutdown(SHUT_WR)``) still gets its
+    answer. A client that takes nothing, or does not close, for :data:`STATUS_SEND_TIMEOUT_S` is
+    dropped; beyond ``max_clients`` open connections a new one gets one line
+    (``{"error": "busy: ..."}``) and is closed; the backlog is the system's largest and every
+    pending connection is accepted at each wake-up, so a client is told rather than left
+    hanging. All of it runs in this server's own thread at normal priority.
+
+    The socket's directory is taken with :func:`hal.files.open_directory` (created 0700 when
+    missing; refused with a line naming it when it, or one above it, is a link another user
+    made, is owned by another user or is writable by others), and a directory others may add
+    names to (``/tmp`` itself) is refused too. Within it: a lock file (``<name>.lock``, held
+    for the server's life) makes one server per socket; a socket file already there is probed
+    first (a daemon that answers keeps it, :class:`StatusSocketBusy`) and removed only when
+    stale; the new socket is bound through the directory's descriptor
+    (``/proc/self/fd/<fd>/<name>``), and :meth:`stop` removes it only while it is still the
+    inode this server created.
     """
 
     def __init__(self, path: Path, render: Callable[[], dict[str, Any]], max_clients: int = 8):
@@ -74,21 +110,97 @@ class StatusServer:
         self._cache: bytes = b""
         self._cache_t = -math.inf
         self._clients: dict[socket.socket, list[Any]] = {}
+        self._dir: Any = None  # hal.files.Directory of the socket
+        self._lock_fd = -1
+        self._inode: tuple[int, int] | None = None
+
+    def _claim(self) -> tuple[Any, str]:
+        """The checked directory and the socket's name in it, with the lock held."""
+        import fcntl
+
+        from hal import files
+
+        parent, name = os.path.split(os.path.abspath(self.path))
+        d = files.open_directory(parent, create=True, mode=0o700)
+        try:
+            if d.shared:
+                raise files.UnsafePath(
+                    "others may add names to this directory (sticky, writable by others): a "
+                    "status socket needs a directory of its own",
+                    parent,
+                )
+            lock = name + ".lock"
+            opened = d.open(lock, os.O_RDWR)
+            if opened is None:
+                try:
+                    fd = d.create(lock, os.O_RDWR, 0o600)
+                except FileExistsError:
+                    opened = d.open(lock, os.O_RDWR)
+                    if opened is None:
+                        raise
+                    fd = opened[0]
+            else:
+                fd = opened[0]
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = files.lock_holder(fd)
+                os.close(fd)
+                who = f" (pid {holder})" if holder else ""
+                raise StatusSocketBusy(
+                    f"{self.path}: another regenctl{who} serves this status socket (holds {lock})"
+                ) from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            self._lock_fd = fd
+            st = d.entry(name)
+            if st is not None:
+                if not stat.S_ISSOCK(st.st_mode):
+                    raise files.UnsafePath("is not a socket: left alone", d.name(name))
+                if _answers(self._address(d, name)):
+                    raise StatusSocketBusy(
+                        f"{self.path}: a daemon answers on this status socket: left to it"
+                    )
+                d.unlink(name, inode=(st.st_dev, st.st_ino))  # stale: its daemon is gone
+        except BaseException:
+            self._release_lock()
+            d.close()
+            raise
+        return d, name
+
+    @staticmethod
+    def _address(d: Any, name: str) -> str:
+        """Where to bind or connect: through the directory's descriptor when /proc has it."""
+        via = f"/proc/self/fd/{d.fd}"
+        return f"{via}/{name}" if os.path.isdir(via) else d.name(name)
+
+    def _release_lock(self) -> None:
+        if self._lock_fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self._lock_fd)
+            self._lock_fd = -1
 
     def start(self) -> None:
-        """Bind (replacing a stale socket file), chmod 0660 and start serving."""
-        self.path.parent.mkdir(parents=True, exist_ok=True, mode=0o750)
-        with contextlib.suppress(FileNotFoundError):
-            if stat.S_ISSOCK(os.lstat(self.path).st_mode):
-                os.unlink(self.path)
+        """Claim the socket (see the class docstring), bind it 0660 and start serving.
+
+        Raises :class:`hal.files.UnsafePath` / :class:`StatusSocketBusy` (both OSError, each
+        naming the path) when the socket cannot be taken safely."""
+        d, name = self._claim()
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-        old = os.umask(0o117)
+        old = os.umask(0o117)  # 0660: the group may connect
         try:
-            sock.bind(str(self.path))
+            sock.bind(self._address(d, name))
+            st = d.entry(name)
+        except BaseException:
+            sock.close()
+            self._release_lock()
+            d.close()
+            raise
         finally:
             os.umask(old)
-        os.chmod(self.path, 0o660)
-        sock.listen(16)
+        self._dir, self._name = d, name
+        self._inode = (st.st_dev, st.st_ino) if st is not None else None
+        sock.listen(socket.SOMAXCONN)
         sock.setblocking(False)
         self._sock = sock
         self._sel.register(sock, selectors.EVENT_READ, "accept")
@@ -107,8 +219,14 @@ class StatusServer:
             self._drop(c)
         if self._sock is not None:
             self._sock.close()
-            with contextlib.suppress(OSError):
-                os.unlink(self.path)
+            self._sock = None
+        if self._dir is not None:
+            if self._inode is not None:  # only the socket this server made, never a newcomer
+                with contextlib.suppress(OSError):
+                    self._dir.unlink(self._name, inode=self._inode)
+            self._dir.close()
+            self._dir = None
+        self._release_lock()
         for fd in (self._wake_r, self._wake_w):
             with contextlib.suppress(OSError):
                 os.close(fd)
@@ -151,30 +269,41 @@ class StatusServer:
                     self._drop(c)
 
     def _handle(self, c: socket.socket, events: int) -> None:
+        st = self._clients[c]
         if events & selectors.EVENT_READ:
             try:
                 eof = not c.recv(4096)  # whatever a client sends is thrown away
             except OSError:
                 eof = True
-            if eof:  # the client closed: done with it
+            if eof and (st[2] or not st[0]):  # closed after its answer: done with it
                 self._drop(c)
                 return
+            if eof:  # half-closed before its answer: still answered, then closed
+                self._sel.modify(c, selectors.EVENT_WRITE)
         if events & selectors.EVENT_WRITE and c in self._clients:
             self._send(c)
 
     def _accept(self) -> None:
         assert self._sock is not None
-        try:
-            c, _ = self._sock.accept()
-        except OSError:
-            return
-        if len(self._clients) >= self.max_clients:
-            self.refused += 1
-            c.close()
-            return
-        c.setblocking(False)
-        self._clients[c] = [self._answer(), time.monotonic(), False]
-        self._sel.register(c, selectors.EVENT_READ | selectors.EVENT_WRITE)
+        for _ in range(4096):  # everything pending now: none is left in the backlog
+            try:
+                c, _ = self._sock.accept()
+            except OSError:
+                return
+            if len(self._clients) >= self.max_clients:
+                self.refused += 1
+                with contextlib.suppress(OSError):
+                    c.send(
+                        b'{"error": "busy: the daemon serves %d status clients at once; '
+                        b'try again"}\n' % self.max_clients,
+                        socket.MSG_DONTWAIT,
+                    )
+                    c.shutdown(socket.SHUT_RDWR)
+                c.close()
+                continue
+            c.setblocking(False)
+            self._clients[c] = [self._answer(), time.monotonic(), False]
+            self._sel.register(c, selectors.EVENT_READ | selectors.EVENT_WRITE)
 
     def _send(self, c: socket.socket) -> None:
         st = self._clients[c]
