@@ -71,6 +71,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "search a law's parameters for the lowest Wk a_w (or VDV) under a stroke bound",
     ),
     "status": ("status", "what a running daemon is doing"),
+    "reload": ("reload", "make a running daemon re-read its config and say how it went"),
     "campaign": ("campaign", "the fault campaign (simulated seat)"),
 }
 
