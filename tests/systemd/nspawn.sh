@@ -47,7 +47,7 @@ tar -C "$SRC" --exclude=./.venv --exclude=./.git --exclude='*.egg-info' --exclud
 mount --bind /proc "$merged/proc"; mount --bind /dev "$merged/dev"; mount --bind /sys "$merged/sys"
 chroot "$merged" /bin/bash -eu -c "
     cd /opt/regenctl/src
-    python3 -m venv /opt/regenctl/venv
+    /usr/bin/python3 -m venv /opt/regenctl/venv   # the system's: the service user cannot run one under /root
     /opt/regenctl/venv/bin/pip install --quiet .
     ln -sf /opt/regenctl/venv/bin/regenctl /usr/local/bin/regenctl
     useradd --system --no-create-home --shell /usr/sbin/nologin --groups dialout regenctl
@@ -72,15 +72,18 @@ cleanup() {
 trap cleanup EXIT
 LEADER=""
 for _ in $(seq 300); do
-    for p in $(pgrep -x systemd); do
-        [ "$(readlink "/proc/$p/root")" = "$merged" ] && LEADER=$p
-    done
+    LEADER=$(pgrep -P "$NSPAWN" -x systemd | head -1)
     [ -n "$LEADER" ] && break
     sleep 0.1
 done
 [ -n "$LEADER" ] || { bad "no systemd in the container"; cat "$BASE/console.log"; exit 1; }
 ct() { nsenter -t "$LEADER" -m -u -i -n -p -C -- "$@"; }
-state=$(ct timeout 120 systemctl is-system-running --wait 2>/dev/null)
+state=""
+for _ in $(seq 600); do  # until PID 1 answers on its bus, then until boot is over
+    state=$(ct systemctl is-system-running --wait 2>/dev/null) && break
+    case "$state" in running|degraded) break ;; esac
+    sleep 0.1
+done
 ok "systemd $(ct systemctl --version | head -1 | cut -d' ' -f2) is PID 1: $state"
 prop() { ct systemctl show -p "$2" --value "$1"; }
 rows() { ct sh -c "cat /var/lib/regenctl/telemetry/* 2>/dev/null | grep -c '^[0-9]'"; }
@@ -135,10 +138,11 @@ nonjson=$(ct journalctl -u $UNIT _PID="$(prop $UNIT MainPID)" -o cat | grep -vc 
 
 step "5. watchdog: kill -STOP, restart, the failed run's rows kept"
 pid=$(prop $UNIT MainPID); restarts=$(prop $UNIT NRestarts)
-before=$(rows)
-ct kill -STOP "$pid"
+[ "${pid:-0}" -gt 1 ] || { bad "no main process to stop"; pid=""; }
+[ -n "$pid" ] && ct kill -STOP "$pid"
 stopped_rows=$(rows)
 for _ in $(seq 600); do
+    [ -z "$pid" ] && break
     [ "$(prop $UNIT NRestarts)" -gt "$restarts" ] && [ "$(prop $UNIT ActiveState)" = active ] && break
     sleep 0.1
 done
