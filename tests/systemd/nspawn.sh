@@ -185,12 +185,27 @@ ct journalctl -u $UNIT -p err -o cat -n 1 --no-pager | cut -c1-160 | sed 's/^/  
 ct cp /etc/regenctl/good.yaml /etc/regenctl/regenctl-bench.yaml
 
 step "8. the vehicle unit waits for can0"
+# Where udev runs, Wants=/After= sys-subsystem-net-devices-can0.device hold the start job until
+# can0 appears. In a container systemd has no device units (no udev), so what shows here is the
+# daemon's own wait: waiting_for_device in the journal and the status, and a stop ends it at once.
 ct systemctl start --no-block regenctl
-sleep 1
-jobs=$(ct systemctl list-jobs --no-pager)
-echo "$jobs" | grep -q "sys-subsystem-net-devices-can0.device" && ok "start job waits for can0:" || bad "no wait for can0"
-echo "$jobs" | grep -E "can0|regenctl" | sed 's/^/      /'
-ct systemctl stop regenctl 2>/dev/null
+for _ in $(seq 600); do
+    ct journalctl -u regenctl EVENT=waiting_for_device -o cat -n 1 2>/dev/null | grep -q can0 && break
+    sleep 0.1
+done
+ct systemctl list-jobs --no-pager | grep -E "can0|regenctl" | sed 's/^/      /'
+w=$(ct journalctl -u regenctl EVENT=waiting_for_device -o cat -n 1)
+if echo "$w" | grep -q can0; then
+    ok "the daemon waits for can0: $(echo "$w" | jq -c '{device, attempts, next_try_s}')"
+    echo "$w" | jq -r .error | cut -c1-150 | sed 's/^/      /'
+    st=$(ct sudo -u regenctl regenctl status --json | jq -c '{mode, waiting_for: .waiting_for.error}')
+    echo "$st" | grep -q waiting_for_device && ok "status: $(echo "$st" | cut -c1-150)" || bad "status: $st"
+    t0=$(date +%s.%N); ct systemctl stop regenctl; t1=$(date +%s.%N)
+    ok "stopped while waiting in $(echo "$t1 - $t0" | bc) s, result $(prop regenctl Result), exit status $(prop regenctl ExecMainStatus)"
+else
+    bad "no wait for can0: $(ct journalctl -u regenctl -o cat -n 5)"
+    ct systemctl stop regenctl 2>/dev/null
+fi
 
 echo
 [ "$FAILED" = 0 ] && echo "all checks passed" || echo "SOME CHECKS FAILED"
