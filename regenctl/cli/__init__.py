@@ -14,6 +14,7 @@ Commands:
     check-config   validate a config file and print the effective configuration
     tune           search a law's parameters for the best ride comfort (local cores or Dask)
     status         what a running daemon is doing (its status socket)
+    reload         make a running daemon re-read its config; exit 1 when it was rejected
     campaign       the fault campaign on the simulated seat
 
 Each command is one module of this package (``regenctl.cli.check_config`` for ``check-config``)

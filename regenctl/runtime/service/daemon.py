@@ -60,9 +60,19 @@ from regenctl.runtime.service.status import StatusServer, default_status_path
 
 #: First wait before a missing device is tried again, s (doubled up to daemon.device_retry_max_s).
 DEVICE_RETRY_FIRST_S = 0.5
-#: errno values that mean "the device is not there (yet)": the open is tried again.
+#: errno values that mean "the device is not there (yet)": the open is tried again. EACCES: udev
+#: has not yet given the new node its group; EAFNOSUPPORT: the kernel's CAN support is not loaded
+#: (yet: it comes with the interface's driver).
 _MISSING = frozenset(
-    {errno.ENOENT, errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EACCES, errno.EIO}
+    {
+        errno.ENOENT,
+        errno.ENODEV,
+        errno.ENXIO,
+        errno.ENETDOWN,
+        errno.EACCES,
+        errno.EIO,
+        errno.EAFNOSUPPORT,
+    }
 )
 
 

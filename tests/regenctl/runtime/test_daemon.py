@@ -308,3 +308,17 @@ def test_no_wait_when_device_retry_max_s_is_0(tmp_path):
     d = make_daemon(cfg, loop, Notifier(env={}))
     with pytest.raises(HalInitError):
         d.open_device(MissingThenThere(misses=1))
+
+
+def test_a_can_interface_or_can_stack_not_there_yet_counts_as_missing():
+    from hal.base import HalInitError
+    from regenctl.runtime.service.daemon import device_missing
+
+    for code, text in ((19, "No such device"), (97, "Address family not supported by protocol")):
+        try:
+            try:
+                raise OSError(code, text)
+            except OSError as cause:
+                raise HalInitError("cannot open CAN bus interface='socketcan'") from cause
+        except HalInitError as exc:
+            assert device_missing(exc)
