@@ -118,6 +118,8 @@ class SignalControl:
     def __init__(self) -> None:
         self.phase = "starting"
         self.stop_signal = ""
+        #: the stop was logged by the handler itself (during start-up): no second line
+        self.stop_logged = False
         self.counts: dict[str, int] = {}
         self.on_stop: Callable[[int], None] | None = None
         self.on_hup: Callable[[], None] | None = None
@@ -140,6 +142,7 @@ class SignalControl:
         if self.phase == "starting":
             self.phase = "stopping"
             self.stop_signal = name
+            self.stop_logged = True
             journal.write_event(
                 {
                     "event": "signal",

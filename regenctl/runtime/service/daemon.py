@@ -469,7 +469,8 @@ class Daemon:
         try:
             yield self
         finally:
-            if self.stop_signal:
+            logged = self._signals is not None and self._signals.stop_logged
+            if self.stop_signal and not logged:  # one line per stop
                 self.log.info("signal", signal=self.stop_signal)
             self.stopping = True
             self.notify.send("STOPPING=1")
