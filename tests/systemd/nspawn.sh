@@ -11,7 +11,7 @@
 #   5. `kill -STOP` makes the watchdog fire, systemd restarts the unit, and the rows the failed
 #      run had written are still on disk
 #   6. `systemctl stop` takes under 2 s, with the rheostat parked
-#   7. a bad config exits 78 (or 2) and does not restart in a loop
+#   7. a bad config exits 78 (EX_CONFIG) and does not restart in a loop
 #   8. the vehicle unit waits for can0 (there is none in the container)
 #
 # Usage (root; needs systemd-nspawn: apt-get install systemd-container):
@@ -176,12 +176,12 @@ for _ in $(seq 100); do [ "$(prop $UNIT ActiveState)" = failed ] && break; sleep
 code=$(prop $UNIT ExecMainStatus)
 sleep 4  # a restart loop (RestartSec=1) would show here
 r=$(prop $UNIT NRestarts)
-if [ "$(prop $UNIT ActiveState)" = failed ] && [ "$r" = 0 ]; then
+if [ "$(prop $UNIT ActiveState)" = failed ] && [ "$r" = 0 ] && [ "$code" = 78 ]; then
     ok "exit status $code, state failed, NRestarts $r after 4 s"
 else
     bad "exit status $code, state $(prop $UNIT ActiveState), NRestarts $r"
 fi
-ct journalctl -u $UNIT -p err -o cat -n 1 --no-pager | cut -c1-160 | sed 's/^/      /'
+ct journalctl -u $UNIT -p err SYSLOG_IDENTIFIER=regenctl -o cat -n 1 --no-pager | cut -c1-160 | sed 's/^/      /'
 ct cp /etc/regenctl/good.yaml /etc/regenctl/regenctl-bench.yaml
 
 step "8. the vehicle unit waits for can0"
