@@ -452,21 +452,23 @@ class Daemon:
             target=self._reload_worker, name="regenctl-reload", daemon=True
         )
         self._reload_thread.start()
-        dcfg = self.cfg_started.daemon
-        if dcfg.status_max_clients > 0:
-            self.status_path = default_status_path(dcfg.status_socket)
-            server = StatusServer(self.status_path, self.status_doc, dcfg.status_max_clients)
-            try:
-                server.start()
-                self.status = server
-                self.log.info("status_socket", path=str(self.status_path))
-            except OSError as exc:
-                self.log.error("status_socket_failed", path=str(self.status_path), error=str(exc))
-        if self.cfg_started.loop.lock_memory:
-            lock_memory(self.rt)
         old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
-        try:
+        try:  # a stop signal may raise anywhere from here on: the finally undoes what was done
+            dcfg = self.cfg_started.daemon
+            if dcfg.status_max_clients > 0:
+                self.status_path = default_status_path(dcfg.status_socket)
+                server = StatusServer(self.status_path, self.status_doc, dcfg.status_max_clients)
+                try:
+                    server.start()
+                    self.status = server
+                    self.log.info("status_socket", path=str(self.status_path))
+                except OSError as exc:
+                    self.log.error(
+                        "status_socket_failed", path=str(self.status_path), error=str(exc)
+                    )
+            if self.cfg_started.loop.lock_memory:
+                lock_memory(self.rt)
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
             yield self
         finally:
             logged = self._signals is not None and self._signals.stop_logged
