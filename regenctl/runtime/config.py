@@ -321,12 +321,14 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
 
     The telemetry CSV (when enabled; ``telemetry_path`` is a command-line override, ``""``
     disabling it) and the log file (when set) must be regular files that can be created or
-    appended to: a directory, a FIFO or device, a parent that is a file, or a place this
-    process cannot write is refused here, so ``check-config`` and ``run`` agree (relative paths
-    are taken from the current directory, as the daemon would). Nothing is created. A replay
-    floor record the simulated seat would read at start-up is read and checked too.
+    appended to: a directory, a FIFO or device, a link, a parent that is a file, a directory
+    another user could control (:mod:`hal.files`), or a place this process cannot write is
+    refused here, for the telemetry file's rotated copies and lock too, so ``check-config`` and
+    ``run`` agree (relative paths are taken from the current directory, as the daemon would).
+    Nothing is created. A replay floor record the simulated seat would read at start-up is read
+    and checked too.
     """
-    from regenctl.runtime.telemetry.writer import check_writable_file
+    from regenctl.runtime.telemetry.writer import check_telemetry_path, check_writable_file
 
     checks: list[tuple[str, str]] = []
     if telemetry_path is not None:
@@ -338,9 +340,14 @@ def check_paths(cfg: Config, source: str = "", telemetry_path: str | None = None
         checks.append(("logging.path", cfg.logging.path))
     for key, path in checks:
         try:
-            check_writable_file(path, "the path")
+            if key == "logging.path":
+                check_writable_file(path, "the path")
+            else:  # the file, its rotated copies and its lock (hal.files' rules)
+                check_telemetry_path(path, cfg.telemetry.keep)
         except OSError as exc:
             what = exc.strerror or str(exc)
+            if exc.filename and os.fspath(exc.filename) != path:  # a directory or sibling
+                what = f"{exc.filename}: {what}"
             raise ConfigError(
                 key, f"{path!r}: {what}", source if key != "--telemetry" else ""
             ) from None
