@@ -189,12 +189,25 @@ class Directory:
         """``entry``'s path, for messages."""
         return _join(self.path, entry)
 
+    @contextlib.contextmanager
+    def _named(self, name: str) -> Iterator[None]:
+        """OS errors of a call relative to this directory name the whole path, not ``name``."""
+        try:
+            yield
+        except FileRefused:
+            raise
+        except OSError as exc:
+            if exc.filename in (name, None) and exc.errno is not None:
+                raise type(exc)(exc.errno, exc.strerror, self.name(name)) from None
+            raise
+
     # -- entries ------------------------------------------------------------------------------
     def entry(self, name: str) -> os.stat_result | None:
         """The status of ``name`` in this directory, links not followed (None: no such entry)."""
         _check_entry_name(name)
         try:
-            return os.stat(name, dir_fd=self.fd, follow_symlinks=False)
+            with self._named(name):
+                return os.stat(name, dir_fd=self.fd, follow_symlinks=False)
         except FileNotFoundError:
             return None
 
@@ -228,7 +241,8 @@ class Directory:
         """Create ``name`` (it must not exist: ``O_EXCL``, which also refuses a link there) and
         return its descriptor. FileExistsError when the name is taken."""
         _check_entry_name(name)
-        fd = os.open(name, flags | os.O_CREAT | os.O_EXCL | _FILE_FLAGS, mode, dir_fd=self.fd)
+        with self._named(name):
+            fd = os.open(name, flags | os.O_CREAT | os.O_EXCL | _FILE_FLAGS, mode, dir_fd=self.fd)
         try:
             st = os.fstat(fd)
             why = self.problem(name, st)
@@ -246,7 +260,8 @@ class Directory:
         if st is None:
             return None
         try:
-            fd = os.open(name, flags | _FILE_FLAGS, dir_fd=self.fd)
+            with self._named(name):
+                fd = os.open(name, flags | _FILE_FLAGS, dir_fd=self.fd)
         except FileNotFoundError:
             return None
         except OSError as exc:
@@ -273,9 +288,10 @@ class Directory:
         the check and the rename is not replaced either (the file system permitting)."""
         if self.own(src) is None:
             return False
-        if self.own(dst) is None and _rename_noreplace(self.fd, src, dst):
-            return True
-        os.rename(src, dst, src_dir_fd=self.fd, dst_dir_fd=self.fd)
+        with self._named(src):
+            if self.own(dst) is None and _rename_noreplace(self.fd, src, dst, self.name(dst)):
+                return True
+            os.rename(src, dst, src_dir_fd=self.fd, dst_dir_fd=self.fd)
         return True
 
     def unlink(self, name: str, inode: tuple[int, int] | None = None) -> bool:
@@ -290,7 +306,8 @@ class Directory:
             if st is None or (st.st_dev, st.st_ino) != inode:
                 return False
         try:
-            os.unlink(name, dir_fd=self.fd)
+            with self._named(name):
+                os.unlink(name, dir_fd=self.fd)
         except FileNotFoundError:
             return False
         return True
@@ -299,7 +316,7 @@ class Directory:
 _RENAME_NOREPLACE = 1
 
 
-def _rename_noreplace(dirfd: int, src: str, dst: str) -> bool:
+def _rename_noreplace(dirfd: int, src: str, dst: str, shown_dst: str) -> bool:
     """``renameat2(dirfd, src, dirfd, dst, RENAME_NOREPLACE)``: True when done; False when the
     C library or file system lacks it (the caller renames plainly); UnsafePath when ``dst``
     appeared meanwhile."""
@@ -313,10 +330,10 @@ def _rename_noreplace(dirfd: int, src: str, dst: str) -> bool:
         return True
     code = ctypes.get_errno()
     if code == errno.EEXIST:
-        raise UnsafePath("appeared while the file beside it was renamed onto it", dst)
+        raise UnsafePath("appeared while the file beside it was renamed onto it", shown_dst)
     if code in (errno.ENOSYS, errno.EINVAL):
         return False
-    raise OSError(code, os.strerror(code), dst)
+    raise OSError(code, os.strerror(code), shown_dst)
 
 
 def lock_holder(fd: int) -> int | None:
@@ -395,8 +412,14 @@ def walk(
                     d = Directory(fd, where, st)
                     d.path_walked = where
                     return d, [part, *(c for c in todo if c not in ("", "."))]
-                with contextlib.suppress(FileExistsError):  # made meanwhile: checked below
+                try:
                     os.mkdir(part, mode, dir_fd=fd)
+                except FileExistsError:  # made meanwhile: checked below
+                    pass
+                except OSError as exc:
+                    raise FileRefused(
+                        exc.errno or errno.EIO, f"cannot create it: {exc.strerror}", here
+                    ) from None
                 todo.insert(0, part)
                 continue
             if stat.S_ISLNK(est.st_mode):

@@ -436,3 +436,15 @@ def test_a_reader_never_blocks_on_a_fifo_swapped_in(tmp_path):
     t.start()
     t.join(10)
     assert not t.is_alive() and out
+
+
+def test_os_errors_name_the_whole_path(tmp_path):
+    with pytest.raises(FileRefused, match=r"^/proc/no-such: cannot create it"):
+        files.open_directory("/proc/no-such/dir", create=True)
+    d_path = tmp_path / "ro"
+    d_path.mkdir()
+    with files.open_directory(d_path) as d:
+        os.close(d.create("x"))
+        with pytest.raises(FileExistsError) as info:
+            d.create("x")
+        assert info.value.filename == str(d_path / "x")
