@@ -238,21 +238,37 @@ atexit.register(shutdown)
 def open_log_file(path: str) -> int:
     """Open (create) ``path`` for appending as a log file and return its descriptor.
 
-    Raises OSError naming the file when it cannot be used (a directory, no permission); a FIFO
-    or device is refused as well (it could block), except /dev/null and /dev/full. Missing
-    directories are created.
+    The file is one of the daemon's own, handled as the telemetry is (:mod:`hal.files`): its
+    directory is checked on the way and created where missing, and the file itself is opened
+    without following a link and must be a regular file of ours (a link, FIFO, device or another
+    user's file planted there is refused with an OSError naming it, never written through).
+    ``/dev/null`` and ``/dev/full`` are accepted as they are (for tests and for "no log file").
     """
-    parent = os.path.dirname(path)
-    if parent:
-        os.makedirs(parent, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
-    try:
-        import stat
+    import stat
 
-        mode = os.fstat(fd).st_mode
-        null = stat.S_ISCHR(mode) and os.path.realpath(path) in ("/dev/null", "/dev/full")
-        if not (stat.S_ISREG(mode) or null):
-            raise OSError(22, "not a regular file", path)
+    from hal import files
+
+    if path in ("/dev/null", "/dev/full"):
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        if not stat.S_ISCHR(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise OSError(22, "not the null device", path)
+        return fd
+    parent, name = files.split(path)
+    with files.open_directory(parent or ".", create=True) as d:
+        flags = os.O_WRONLY | os.O_APPEND
+        opened = d.open(name, flags)
+        if opened is None:
+            try:
+                fd = d.create(name, flags)
+            except FileExistsError:  # made meanwhile: opened (and checked) as it is
+                opened = d.open(name, flags)
+                if opened is None:
+                    raise OSError(2, "vanished while being opened", d.name(name)) from None
+                fd = opened[0]
+        else:
+            fd = opened[0]
+    try:
         os.set_blocking(fd, True)
     except BaseException:
         os.close(fd)

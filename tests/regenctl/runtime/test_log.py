@@ -135,3 +135,22 @@ def test_a_value_that_cannot_be_rendered_costs_its_details_not_the_caller(tmp_pa
     rlog.shutdown()
     line = json.loads(path.read_text())
     assert line["event"] == "fault" and line["render_error"] == "RuntimeError"
+
+
+def test_a_log_file_planted_as_a_link_is_refused_and_its_target_left_alone(tmp_path) -> None:
+    """logging.path is one of the daemon's own files: a link planted at it is never followed."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me\n")
+    link = tmp_path / "logs" / "regenctl.log"
+    link.parent.mkdir()
+    os.symlink(victim, link)
+    with pytest.raises(OSError, match="symbolic link"):
+        rlog.open_log_file(str(link))
+    assert victim.read_text() == "keep me\n"
+    fresh = tmp_path / "new" / "deeper" / "regenctl.log"
+    fd = rlog.open_log_file(str(fresh))
+    try:
+        os.write(fd, b"line\n")
+    finally:
+        os.close(fd)
+    assert fresh.read_text() == "line\n"
