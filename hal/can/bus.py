@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -153,6 +154,9 @@ class CanLink:
         self.last_error = ""
         self._error_frame_episode = False
         self._recovering = False  # down, or re-opened with no frame through it yet
+        # the state changes (down, re-opened, recovered) may come from two threads: one that
+        # sends (the bench plant's publisher) and one that receives (its command thread)
+        self._state_lock = threading.RLock()
         # counters
         self.rx_frames = 0
         self.rx_filtered = 0
@@ -232,6 +236,10 @@ class CanLink:
     # --- errors and recovery ------------------------------------------------------------------
     def _fault(self, kind: str, detail: str) -> None:
         """Enter (or stay in) a down episode; log once per episode."""
+        with self._state_lock:
+            self._fault_locked(kind, detail)
+
+    def _fault_locked(self, kind: str, detail: str) -> None:
         self.last_error = detail
         if self.state == STATE_DOWN:
             return
@@ -264,6 +272,11 @@ class CanLink:
 
     def _service(self) -> None:
         """While down: pick up a bus opened by the helper thread, or start the next attempt."""
+        with self._state_lock:
+            if self.state == STATE_DOWN:
+                self._service_locked()
+
+    def _service_locked(self) -> None:
         t = self._reopen
         if t is not None:
             if t.is_alive():
@@ -284,7 +297,10 @@ class CanLink:
 
     def _recovered(self) -> None:
         """The first frame through a re-opened bus ends the episode."""
-        self._recovering = False
+        with self._state_lock:
+            if not self._recovering:
+                return
+            self._recovering = False
         if self._log is not None:
             self._log.info(
                 "can_bus_recovered",
@@ -305,72 +321,110 @@ class CanLink:
         """Every frame waiting now (classic 11-bit data frames of the accepted ids, and error
         frames), at most ``max_frames_per_read``; never waits. Empty while the bus is down.
         29-bit, CAN-FD and remote frames are counted (``rx_other_format``) and dropped."""
+        out: list[can.Message] = []
+        if self._ready():
+            self._drain_into(out, self.params.max_frames_per_read)
+        return out
+
+    def receive(self, timeout_s: float) -> list[can.Message]:
+        """As :meth:`drain`, but waiting up to ``timeout_s`` for the first frame (select on the
+        bus's descriptor, or python-can's own blocking receive where there is none). For a
+        thread that acts on frames as they arrive; a down bus waits at most 10 ms."""
+        out = self.drain()
+        if out or timeout_s <= 0.0:
+            return out
+        if not self._ready():
+            time.sleep(min(timeout_s, 0.01))
+            return out
+        fd = self.fileno()
+        if fd >= 0:
+            try:
+                ready, _, _ = select.select([fd], [], [], timeout_s)
+            except (OSError, ValueError):  # closed under us: the next call finds it down
+                return out
+            if ready:
+                self._drain_into(out, self.params.max_frames_per_read)
+            return out
+        bus = self.bus
+        assert bus is not None
+        try:
+            msg = bus.recv(timeout=timeout_s)
+        except Exception as exc:  # can.CanError, or OSError from a driver
+            self.bus_errors += 1
+            self._fault("recv", f"{type(exc).__name__}: {exc}")
+            return out
+        if msg is not None and not self._take(msg, out):
+            self._drain_into(out, self.params.max_frames_per_read - 1)
+        return out
+
+    def _ready(self) -> bool:
         if self.state != STATE_ACTIVE:
             if self.state == STATE_DOWN:
                 self._service()
             if self.state != STATE_ACTIVE:
-                return []
+                return False
+        return True
+
+    def _drain_into(self, out: list[can.Message], limit: int) -> None:
         bus = self.bus
-        assert bus is not None
-        out: list[can.Message] = []
-        ids = self.receive_ids
-        soft = self._soft_filter and bool(ids)
-        rec = self._recorder
-        for _ in range(self.params.max_frames_per_read):
+        if bus is None:
+            return
+        for _ in range(limit):
             try:
                 msg = bus.recv(timeout=0)
-            except can.CanError as exc:
+            except Exception as exc:  # can.CanError, or OSError etc. from a driver: a bus fault
                 self.bus_errors += 1
                 self._fault("recv", f"{type(exc).__name__}: {exc}")
-                break
-            except Exception as exc:  # a driver raising OSError etc. is a bus fault too
-                self.bus_errors += 1
-                self._fault("recv", f"{type(exc).__name__}: {exc}")
-                break
-            if msg is None:
-                break
-            if self._recovering:
-                self._recovered()
-            msg.is_rx = True  # some interfaces (virtual) pass on the sender's flag
-            if rec is not None:
-                rec.put(msg)
-            if msg.is_error_frame:
-                self.error_frames += 1
-                if msg.arbitration_id & CAN_ERR_BUSOFF:
-                    self.bus_off += 1
-                    self._fault("bus_off", f"error frame 0x{msg.arbitration_id:X}: bus-off")
-                    break
-                if not self._error_frame_episode:
-                    self._error_frame_episode = True
-                    if self._log is not None:
-                        self._log.warning(
-                            "can_bus_error",
-                            kind="error_frame",
-                            error=f"error frame 0x{msg.arbitration_id:X}",
-                            interface=self.params.interface,
-                            channel=self.params.channel,
-                        )
-                out.append(msg)
-                continue
-            self.rx_frames += 1
-            if self._error_frame_episode:
-                self._error_frame_episode = False
+                return
+            if msg is None or self._take(msg, out):
+                return
+
+    def _take(self, msg: can.Message, out: list[can.Message]) -> bool:
+        """One received frame: counted, recorded, filtered into ``out``. True when the bus
+        went down with it (bus-off): stop reading."""
+        if self._recovering:
+            self._recovered()
+        msg.is_rx = True  # some interfaces (virtual) pass on the sender's flag
+        rec = self._recorder
+        if rec is not None:
+            rec.put(msg)
+        if msg.is_error_frame:
+            self.error_frames += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self.bus_off += 1
+                self._fault("bus_off", f"error frame 0x{msg.arbitration_id:X}: bus-off")
+                return True
+            if not self._error_frame_episode:
+                self._error_frame_episode = True
                 if self._log is not None:
-                    self._log.info(
-                        "can_bus_error_cleared",
+                    self._log.warning(
+                        "can_bus_error",
+                        kind="error_frame",
+                        error=f"error frame 0x{msg.arbitration_id:X}",
                         interface=self.params.interface,
                         channel=self.params.channel,
-                        error_frames=self.error_frames,
                     )
-            if msg.is_extended_id or msg.is_fd or msg.is_remote_frame:
-                # a 29-bit, CAN-FD or remote frame is no frame of the DBC, whatever its number
-                self.rx_other_format += 1
-                continue
-            if soft and msg.arbitration_id not in ids:
-                self.rx_filtered += 1
-                continue
             out.append(msg)
-        return out
+            return False
+        self.rx_frames += 1
+        if self._error_frame_episode:
+            self._error_frame_episode = False
+            if self._log is not None:
+                self._log.info(
+                    "can_bus_error_cleared",
+                    interface=self.params.interface,
+                    channel=self.params.channel,
+                    error_frames=self.error_frames,
+                )
+        if msg.is_extended_id or msg.is_fd or msg.is_remote_frame:
+            # a 29-bit, CAN-FD or remote frame is no frame of the DBC, whatever its number
+            self.rx_other_format += 1
+            return False
+        if self._soft_filter and self.receive_ids and msg.arbitration_id not in self.receive_ids:
+            self.rx_filtered += 1
+            return False
+        out.append(msg)
+        return False
 
     def send(self, arbitration_id: int, data: bytes | bytearray) -> bool:
         """Send one classic 11-bit frame; False (counted) when the bus is down or refused it."""

@@ -8,7 +8,16 @@ and receives the ones it does.
 
 Fault knobs for tests and for bench fault scenarios (:meth:`SeatCanNode.inject`): skip frames (the
 counter still advances, so the receiver counts them lost), repeat a counter, corrupt a CRC,
-truncate a frame (wrong DLC).
+truncate a frame (wrong DLC). A sensor that froze or dropped out is published as its ECU would
+show it (``frozen`` / ``silent`` of :meth:`SeatCanNode.publish`): a frozen ECU repeats its last
+frame, counter and all; a dropped-out one sends nothing (its counter does not advance).
+
+Commands: the rheostat controller takes ``RHEO_CMD`` through the same E2E checks as the daemon's
+sensor frames (:mod:`hal.can.e2e`, without the timing checks: the daemon's commands follow its
+cycle, not a fixed schedule). While the command frame kind is INVALID (two commanders on the
+id: their counters conflict) no command is taken; the controller holds where it is, as a motor
+controller that cannot tell whose command is meant. :meth:`SeatCanNode.wait_commands` waits on
+the bus for the next commands, for a loop that acts on commands as they arrive.
 """
 
 from __future__ import annotations
@@ -16,16 +25,27 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Collection, Mapping
+from typing import Any, NamedTuple
 
 from hal.base import CHANNELS
 from hal.can.bus import CanLink
 from hal.can.codec import OK, FrameCodec
+from hal.can.e2e import INVALID, E2EState
 from hal.can.params import CanParams
 
 #: Fault kinds of :meth:`SeatCanNode.inject`.
 FAULTS: tuple[str, ...] = ("skip", "repeat", "corrupt", "truncate")
+
+
+class Command(NamedTuple):
+    """A rheostat command taken from the bus."""
+
+    angle_deg: float
+    #: python-can's receive time stamp of its frame, s (the kernel's, on the wall clock)
+    t_rx: float
+    #: its alive counter
+    counter: int
 
 
 class SeatCanNode:
@@ -68,9 +88,19 @@ class SeatCanNode:
         self._cmd_signal = cmd_sig.name
         self._faults: dict[int, list[str]] = {}
         self._last_counter: dict[int, int] = {}
+        self._last_data: dict[int, bytes] = {}
+        self._cmd_guard = self.codec.guards[self._cmd_id]
+        cycle = self.codec.frames[self._cmd_id].cycle_time_s or 0.01
+        #: no command for this long: the next one starts a new sequence (E2E NODATA)
+        self.command_timeout_s = 3.0 * cycle
+        self._cmd_t = -math.inf  # time.monotonic() of the last command taken
         self.published = 0
         self.send_failures = 0
         self.commands = 0
+        #: good command frames not taken because the command kind was INVALID
+        self.commands_refused = 0
+        self.frames_frozen = 0
+        self.frames_silent = 0
 
     def open(self) -> None:
         """Open the bus. Raises HalInitError."""
@@ -111,12 +141,17 @@ class SeatCanNode:
         voltage_v: float,
         rheostat_angle_deg: float,
         rheostat_status: int = 0,
+        frozen: Collection[str] = (),
+        silent: Collection[str] = (),
     ) -> None:
         """Send one set of sensor frames (counters advanced, checksums computed).
 
         Values outside a signal's DBC range are sent as they are (saturated at what the bit
         field holds), so the daemon sees them out of range; NaN is sent as SNA. A frame the bus
         refuses is counted in ``send_failures`` (the link logs and recovers), never raised.
+        ``frozen`` and ``silent`` name channels (of :data:`hal.base.CHANNELS`) whose sensor
+        froze or dropped out: the frame carrying one is sent again exactly as last time (same
+        counter, same payload), or not at all (its counter stays where it was).
         """
         values = {
             "deflection": deflection_m,
@@ -132,7 +167,18 @@ class SeatCanNode:
             fid, sig = self._targets[key]
             if fid in frames:
                 frames[fid][sig] = value
+        hold = {self._targets[c][0] for c in frozen}
+        mute = {self._targets[c][0] for c in silent}
         for fid, sigs in frames.items():
+            if fid in mute:
+                self.frames_silent += 1
+                continue
+            last = self._last_data.get(fid)
+            if fid in hold and last is not None:
+                self.frames_frozen += 1
+                if not self.link.send(fid, last):
+                    self.send_failures += 1
+                continue
             self._send(fid, sigs)
         self.published += 1
 
@@ -156,30 +202,61 @@ class SeatCanNode:
             data[spec.crc_byte] ^= 0xFF
         elif fault == "truncate":
             data = data[:-1]
+        else:
+            self._last_data[fid] = bytes(data)
         if not self.link.send(fid, data):
             self.send_failures += 1
 
     def poll_command(self) -> float | None:
         """Latest rheostat angle command (deg) received since the last poll, or None. Never
-        blocks. Corrupted, repeated and SNA commands are counted and ignored."""
-        latest: float | None = None
-        for msg in self.link.drain():
+        blocks. Corrupted, repeated and SNA commands are counted and ignored, and so is every
+        command while the command frame kind is E2E INVALID (two commanders)."""
+        cmds = self._commands(self.link.drain())
+        return cmds[-1].angle_deg if cmds else None
+
+    def wait_commands(self, timeout_s: float) -> list[Command]:
+        """The good commands that arrived, in order, waiting up to ``timeout_s`` on the bus for
+        the first frame (any frame ends the wait: the list may be empty); see
+        :meth:`poll_command`."""
+        return self._commands(self.link.receive(timeout_s))
+
+    @property
+    def command_state(self) -> E2EState:
+        """The E2E state of the command frame kind (INVALID: two commanders)."""
+        return self._cmd_guard.state
+
+    def _commands(self, msgs: list[Any]) -> list[Command]:
+        now = time.monotonic()
+        if now - self._cmd_t > self.command_timeout_s:
+            self._cmd_guard.expire()  # no command for a while: the next starts anew
+        out: list[Command] = []
+        guard = self._cmd_guard
+        counter_signal = self.codec.frames[self._cmd_id].counter_signal
+        for msg in msgs:
             if msg.is_error_frame or msg.arbitration_id != self._cmd_id:
                 continue
             status, values = self.codec.decode(msg.arbitration_id, msg.data, msg.dlc)
             if status != OK or values is None:
                 continue
+            if guard.state == INVALID:
+                self.commands_refused += 1
+                continue
             v = values.get(self._cmd_signal)
             if isinstance(v, (int, float)) and math.isfinite(v):
-                latest = float(v)
+                out.append(Command(float(v), msg.timestamp, int(values[counter_signal])))
                 self.commands += 1
-        return latest
+                self._cmd_t = now
+        return out
 
     def diagnostics(self) -> dict[str, int | float | str]:
         """Bus state, frames published, commands received, per-frame receive counters."""
         d = self.link.diagnostics()
         d.update(self.codec.stats_dict())
+        d.update(self.codec.states_dict())
         d["published"] = self.published
         d["send_failures"] = self.send_failures
         d["commands"] = self.commands
+        d["commands_refused"] = self.commands_refused
+        d["frames_frozen"] = self.frames_frozen
+        d["frames_silent"] = self.frames_silent
         return d

@@ -10,7 +10,19 @@ on the wall clock and speaks to the daemon exactly as the seat's hardware would:
 * it serves the rheostat motor controller on a pty (:class:`hal.serial.server.RheostatServer`)
   whose slave is symlinked at ``hal.serial.url``, with the line time of ``hal.serial.baudrate``
   added to each reply; or, when the config has ``hal.rheostat: can``, it takes the rheostat
-  commands from the CAN bus.
+  commands from the CAN bus as they arrive: between two publications the plant's loop waits on
+  the bus (select on its descriptor) rather than sleeping, and acts on each command at once, as
+  the motor controller's receive interrupt would. One thread does both, so taking a command
+  never contends for the GIL with publishing (on udp_multicast every frame the plant sends
+  comes back to its own socket: a second thread would wake on each). Commands go through the
+  E2E checks of the command frame: with two commanders on ``RHEO_CMD`` the plant takes
+  neither, holds, and reports ``NO_COMMAND``.
+
+Sensor faults. A channel of ``hal.sim.faults`` in ``freeze`` mode freezes its CAN frame as a
+frozen ECU would: the frame is sent again as it was (same alive counter, same payload), so the
+daemon sees repeated frames and the channel goes stale. In ``dropout`` mode a lost reading is a
+frame not sent (its counter does not advance). Both stay detectable on the daemon's side; a
+fresh counter on a frozen value would not be.
 
 Timing. Sensor frames go out ``lead_s`` before each of the daemon's deadlines, on the same
 absolute grid the daemon uses (``t = k / loop.rate_hz + loop.phase_offset_s`` on
@@ -26,6 +38,8 @@ same seed, from the same initial state, controlled from the start.
 Record. With a record path the plant writes its own truth, one row per period, to a CSV
 (:data:`RECORD_COLUMNS`): commanded and actual angle and resistance, harvested power, the
 published sensor values, and when the first rheostat command after each publication arrived.
+Every command is logged next to it with its arrival time (:func:`requests_path`: the serial
+SET_ANGLE requests; :func:`can_commands_path`: the ``RHEO_CMD`` frames taken).
 """
 
 from __future__ import annotations
@@ -43,7 +57,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from hal.base import Clock, HalInitError, WallClock
+from hal.base import CHANNELS, Clock, HalInitError, Health, WallClock
+from hal.can.e2e import INVALID as E2E_INVALID
 from hal.params import ConfigError, load_section, load_yaml, param
 
 #: Columns of the plant's record CSV (SI units; angles deg; ``*_mono_s``: CLOCK_MONOTONIC).
@@ -115,6 +130,13 @@ def requests_path(record_path: str | os.PathLike[str]) -> str:
     """The serial command log written next to the record: ``plant.csv`` -> ``plant.serial.csv``."""
     root, ext = os.path.splitext(os.fspath(record_path))
     return f"{root}.serial{ext or '.csv'}"
+
+
+def can_commands_path(record_path: str | os.PathLike[str]) -> str:
+    """The CAN command log next to the record (``hal.rheostat: can``): ``plant.can.csv``, with
+    :data:`REQUEST_COLUMNS` (the alive counter as ``seq``)."""
+    root, ext = os.path.splitext(os.fspath(record_path))
+    return f"{root}.can{ext or '.csv'}"
 
 
 class HeldClock(Clock):
@@ -212,6 +234,8 @@ class BenchPlant:
         self._requests_writer: Any = None
         # appended by the server thread, emptied by the loop (deque: both ends are thread-safe)
         self._request_rows: deque[tuple[float, int, float]] = deque()
+        # python-can stamps frames on the wall clock (time.time()); the record is monotonic
+        self._mono_offset = 0.0
 
     # --- lifecycle --------------------------------------------------------------------------
     def open(self) -> None:
@@ -276,18 +300,46 @@ class BenchPlant:
         if self.log is not None:
             self.log.info("plant_serial", link=url, pty=slave, line_byte_time_s=bt)
 
+    def _wait_taking_commands(self, deadline: float) -> float:
+        """Until ``deadline`` (monotonic, s): wait on the bus and act on each rheostat command
+        as it arrives; the last 0.3 ms as :class:`hal.base.WallClock` spins them. Returns the
+        wake-up time."""
+        import time
+
+        wall = self._wall
+        node = self.node
+        spin = wall.spin_s
+        self._mono_offset = time.time() - time.monotonic()
+        while True:
+            left = deadline - spin - wall.now()
+            if left <= 0.0:
+                break
+            for cmd in node.wait_commands(left):
+                now = wall.now()
+                t_rx = cmd.t_rx - self._mono_offset
+                if not now - 1.0 < t_rx <= now:  # not on the wall clock (some interfaces)
+                    t_rx = now
+                if math.isnan(self._cmd_rx):
+                    self._cmd_rx = t_rx
+                self._set_angle(cmd.angle_deg)
+                if self._requests_file is not None:
+                    self._request_rows.append((t_rx, cmd.counter, cmd.angle_deg))
+        return wall.sleep_until(deadline)
+
     def _open_record(self, path: str) -> None:
         parent = os.path.dirname(os.path.abspath(path))
         os.makedirs(parent, exist_ok=True)
         self._record_file = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer = csv.writer(self._record_file)
         self._writer.writerow(RECORD_COLUMNS)
-        if self.serial is not None:
-            self._requests_file = open(  # noqa: SIM115
-                requests_path(path), "w", newline="", encoding="utf-8"
-            )
-            self._requests_writer = csv.writer(self._requests_file)
-            self._requests_writer.writerow(REQUEST_COLUMNS)
+        self._requests_file = open(  # noqa: SIM115
+            requests_path(path) if self.serial is not None else can_commands_path(path),
+            "w",
+            newline="",
+            encoding="utf-8",
+        )
+        self._requests_writer = csv.writer(self._requests_file)
+        self._requests_writer.writerow(REQUEST_COLUMNS)
 
     def close(self) -> None:
         """Stop serving, flush the record, close the bus and the pty. Safe to call twice."""
@@ -381,7 +433,9 @@ class BenchPlant:
             deadline = k * period + p.phase_s - p.lead_s
             if deadline >= end:
                 break
-            woke = wall.sleep_until(deadline)
+            woke = (
+                self._wait_taking_commands(deadline) if can_rheostat else wall.sleep_until(deadline)
+            )
             missed = 0
             if woke - deadline >= period:
                 missed = int((woke - deadline) // period)
@@ -402,6 +456,9 @@ class BenchPlant:
             status = _CAN_NO_COMMAND if not started else _CAN_OK
             if started and self._stuck(plant_t) and abs(angle_cmd - truth.angle_deg) > 0.5:
                 status = _CAN_MOTOR_FAULT
+            if can_rheostat and self.node.command_state == E2E_INVALID:
+                status = _CAN_NO_COMMAND  # two commanders: neither is followed
+            frozen, silent = self._sensor_faults(sample)
             self._cmd_rx = math.nan
             self.node.publish(
                 deflection_m=sample.deflection_m,
@@ -411,15 +468,11 @@ class BenchPlant:
                 voltage_v=sample.voltage_v,
                 rheostat_angle_deg=sample.rheostat_angle_deg,
                 rheostat_status=status,
+                frozen=frozen,
+                silent=silent,
             )
             t_pub = wall.now()
             self.cycles += 1
-            if can_rheostat:
-                cmd = self.node.poll_command()
-                if cmd is not None:
-                    if math.isnan(self._cmd_rx):
-                        self._cmd_rx = t_pub
-                    self._set_angle(cmd)
             if self._writer is not None:
                 pending = [
                     plant_t if started else math.nan,
@@ -445,6 +498,21 @@ class BenchPlant:
             self._rows.append(tuple(pending))
         self._flush_rows()
         return self.summary()
+
+    def _sensor_faults(self, sample: Any) -> tuple[list[str], list[str]]:
+        """Channels whose simulated sensor is frozen, or lost this reading (dropout), now: a
+        stale channel of a ``freeze`` or ``dropout`` fault (hal.sim.sensors)."""
+        frozen: list[str] = []
+        silent: list[str] = []
+        faults = self.sim.faults
+        for i, h in enumerate(sample.health):
+            if h == Health.STALE:
+                mode = getattr(faults, CHANNELS[i]).mode
+                if mode == "freeze":
+                    frozen.append(CHANNELS[i])
+                elif mode == "dropout":
+                    silent.append(CHANNELS[i])
+        return frozen, silent
 
     def _flush_rows(self) -> None:
         if self._writer is not None and self._rows:
@@ -476,6 +544,10 @@ class BenchPlant:
         if self.node is not None:
             out["can_published"] = self.node.published
             out["can_send_failures"] = self.node.send_failures
+            out["can_frames_frozen"] = self.node.frames_frozen
+            out["can_frames_silent"] = self.node.frames_silent
+            if self.serial is None:
+                out["can_commands_refused"] = self.node.commands_refused
         return out
 
 

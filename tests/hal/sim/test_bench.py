@@ -6,6 +6,7 @@ what it recorded.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import itertools
@@ -82,7 +83,17 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
     )
     plant.open()
     thread, summary = _run_in_thread(plant, 1.5)
-    drive = SerialRheostatDrive(SerialParams(url=link, open_probe_timeout_s=1.0))
+    # generous timeouts: this test checks what the plant does, not how fast a loaded VM answers
+    drive = SerialRheostatDrive(
+        SerialParams(
+            url=link,
+            open_probe_timeout_s=1.0,
+            reply_timeout_s=0.05,
+            retries=3,
+            cycle_budget_s=0.25,
+            stale_after_s=1.0,
+        )
+    )
     try:
         drive.open()  # its probe is a READ: it must not start the plant
         assert drive.feedback() == (pytest.approx(100.0), Health.OK)  # initial 50 Ohm
@@ -108,7 +119,9 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
     started = [r for r in rows if not math.isnan(r["plant_t_s"])]
     held = [r for r in rows if math.isnan(r["plant_t_s"])]
     assert held and started and rows.index(started[0]) == len(held)  # held, then running
-    assert all(b["plant_t_s"] > a["plant_t_s"] for a, b in itertools.pairwise(started))
+    # plant time runs on (two readings a late wake-up apart may fall in one 1 ms plant step)
+    assert all(b["plant_t_s"] >= a["plant_t_s"] for a, b in itertools.pairwise(started))
+    assert started[-1]["plant_t_s"] > started[0]["plant_t_s"]
     # the plant's commanded resistance is the daemon's command (2 deg per Ohm) ...
     cmds = {r["angle_cmd_deg"] for r in started}
     assert {40.0, 20.0} <= cmds
@@ -217,3 +230,112 @@ def test_held_clock_stands_still_then_runs_on_from_where_it_stood():
     assert clock.now() == pytest.approx(102.5) and clock.running
     clock.release()  # a second release changes nothing
     assert clock.now() == pytest.approx(102.5)
+
+
+@pytest.mark.parametrize("mode", ["freeze", "dropout"])
+def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(mode: str) -> None:
+    """A frozen ECU repeats its frame (same counter, same payload), a dropped-out one sends
+    nothing: the daemon's CAN backend finds the deflection stale during the fault, the other
+    channels healthy, and the deflection healthy again after it."""
+    from hal.sim.params import ChannelFaultParams, FaultsParams
+
+    fault = ChannelFaultParams(mode=mode, start_s=0.4, duration_s=0.4, dropout_rate=1.0)
+    sim = SimSeatParams(seed=6, faults=FaultsParams(deflection=fault))
+    can = _can()
+    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False))
+    plant.open()
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    sensors = create("sensors", "can", can, ctx)
+    sensors.open()
+    seen: list[tuple[float, Health, Health]] = []
+    try:
+        thread, summary = _run_in_thread(plant, 1.4)
+        while thread.is_alive():
+            s = sensors.read()
+            with plant._lock:
+                plant_t = plant.seat.plant_time_s
+            seen.append((plant_t, s.channel_health("deflection"), s.channel_health("seat_acc")))
+            time.sleep(0.004)
+        thread.join(timeout=10)
+        d = sensors.diagnostics()
+    finally:
+        sensors.close()
+        plant.close()
+    before = [h for t, h, _ in seen if 0.15 < t < 0.35]
+    during = [h for t, h, _ in seen if 0.48 < t < 0.78]  # past the 30 ms freshness timeout
+    after = [h for t, h, _ in seen if t > 0.95]
+    assert Health.OK in before and Health.OK in after
+    assert during and Health.OK not in during, sorted(set(during))
+    assert Health.OK in [a for t, _, a in seen if 0.48 < t < 0.78]  # the IMU frame carries on
+    if mode == "freeze":
+        assert summary["can_frames_frozen"] >= 30
+        assert d["LASER_DEFLECTION.repeated"] >= 30  # the repeats reached the daemon as such
+        assert summary["can_frames_silent"] == 0
+    else:
+        assert summary["can_frames_silent"] >= 30 and summary["can_frames_frozen"] == 0
+    assert d["LASER_DEFLECTION.invalid_episodes"] == 0  # stale, not a second sender
+
+
+def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path):
+    can = _can()
+    record = os.fspath(tmp_path / "plant.csv")
+    plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams(record_path=record))
+    plant.open()
+    thread, _summary = _run_in_thread(plant, 0.6)
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    drive = create("rheostat", "can", can, ctx)
+    drive.open()
+    try:
+        time.sleep(0.05)
+        for angle in (30.0, 31.0, 32.5):  # a burst within one period: each one is taken
+            drive.command_angle(angle)
+            time.sleep(0.002)
+        assert _wait(lambda: plant.seat.commanded_angle_deg == pytest.approx(32.5))
+    finally:
+        drive.close()
+        thread.join(timeout=10)
+        plant.close()
+    from hal.sim.bench import can_commands_path
+
+    log = _read_csv(can_commands_path(record))
+    assert [r["angle_deg"] for r in log] == pytest.approx([30.0, 31.0, 32.5])
+    assert [r["seq"] for r in log] == [0.0, 1.0, 2.0]  # the alive counters
+    assert all(b["rx_mono_s"] >= a["rx_mono_s"] for a, b in itertools.pairwise(log))
+    assert plant.commands == 3
+
+
+def test_the_rheostat_on_can_takes_no_command_from_two_commanders():
+    from hal.base import HalIOError
+    from hal.can.e2e import INVALID
+
+    can = _can()
+    plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams())
+    plant.open()
+    thread, _summary = _run_in_thread(plant, 1.0)
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    a = create("rheostat", "can", can, ctx)
+    b = create("rheostat", "can", can, BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01))
+    a.open()
+    b.open()
+    try:
+
+        def both(angle_b: float) -> None:  # each daemon reports the other (HalIOError)
+            with contextlib.suppress(HalIOError):
+                a.command_angle(20.0)
+            with contextlib.suppress(HalIOError):
+                b.command_angle(angle_b)
+
+        for i in range(6):  # two daemons, each with its own counter, interleaved
+            both(80.0 + i)
+            time.sleep(0.005)
+        assert _wait(lambda: plant.node.command_state == INVALID)
+        taken = plant.commands
+        both(90.0)
+        time.sleep(0.05)
+        assert plant.commands == taken  # neither is followed while both send
+        assert plant.node.commands_refused >= 2
+    finally:
+        a.close()
+        b.close()
+        thread.join(timeout=10)
+        plant.close()
