@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
+from collections import deque
 from typing import Any
 
 from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
@@ -80,9 +81,23 @@ class CanSession:
             raise HalInitError(
                 f"hal.can.receive_ids: 0x{unknown[0]:03X} is not a frame of {params.dbc}"
             )
-        self.link = CanLink(params, ids, now=clock.now, log=log, bus_factory=bus_factory)
         cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
         self.cmd_id = cmd_spec.frame_id
+        self.cmd_name = cmd_spec.name
+        # the command id is received too: a command this session did not send is another
+        # commander's (one commander per rheostat)
+        self.link = CanLink(
+            params, (*ids, self.cmd_id), now=clock.now, log=log, bus_factory=bus_factory
+        )
+        self._sent: deque[bytes] = deque(maxlen=64)  # payloads sent lately (echoes come back)
+        #: RHEO_CMD frames received that this session did not send
+        self.foreign_commands = 0
+        self._foreign_t = -math.inf  # the clock's time of the last one
+        self._foreign_episode = False
+        #: True while this session's rheostat drive is open (commands on the bus matter)
+        self.commanding = False
+        #: a foreign command this recent (s) makes every command of this session fail
+        self.commander_hold_s = 3.0 * (cmd_spec.cycle_time_s or 0.01)
         self.cmd_signal = cmd_sig.name
         self.cmd_lo = cmd_sig.minimum
         self.cmd_hi = cmd_sig.maximum
@@ -108,6 +123,12 @@ class CanSession:
     def poll(self) -> None:
         """Take every frame waiting on the bus (never waits)."""
         msgs = self.link.drain()
+        if self._foreign_episode and self.clock.now() - self._foreign_t > 1.0:
+            self._foreign_episode = False
+            if self.log is not None:
+                self.log.info(
+                    "can_second_commander_gone", frame=self.cmd_name, frames=self.foreign_commands
+                )
         if not msgs:
             return
         now = self.clock.now()
@@ -117,15 +138,45 @@ class CanSession:
         # together keep their spacing; on a virtual clock (tests) the clock's time instead
         stamped = self._rx_stamped
         changes = self._e2e_changes()
+        cmd_id = self.cmd_id
         for msg in msgs:
-            if not msg.is_error_frame:
-                ts = msg.timestamp
-                frame(msg.arbitration_id, msg.data, msg.dlc, now, ts if stamped else now)
-                if not stamp >= ts:  # also when stamp is NaN
-                    stamp = ts
+            if msg.is_error_frame:
+                continue
+            if msg.arbitration_id == cmd_id:
+                self._command_heard(msg, now)
+                continue
+            ts = msg.timestamp
+            frame(msg.arbitration_id, msg.data, msg.dlc, now, ts if stamped else now)
+            if not stamp >= ts:  # also when stamp is NaN
+                stamp = ts
         self.rx_stamp = stamp
         if self._e2e_changes() != changes:
             self._log_e2e()
+
+    def _command_heard(self, msg: Any, now: float) -> None:
+        """A command frame on the bus: this session's own (an interface that hands sent frames
+        back, such as udp_multicast) or another commander's."""
+        if bytes(msg.data) in self._sent:
+            return
+        self.foreign_commands += 1
+        self._foreign_t = now
+        if self.commanding and not self._foreign_episode:
+            self._foreign_episode = True
+            if self.log is not None:
+                self.log.warning(
+                    "can_second_commander",
+                    frame=self.cmd_name,
+                    frame_id=f"0x{self.cmd_id:03X}",
+                    detail="another node sends rheostat commands on this bus",
+                )
+
+    def commanded(self, data: bytes | bytearray) -> None:
+        """This session sent a command with this payload (its echo is not another's)."""
+        self._sent.append(bytes(data))
+
+    def second_commander(self, now: float) -> bool:
+        """True while another commander's frames come (one within ``commander_hold_s``)."""
+        return now - self._foreign_t <= self.commander_hold_s
 
     def _e2e_changes(self) -> int:
         return sum(g.changes for g in self._guards)
@@ -169,6 +220,7 @@ class CanSession:
         d = self.link.diagnostics()
         d.update(self.codec.stats_dict())
         d.update(self.codec.states_dict())
+        d["foreign_commands"] = self.foreign_commands
         st = self.receiver.rheostat_status
         d["rheostat_status"] = "none" if st is None else str(st)
         d.update(self.latency.summary())
@@ -244,7 +296,16 @@ class CanSensorSource(_SessionUser, SensorSource):
 
 
 class CanRheostatDrive(_SessionUser, RheostatDrive):
-    """The rheostat motor controller on CAN: ``RHEO_CMD`` out, ``RHEO_STATUS`` back."""
+    """The rheostat motor controller on CAN: ``RHEO_CMD`` out, ``RHEO_STATUS`` back.
+
+    One commander per rheostat. Before its first command the drive listens for
+    ``commander_probe_s`` for another node's ``RHEO_CMD``; one heard refuses the start
+    (HalInitError), as the serial drive's exclusive lock refuses a second daemon. Once running
+    it cannot silence another commander: while one is heard (within ``commander_hold_s``) every
+    command still goes out and then raises HalIOError naming it, so the loop records a write
+    fault in each row and the fault log says why; the rheostat controller's own E2E check takes
+    neither commander's frames while their counters conflict (the bench plant holds still).
+    """
 
     def __init__(self, session: CanSession) -> None:
         super().__init__(session)
@@ -252,18 +313,47 @@ class CanRheostatDrive(_SessionUser, RheostatDrive):
         self.commands_clipped = 0
         self.commands_failed = 0
 
+    def open(self) -> None:
+        """Open the bus and make sure no other node commands this rheostat. Raises
+        HalInitError."""
+        if self._open:
+            return
+        super().open()
+        s = self.session
+        s.commanding = True
+        probe = s.params.commander_probe_s
+        if probe <= 0.0:
+            return
+        seen = s.foreign_commands
+        end = time.monotonic() + probe
+        while s.foreign_commands == seen and time.monotonic() < end:
+            s.poll()
+            time.sleep(0.002)
+        s.poll()
+        if s.foreign_commands != seen:
+            heard = s.foreign_commands - seen
+            self.close()
+            raise HalInitError(
+                f"hal.can: another commander sends {s.cmd_name} (0x{s.cmd_id:03X}) on "
+                f"{s.params.interface} {s.params.channel} ({heard} frame(s) in "
+                f"{probe:g} s): one commander per rheostat; stop the other one first"
+            )
+
     def command_angle(self, angle_deg: float) -> None:
         """Send one command frame. An angle outside the DBC range [0, 100] deg is clipped (and
-        counted); NaN, a bus that is down or a full transmit queue raise HalIOError."""
+        counted); NaN or infinity, a bus that is down or a full transmit queue raise
+        HalIOError, and so does a command sent while another commander is heard (after it
+        went out)."""
         s = self.session
         a = float(angle_deg)
         if not math.isfinite(a):
             self.commands_failed += 1
-            raise HalIOError(f"rheostat command {angle_deg!r} deg is not a number")
+            raise HalIOError(f"rheostat command {angle_deg!r} deg is not a finite number")
         if a < s.cmd_lo or a > s.cmd_hi:
             self.commands_clipped += 1
             a = min(max(a, s.cmd_lo), s.cmd_hi)
         fid, data = s.codec.encode(s.cmd_id, {s.cmd_signal: a})
+        s.commanded(data)
         if not s.link.send(fid, data):
             self.commands_failed += 1
             raise HalIOError(
@@ -271,6 +361,16 @@ class CanRheostatDrive(_SessionUser, RheostatDrive):
             )
         s.sent_command()
         self.commands_sent += 1
+        if s.second_commander(s.clock.now()):
+            raise HalIOError(
+                f"another commander sends {s.cmd_name} (0x{s.cmd_id:03X}): "
+                f"{s.foreign_commands} of its frames heard; the rheostat may follow either"
+            )
+
+    def close(self) -> None:
+        if self._open:
+            self.session.commanding = False
+        super().close()
 
     def feedback(self) -> tuple[float, Health]:
         """The angle of the latest ``RHEO_STATUS``, deg, and its health (STALE after the

@@ -200,6 +200,15 @@ class CanParams:
         lo=1,
         hi=1000,
     )
+    commander_probe_s: float = param(
+        0.05,
+        unit="s",
+        doc="before its first command the CAN rheostat drive listens this long for another "
+        "node's rheostat commands; one heard refuses the start (one commander per rheostat; "
+        "0: no probe)",
+        lo=0.0,
+        hi=5.0,
+    )
     max_frames_per_read: int = param(
         256,
         doc="most frames drained from the bus per cycle (a flood cannot hold the cycle)",

@@ -112,7 +112,7 @@ def test_round_trip_values_command_and_feedback(rig: Rig) -> None:
 def test_a_nan_command_is_an_io_error_and_not_sent(rig: Rig) -> None:
     from hal.base import HalIOError
 
-    with pytest.raises(HalIOError, match="not a number"):
+    with pytest.raises(HalIOError, match="not a finite number"):
         rig.drive.command_angle(math.nan)
     assert rig.node.poll_command() is None
 

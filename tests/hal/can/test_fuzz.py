@@ -90,7 +90,10 @@ def test_random_frames_never_escape_read_and_are_all_counted(
         d = sensors.diagnostics()
         assert d["rx_frames"] == len(batch)
         wanted = [m for m in batch if m.arbitration_id in SENSOR_IDS]
-        assert d["rx_filtered"] == len(batch) - len(wanted)
+        commands = [m for m in batch if m.arbitration_id == 0x100]
+        assert d["rx_filtered"] == len(batch) - len(wanted) - len(commands)
+        # a rheostat command the daemon did not send is another commander's, counted
+        assert d["foreign_commands"] == len(commands)
         total = 0
         for fid in SENSOR_IDS:
             name = _TX.frames[fid].name

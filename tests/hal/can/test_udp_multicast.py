@@ -62,6 +62,11 @@ def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
         drive.command_angle(77.7)
         got = _wait(node.poll_command)
         assert got == pytest.approx(77.7, abs=0.005)
+        for _ in range(5):  # udp_multicast hands a sender its own frames back: not another's
+            drive.command_angle(77.7)
+            time.sleep(0.002)
+            sensors.read()
+        assert sensors.diagnostics()["foreign_commands"] == 0
         d = sensors.diagnostics()
         assert d["LASER_DEFLECTION.corrupted"] == 0 and d["bus_state"] == "active"
     finally:
