@@ -4,7 +4,10 @@ Prints figures, asserts nothing (speed goals live here, not in the unit tests).
 
 1. ``codec``: FrameCodec.encode / decode per frame (cantools + alive counter + CRC-8 J1850).
 2. ``read``: CanSensorSource.read() with one set of four sensor frames waiting on a python-can
-   ``virtual`` bus (drain + checks + Sample), and CanRheostatDrive.command_angle().
+   ``virtual`` bus (drain + checks + Sample), and CanRheostatDrive.command_angle(); then the
+   same read over ``udp_multicast`` (the bench's interface: a select and a recvmsg per frame,
+   msgpack, the kernel's time stamps), the four frames sent by another process's node and all
+   arrived before the read: the daemon's "drain the period's frames" on the bench.
 3. ``round trip`` over udp_multicast on loopback between two processes: the seat side
    (SeatCanNode, a child process) publishes the four sensor frames every 10 ms; the daemon side
    waits for them (select on the bus's file descriptor), reads, and commands at once; the seat
@@ -84,7 +87,7 @@ def bench_codec(n: int) -> None:
         enc.append(t1 - t0)
         dec.append(t2 - t1)
     _line("encode IMU_ACCEL (2 signals + counter + CRC)", enc)
-    _line("decode IMU_ACCEL (DLC, CRC, counter, cantools)", dec)
+    _line("decode IMU_ACCEL (DLC, CRC, E2E, signals)", dec)
 
 
 def bench_read(n: int) -> None:
@@ -100,6 +103,10 @@ def bench_read(n: int) -> None:
     drive.open()
     reads, cmds, empty = [], [], []
     perf = time.perf_counter
+    for _ in range(2):  # the E2E reference of each frame, then its confirmation
+        node.publish(**VALUES)
+        clock.advance(0.01)
+        sensors.read()
     gc.collect()
     gc.freeze()  # as ControlLoop.run does: start-up objects are never scanned again
     try:
@@ -126,6 +133,68 @@ def bench_read(n: int) -> None:
     _line("read(), 4 sensor frames waiting", reads)
     _line("read(), nothing waiting", empty)
     _line("command_angle()", cmds)
+
+
+def _publisher(params: CanParams, cycles: int, ready: Any, go: Any, done: Any) -> None:
+    node = SeatCanNode(params)
+    node.open()
+    ready.set()
+    try:
+        for _ in range(cycles):
+            if not go.wait(10.0):
+                break
+            go.clear()
+            node.publish(**VALUES)
+            done.set()
+    finally:
+        node.close()
+
+
+def bench_read_udp(cycles: int) -> None:
+    print("read() over udp_multicast, 4 frames from another process waiting (per cycle):")
+    pid = os.getpid()
+    params = CanParams(
+        interface="udp_multicast",
+        channel=f"239.74.163.{150 + pid % 50}",
+        bus_options=(f"port={47000 + pid % 1000}",),
+        bitrate=0,
+        dbc=DBC,
+    )
+    sensors = create("sensors", params, BuildContext(clock=WallClock(spin_s=0.0)))
+    try:
+        sensors.open()
+    except Exception as exc:
+        print(f"  skipped: cannot open udp_multicast: {exc}")
+        return
+    mpc = mp.get_context("spawn")
+    ready, go, done = mpc.Event(), mpc.Event(), mpc.Event()
+    child = mpc.Process(target=_publisher, args=(params, cycles, ready, go, done))
+    child.start()
+    codec = sensors.session.codec
+    reads: list[float] = []
+    perf = time.perf_counter
+    try:
+        ready.wait(30.0)
+        gc.collect()
+        gc.freeze()
+        for _ in range(cycles):
+            want = codec.stats[0x140].received + 1
+            go.set()
+            done.wait(5.0)
+            done.clear()
+            time.sleep(0.001)  # the datagrams are in the socket
+            t0 = perf()
+            s = sensors.read()
+            reads.append(perf() - t0)
+            if codec.stats[0x140].received != want:
+                raise SystemExit("a set of frames did not arrive before the read")
+            time.sleep(0.005)
+        if not s.healthy:
+            raise SystemExit(f"unhealthy sample in the benchmark: {s}")
+    finally:
+        child.join(timeout=10.0)
+        sensors.close()
+    _line("read(), 4 frames waiting (drain, E2E, decode)", reads)
 
 
 def _seat_side(params: CanParams, cycles: int, out: Any, ready: Any) -> None:
@@ -231,6 +300,7 @@ def main() -> None:
     print(f"bench_can: python {sys.version.split()[0]}, pid {os.getpid()}")
     bench_codec(args.cycles * 5)
     bench_read(args.cycles)
+    bench_read_udp(args.cycles)
     bench_round_trip(args.cycles)
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -143,6 +143,9 @@ class FrameSpec:
     crc_byte: int
     signals: dict[str, SignalSpec]
     message: Message = field(repr=False)
+    #: payload -> {signal: value} as cantools' ``decode(decode_choices=True)`` gives it, for
+    #: frames of Intel integer signals only (None: cantools decodes)
+    fast_decode: Callable[[bytes], dict[str, Any]] | None = field(default=None, repr=False)
 
 
 def _signal_range(sig: Signal) -> tuple[float, float]:
@@ -193,6 +196,7 @@ def _frame_spec(msg: Message) -> FrameSpec:
         signals[sig.name] = SignalSpec(sig.name, lo, hi, enc_lo, enc_hi, sna is not None)
     cycle = msg.cycle_time / 1000.0 if msg.cycle_time else None
     return FrameSpec(
+        fast_decode=_fast_decoder(msg),
         name=msg.name,
         frame_id=msg.frame_id,
         length=msg.length,
@@ -205,6 +209,45 @@ def _frame_spec(msg: Message) -> FrameSpec:
         signals=signals,
         message=msg,
     )
+
+
+def _fast_decoder(msg: Message) -> Callable[[bytes], dict[str, Any]] | None:
+    """A decoder of ``msg`` that unpacks its signals with one ``int.from_bytes`` and shifts, then
+    scales each as cantools' conversions do (choices first, then ``raw * scale + offset``):
+    the values of ``msg.decode(data, decode_choices=True)``, about twice as fast. None for a
+    frame with a big-endian, float or multiplexed signal (cantools decodes those)."""
+    if msg.is_multiplexed() or any(
+        sig.byte_order != "little_endian" or sig.is_float for sig in msg.signals
+    ):
+        return None
+    fields = tuple(
+        (
+            sig.name,
+            sig.start,
+            (1 << sig.length) - 1,
+            (1 << (sig.length - 1)) if sig.is_signed else 0,
+            1 << sig.length,
+            sig.conversion.choices or None,
+            sig.conversion.scale,
+            sig.conversion.offset,
+        )
+        for sig in msg.signals
+    )
+
+    def decode(data: bytes) -> dict[str, Any]:
+        raw_all = int.from_bytes(data, "little")
+        out: dict[str, Any] = {}
+        for name, start, mask, sign, span, choices, scale, offset in fields:
+            raw = (raw_all >> start) & mask
+            if sign and raw & sign:
+                raw -= span
+            if choices is not None and (choice := choices.get(raw)) is not None:
+                out[name] = choice
+            else:
+                out[name] = raw * scale + offset  # as cantools' conversions compute it
+        return out
+
+    return decode
 
 
 def load_dbc(path: str | os.PathLike[str]) -> cantools.database.can.Database:
@@ -347,7 +390,11 @@ class FrameCodec:
         if data[spec.crc_byte] != frame_crc(frame_id, data, spec.crc_byte):
             return CORRUPTED, None
         try:
-            values = spec.message.decode(bytes(data), decode_choices=True)
+            fast = spec.fast_decode
+            if fast is not None:
+                values = fast(data)
+            else:
+                values = spec.message.decode(bytes(data), decode_choices=True)
         except Exception:  # cantools DecodeError and anything odd: the frame is unusable
             return CORRUPTED, None
         return OK, values

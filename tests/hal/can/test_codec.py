@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hal.base import HalInitError
 from hal.can.codec import (
@@ -187,3 +189,16 @@ def test_cantools_command_line_decodes_a_candump_log(codec: FrameCodec) -> None:
     ).stdout
     assert "LASER_DEFLECTION" in out and "Deflection: 0.0125 m" in out
     assert "RHEO_STATUS" in out and "RheoAngle: 55.5 deg" in out and "RheoSt_Status: OK" in out
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_the_fast_decoder_gives_exactly_what_cantools_gives(data) -> None:
+    codec = FrameCodec.from_file(DBC)
+    spec = codec.frames[data.draw(st.sampled_from(sorted(codec.frames)))]
+    assert spec.fast_decode is not None  # every seat frame is Intel integers
+    payload = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
+    want = spec.message.decode(payload, decode_choices=True)
+    got = spec.fast_decode(payload)
+    assert got == want
+    assert {k: type(v) for k, v in got.items()} == {k: type(v) for k, v in want.items()}
