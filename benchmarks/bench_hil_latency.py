@@ -1,25 +1,43 @@
 """HIL bench latency: from a sensor frame's arrival to the rheostat command leaving the daemon.
 
 Runs the bench as it is used (``regenctl plant`` and ``regenctl run`` on a private copy of
-config/bench.yaml: sensors on CAN over udp_multicast, the rheostat on a pty) for ``--seconds``,
-then reconstructs every cycle from three records on the one CLOCK_MONOTONIC both processes share:
+config/bench.yaml: sensors on CAN over udp_multicast, the rheostat on a pty, or on CAN with
+``--rheostat can``) for ``--seconds``, then reconstructs every cycle from three records on the
+one CLOCK_MONOTONIC both processes share:
 
 * the plant's record: when each set of sensor frames had been handed to the bus (``pub``) and
   the values it carried;
-* the plant's serial log: when each SET_ANGLE request arrived (``rx``);
-* the daemon's telemetry: each cycle's deadline and the sample values it used.
+* the plant's command log: when each command arrived (``rx``; the SET_ANGLE requests on the
+  pty, or the RHEO_CMD frames its command thread took);
+* the daemon's telemetry: each cycle's deadline, its lateness (the read starts at deadline +
+  lateness) and the sample values it used.
 
-A cycle is matched to the frames it used by their values (seat and base acceleration at the CAN
-resolution of 0.001 m/s^2). Its latency is ``rx - pub``: frames sent -> command received at the
+A cycle is matched to the set of frames it used by their values (seat and base acceleration at
+the CAN resolution of 0.001 m/s^2) and classified:
+
+* ``newest``: the last set published before the cycle's read;
+* ``in flight``: an older set, the newest one published less than 0.5 ms before the read (its
+  frames were still on their way: the plant published late);
+* ``older``: an older set, the newest one published earlier (E2E rejected it, or it was lost);
+* ``held``: values that several sets carried (the plant at rest before the first command);
+* ``not matched``: values no set carried (a sample mixing two sets, or a stale channel).
+
+The latency of a ``newest`` cycle is ``rx - pub``: frames sent -> command received at the
 plant. This is an upper bound of "arrival -> command leaving" (it also holds the CAN transit,
-~80 us, and the pty transit, ~50 us, here). Split into the wait for the deadline
-(``deadline - pub``: the frames sit in the socket until the time-triggered cycle reads them) and
-the daemon's work after it (``rx - deadline``: read, estimate, law, map, send).
-Goal: p99 under 1 ms. Also shown: the share of cycles that found the newest frames.
+~80 us, and the pty transit, ~50 us, here). Split into the wait for the read (``read - pub``:
+the frames sit in the socket until the time-triggered cycle reads them) and the daemon's work
+after it (``rx - read``: read, estimate, law, map, send). Goal: p99 under 1 ms.
+
+``--serial-exchange`` measures the serial exchange alone (the pty and the plant's motor
+controller thread with its 8N1 line time, no plant loop, no daemon loop), then with a thread in
+the server's process holding the GIL 1 ms in every 10 ms (as the plant's publishing loop does):
+what the bench's own exchange time is made of.
 
 Prints figures, asserts nothing (a shared 2-vCPU VM: other loads move the tails).
 
 Usage: .venv/bin/python benchmarks/bench_hil_latency.py [--seconds S] [--lead-s S] [--fifo PRIO]
+       [--rheostat serial|can] [--keep DIR]
+       .venv/bin/python benchmarks/bench_hil_latency.py --serial-exchange
 """
 
 from __future__ import annotations
@@ -61,7 +79,7 @@ def _fmt(name: str, xs_s: list[float]) -> str:
     )
 
 
-def _config(tmp: str, fifo: int) -> str:
+def _config(tmp: str, fifo: int, rheostat: str = "serial") -> str:
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     with open(os.path.join(ROOT, "config", "bench.yaml")) as f:
         text = f.read()
@@ -69,6 +87,7 @@ def _config(tmp: str, fifo: int) -> str:
     text = text.replace("239.74.163.9", f"239.74.163.{rnd.randint(100, 199)}")
     text = text.replace("port=43179", f"port={rnd.randint(43200, 43999)}")
     text = text.replace("realtime_priority: 0", f"realtime_priority: {fifo}")
+    text = text.replace("  rheostat: serial", f"  rheostat: {rheostat}")
     path = os.path.join(tmp, "bench.yaml")
     with open(path, "w") as f:
         f.write(text)
@@ -76,9 +95,9 @@ def _config(tmp: str, fifo: int) -> str:
 
 
 def run_bench(
-    tmp: str, seconds: float, lead_s: float | None, fifo: int
+    tmp: str, seconds: float, lead_s: float | None, fifo: int, rheostat: str = "serial"
 ) -> tuple[str, str, str, dict]:
-    cfg = _config(tmp, fifo)
+    cfg = _config(tmp, fifo, rheostat)
     record = os.path.join(tmp, "plant.csv")
     tel = os.path.join(tmp, "telemetry.csv")
     plant_cmd = [sys.executable, "-m", "regenctl.cli", "plant", "--config", cfg]
@@ -112,44 +131,133 @@ def run_bench(
         log.close()
     if run.returncode != 0:
         sys.exit(f"regenctl run failed:\n{run.stderr[-3000:]}")
-    return record, record.replace(".csv", ".serial.csv"), tel, json.loads(run.stdout)
+    log_name = ".serial.csv" if rheostat == "serial" else ".can.csv"
+    return record, record.replace(".csv", log_name), tel, json.loads(run.stdout)
 
 
-def analyse(record: str, requests: str, tel: str) -> None:
+def analyse(record: str, requests: str, tel: str, lead_s: float = 0.0006) -> None:
     rec, req, t = _csv(record), _csv(requests), _csv(tel)
     # frames by their values at the CAN resolution (0.001 m/s^2)
-    by_value: dict[tuple[int, int], int] = {}
+    by_value: dict[tuple[int, int], list[int]] = {}
     for j, (sa, ba) in enumerate(zip(rec["seat_acc_mps2"], rec["base_acc_mps2"], strict=True)):
-        by_value.setdefault((round(sa * 1000), round(ba * 1000)), j)
+        by_value.setdefault((round(sa * 1000), round(ba * 1000)), []).append(j)
     rx = req["rx_mono_s"]
     pub = rec["pub_mono_s"]
-    total, wait, work, older, unmatched = [], [], [], 0, 0
-    for d, sa, ba in zip(t["t_s"], t["seat_acc_mps2"], t["base_acc_mps2"], strict=True):
-        j = by_value.get((round(sa * 1000), round(ba * 1000)))
-        i = bisect.bisect_left(rx, d)
-        if j is None or i >= len(rx) or pub[j] > d:
-            unmatched += 1
+    total, wait, work = [], [], []
+    kinds = dict.fromkeys(("newest", "in flight", "older", "held", "not matched"), 0)
+    for d, late, sa, ba in zip(
+        t["t_s"], t["lateness_us"], t["seat_acc_mps2"], t["base_acc_mps2"], strict=True
+    ):
+        read = d + max(0.0, late) * 1e-6
+        sets = by_value.get((round(sa * 1000), round(ba * 1000)))
+        if not sets:
+            kinds["not matched"] += 1
             continue
-        if d - pub[j] > 0.005:  # the cycle read frames published for an earlier deadline
-            older += 1
+        if len(sets) > 1:
+            kinds["held"] += 1
+            continue
+        j = sets[0]
+        newest = bisect.bisect_right(pub, read) - 1  # the last set published before the read
+        if j > newest:  # published while the read ran (the read began a little after "read")
+            newest = j
+        if j < newest:
+            kinds["in flight" if read - pub[newest] < 0.0005 else "older"] += 1
+            continue
+        kinds["newest"] += 1
+        i = bisect.bisect_left(rx, read)
+        if i >= len(rx):
             continue
         total.append(rx[i] - pub[j])
-        wait.append(d - pub[j])
-        work.append(rx[i] - d)
+        wait.append(max(0.0, read - pub[j]))
+        work.append(rx[i] - read)
     n = len(t["t_s"])
-    print(
-        f"cycles {n}: {len(total)} found the newest frames, {older} an older set, "
-        f"{unmatched} not matched"
-    )
+    print(f"cycles {n}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()))
     print(_fmt("frames sent -> command at the plant (bound)", total))
-    print(_fmt("  of which: frames sent -> daemon's deadline", wait))
-    print(_fmt("  of which: deadline -> command at the plant", work))
-    read = [r * 1e-6 for r in t["read_us"]]
+    print(_fmt("  of which: frames sent -> daemon's read", wait))
+    print(_fmt("  of which: read -> command at the plant", work))
+    read_us = [r * 1e-6 for r in t["read_us"]]
     comp = [c * 1e-6 for c in t["compute_us"]]
-    print(_fmt("daemon read (drain CAN, decode)", read))
+    write = [w * 1e-6 for w in t["write_us"]]
+    print(_fmt("daemon read (drain CAN, E2E, decode)", read_us))
     print(_fmt("daemon compute (estimate, law, map)", comp))
-    wake = [(w - p) for w, p in zip(rec["wake_mono_s"], rec["pub_mono_s"], strict=True)]
-    print(_fmt("plant: wake-up -> frames sent", [-x for x in wake]))
+    print(_fmt("daemon write (the command)", write))
+    wake = [(p - w) for w, p in zip(rec["wake_mono_s"], rec["pub_mono_s"], strict=True)]
+    print(_fmt("plant: wake-up -> frames sent", wake))
+    late = sum(1 for p, w in zip(pub, rec["wake_mono_s"], strict=True) if p - w > lead_s)
+    print(
+        f"plant: {late} of {len(pub)} sets took longer to send than the lead "
+        f"({lead_s * 1e3:.2f} ms): sent after the daemon's deadline"
+    )
+
+
+def _serial_server(link: str, ready: object, stop: object, busy: bool) -> None:
+    import threading
+
+    from hal.base import WallClock
+    from hal.serial.server import RheostatServer, byte_time_s, open_pty_pair
+
+    sys.setswitchinterval(0.0005)  # as the plant process sets it
+    master, _slave = open_pty_pair(link)
+    state = {"angle": 50.0}
+    srv = RheostatServer(
+        master,
+        lambda a: state.__setitem__("angle", a),
+        lambda: (state["angle"], 0),
+        byte_time_s=byte_time_s(115200),
+    )
+    srv.start()
+    if busy:
+
+        def work() -> None:  # ~1 ms of Python holding the GIL every 10 ms, as a plant period
+            wall = WallClock(spin_s=300e-6)
+            t = time.monotonic()
+            while not stop.is_set():  # type: ignore[attr-defined]
+                t += 0.01
+                wall.sleep_until(t)
+                end = time.perf_counter() + 0.001
+                while time.perf_counter() < end:
+                    pass
+
+        threading.Thread(target=work, daemon=True).start()
+    ready.set()  # type: ignore[attr-defined]
+    stop.wait()  # type: ignore[attr-defined]
+    srv.stop()
+    master.close()
+
+
+def serial_exchange(n: int = 1000) -> None:
+    """The serial exchange alone, then beside a busy thread in the server's process."""
+    import multiprocessing as mp
+
+    sys.path.insert(0, ROOT)
+    from hal.serial.backend import SerialRheostatDrive
+    from hal.serial.params import SerialParams
+
+    print(f"serial exchange at 115200 8N1 (1.74 ms on the line), load {os.getloadavg()[0]:.2f}:")
+    for busy in (False, True):
+        tmp = tempfile.mkdtemp(prefix="regenctl-serial-")
+        link = os.path.join(tmp, "rheostat")
+        ctx = mp.get_context("spawn")
+        ready, stop = ctx.Event(), ctx.Event()
+        proc = ctx.Process(target=_serial_server, args=(link, ready, stop, busy))
+        proc.start()
+        ready.wait(30)
+        drive = SerialRheostatDrive(
+            SerialParams(url=link, reply_timeout_s=0.05, cycle_budget_s=0.1, retries=0)
+        )
+        drive.open()
+        times = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            drive.command_angle(40.0 + i % 10)
+            times.append(time.perf_counter() - t0)
+            time.sleep(0.008)
+        drive.close()
+        stop.set()
+        proc.join(10)
+        over = sum(1 for x in times if x > 0.004)
+        what = "server process busy 1 ms per 10 ms" if busy else "idle server process"
+        print(_fmt(f"  exchange, {what}", times) + f"  over 4 ms: {over}")
 
 
 def main() -> None:
@@ -165,24 +273,39 @@ def main() -> None:
         help="SCHED_FIFO priority for the daemon's control thread and the plant's threads "
         "(needs CAP_SYS_NICE; default 0: normal scheduling)",
     )
+    ap.add_argument(
+        "--rheostat",
+        choices=("serial", "can"),
+        default="serial",
+        help="the rheostat on the pty (bench.yaml) or on CAN (RHEO_CMD)",
+    )
+    ap.add_argument(
+        "--serial-exchange",
+        action="store_true",
+        help="measure the serial exchange alone (no bench run)",
+    )
     args = ap.parse_args()
+    if args.serial_exchange:
+        serial_exchange()
+        return
     tmp = args.keep or tempfile.mkdtemp(prefix="regenctl-hil-")
     os.makedirs(tmp, exist_ok=True)
-    record, requests, tel, summary = run_bench(tmp, args.seconds, args.lead_s, args.fifo)
-    print(
-        f"bench: {args.seconds:g} s, SCHED_FIFO {args.fifo or 'off'}, load average "
-        f"{os.getloadavg()[0]:.2f} (2 vCPU shared)"
+    load0 = os.getloadavg()[0]
+    record, requests, tel, summary = run_bench(
+        tmp, args.seconds, args.lead_s, args.fifo, args.rheostat
     )
+    print(
+        f"bench: {args.seconds:g} s, rheostat on {args.rheostat}, SCHED_FIFO "
+        f"{args.fifo or 'off'}, load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after"
+        " (2 vCPU shared)"
+    )
+    faults = summary["faults"]
     print(
         f"daemon: cycles {summary['cycles']}, missed deadlines {summary['missed_deadlines']}, "
-        f"faults {summary['faults']}"
+        f"write errors {faults.get('write_error', 0)}, tracking faults "
+        f"{faults.get('rheostat_tracking', 0)}, faults {faults}"
     )
-    wt = summary["timing"]["write"]
-    print(
-        f"daemon write (serial exchange incl. 1.74 ms line time): median {wt['p50_us']:.0f} us,"
-        f" p99 {wt['p99_us']:.0f} us"
-    )
-    analyse(record, requests, tel)
+    analyse(record, requests, tel, 0.0006 if args.lead_s is None else args.lead_s)
     if not args.keep:
         import shutil
 
