@@ -3,9 +3,12 @@
 Prints, for each plant: the first-call cost of the kernels (numba compile, or loading them from
 the cache), the bare kernel advancing large blocks, and the whole seat through
 ``SimulatedSeat.read()`` at 100 Hz (10 internal steps per read, sensors on), alone and with a
-``command_angle()`` per cycle as in the closed loop. Figures only; nothing is asserted.
+``command_angle()`` per cycle as in the closed loop; then the bare kernel with each friction model
+(``hal.sim.params.FrictionParams``: Coulomb, Dahl 2 mm, LuGre with bristle damping and Stribeck).
+Each figure is given on the wall clock and in CPU time of this process (``time.process_time``:
+on a loaded machine the CPU figure is the one to compare). Figures only; nothing is asserted.
 
-    .venv/bin/python benchmarks/bench_plant.py [--seconds 60]
+    .venv/bin/python benchmarks/bench_plant.py [--seconds 60] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ from hal.sim.plant import N_OUT, kernel_for, new_state, pack_params
 from hal.sim.seat import SimulatedSeat
 
 
-def bench_kernel(params: SimSeatParams, sim_seconds: float, block: int) -> float:
-    """Real-time factor of the bare kernel advancing ``block`` steps per call."""
+def bench_kernel(params: SimSeatParams, sim_seconds: float, block: int) -> tuple[float, float]:
+    """Real-time factor of the bare kernel advancing ``block`` steps per call: (wall, CPU)."""
     kernel = kernel_for(params.plant)
     p = pack_params(params)
     state = new_state(params)
@@ -37,15 +40,19 @@ def bench_kernel(params: SimSeatParams, sim_seconds: float, block: int) -> float
     zv, vv, av = 0.02 * np.sin(w * t), 0.02 * w * np.cos(w * t), -0.02 * w * w * np.sin(w * t)
     out = np.empty((block, N_OUT))
     calls = max(1, round(sim_seconds / (block * params.dt_s)))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(calls):
         kernel(block, state, p, zv, vv, av, 0, out, 0)
-    wall = time.perf_counter() - t0
-    return calls * block * params.dt_s / wall
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    sim = calls * block * params.dt_s
+    return sim / wall, sim / max(cpu, 1e-9)
 
 
-def bench_seat(params: SimSeatParams, sim_seconds: float, command: bool) -> tuple[float, float]:
-    """(us per cycle, real-time factor) of read() [+ command_angle()] at 100 Hz."""
+def bench_seat(
+    params: SimSeatParams, sim_seconds: float, command: bool
+) -> tuple[float, float, float]:
+    """(wall us per cycle, real-time factor, CPU us per cycle) of read() [+ command_angle()]
+    at 100 Hz."""
     clock = VirtualClock()
     seat = SimulatedSeat(params, SineExcitation(SineParams(amplitude_m=0.02), params.dt_s), clock)
     seat.open()
@@ -53,7 +60,7 @@ def bench_seat(params: SimSeatParams, sim_seconds: float, command: bool) -> tupl
     for _ in range(200):  # warm the caches
         clock.advance(0.01)
         seat.read()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if command:
         for k in range(cycles):
             clock.advance(0.01)
@@ -63,8 +70,8 @@ def bench_seat(params: SimSeatParams, sim_seconds: float, command: bool) -> tupl
         for _ in range(cycles):
             clock.advance(0.01)
             seat.read()
-    wall = time.perf_counter() - t0
-    return wall / cycles * 1e6, cycles * 0.01 / wall
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return wall / cycles * 1e6, cycles * 0.01 / wall, cpu / cycles * 1e6
 
 
 _COLD = """
@@ -124,19 +131,52 @@ def main() -> None:
         print(f"[{plant}] first call in this process (numba cache load): {first:.2f} s")
 
         for block in (10, 1000, 100_000):
-            rt = max(bench_kernel(params, 4 * args.seconds, block) for _ in range(args.repeat))
+            runs = [bench_kernel(params, 4 * args.seconds, block) for _ in range(args.repeat)]
+            rt, rt_cpu = max(r[0] for r in runs), max(r[1] for r in runs)
             print(
                 f"[{plant}] bare kernel, {block:>6} steps/call: {rt:10.0f} x real time "
-                f"({1e9 / (rt * 1000):.0f} ns/step)"
+                f"({1e6 / rt:.0f} ns/step wall, {1e6 / rt_cpu:.0f} ns/step CPU)"
             )
         for command in (False, True):
             runs = [bench_seat(params, args.seconds, command) for _ in range(args.repeat)]
-            us, rt = min(runs)[0], max(r[1] for r in runs)
+            us, rt, cpu = min(r[0] for r in runs), max(r[1] for r in runs), min(r[2] for r in runs)
             what = "read()+command_angle()" if command else "read()               "
             print(
                 f"[{plant}] SimulatedSeat {what} at 100 Hz, 10 steps/read: "
-                f"{us:6.2f} us/cycle, {rt:7.0f} x real time"
+                f"{us:6.2f} us/cycle ({cpu:.2f} CPU), {rt:7.0f} x real time"
             )
+        for name, friction in _friction_models():
+            section = dataclasses.replace(getattr(params, plant), friction=friction)
+            fp = dataclasses.replace(params, **{plant: section})
+            runs = [bench_kernel(fp, 4 * args.seconds, 1000) for _ in range(args.repeat)]
+            rt, rt_cpu = max(r[0] for r in runs), max(r[1] for r in runs)
+            print(
+                f"[{plant}] bare kernel, 1000 steps/call, friction {name:<24}: {rt:8.0f} x real "
+                f"time ({1e6 / rt:.0f} ns/step wall, {1e6 / rt_cpu:.0f} ns/step CPU)"
+            )
+
+
+def _friction_models() -> list[tuple[str, object]]:
+    """The friction models to time (none before hal.sim had them: the before/after run)."""
+    try:
+        from hal.sim.params import FrictionParams
+    except ImportError:
+        return []
+    return [
+        ("coulomb", FrictionParams()),
+        ("dahl 2 mm", FrictionParams(model="dahl", presliding_m=0.002)),
+        (
+            "lugre 2 mm, sigma1, Stribeck",
+            FrictionParams(
+                model="lugre",
+                presliding_m=0.002,
+                bristle_damping_nspm=500.0,
+                viscous_nspm=20.0,
+                static_n=80.0,
+                stribeck_mps=0.01,
+            ),
+        ),
+    ]
 
 
 if __name__ == "__main__":

@@ -19,6 +19,11 @@ from hal.params import param, require, section
 FAULT_MODES: tuple[str, ...] = ("none", "freeze", "dropout", "nan", "out_of_range")
 #: Plant models.
 PLANTS: tuple[str, ...] = ("integrated", "simplified")
+#: Friction models, in the order of their integer codes inside the plant kernels.
+FRICTION_MODELS: tuple[str, ...] = ("coulomb", "dahl", "lugre")
+#: The steepest slope of the Stribeck curve g(v) = f0 + (fs - f0) exp(-(v / vs)^2) is
+#: (fs - f0) / vs times this (at v = vs / sqrt(2)): sqrt(2 / e).
+STRIBECK_MAX_SLOPE = math.sqrt(2.0 / math.e)
 #: The integrated plant never lets |H| = |h0 + h| past this fraction of L0 inside
 #: sqrt(L0^2 - H^2) of Eq. 1 (a defensive clamp, reached only far beyond an end stop).
 H_CLAMP_FRACTION = 0.95
@@ -94,6 +99,118 @@ class EndStopParams:
 
 
 @dataclass(frozen=True)
+class FrictionParams:
+    """The linkage's friction f_r (Eq. 8) / Fd (Eq. 14) on the deflection h, level ``f0_n``.
+
+    ``f0_n`` (N) stays a field of the plant's section (Table 1's 60 N): it is the Coulomb force
+    and the force a Dahl or LuGre bristle saturates at, so ``f0_n: 0`` removes the friction of
+    every model. The models (positive F resists a positive deflection rate h'):
+
+    * ``coulomb`` (the paper's Eq. 8, the default): F = f0 sgn(h'), stick-slip solved
+      implicitly (the seat sticks exactly while f0 dt can absorb its free momentum).
+    * ``dahl``: F = sigma0 z, dz/dt = h' - |h'| z / x_ps, sigma0 = f0 / x_ps. A linkage whose
+      bushings deflect elastically before it slides: after a reversal the force builds up from
+      -f0 to f0 over a few x_ps of stroke (``presliding_m``). Rate-independent; x_ps -> 0 gives
+      Coulomb friction.
+    * ``lugre``: F = sigma0 z + sigma1 dz/dt + sigma2 h', dz/dt = h' - sigma0 |h'| z / g(h'),
+      with g(v) = f0 + (fs - f0) exp(-(v / vs)^2) (Stribeck) when ``static_n`` fs > f0, else
+      g = f0. sigma1 = 0, sigma2 = 0 and no Stribeck is the Dahl model.
+
+    The kernels update the bristle state z exactly over a step for the step's displacement
+    (the solution of dz/dx = sgn(dx) - z / z_ss at constant z_ss = g / sigma0) and solve the
+    velocity implicitly with the friction force at the step end, so stiff bristles (x_ps of a
+    micrometre at a 1 ms step) neither chatter nor lose stability; LuGre's g is taken at the
+    step-start rate (explicit, bounded by the check in :class:`SimSeatParams`).
+    """
+
+    model: str = param(
+        "coulomb", choices=FRICTION_MODELS, doc="friction model: coulomb | dahl | lugre"
+    )
+    presliding_m: float = param(
+        0.002,
+        unit="m",
+        lo=1e-9,
+        hi=0.05,
+        doc="Dahl / LuGre pre-sliding displacement x_ps = f0 / sigma0 (bristle stiffness)",
+    )
+    bristle_damping_nspm: float = param(
+        0.0, unit="N s/m", lo=0.0, hi=1e5, doc="LuGre bristle damping sigma1 on dz/dt"
+    )
+    viscous_nspm: float = param(
+        0.0, unit="N s/m", lo=0.0, hi=1e5, doc="LuGre viscous friction sigma2 on h'"
+    )
+    static_n: float = param(
+        0.0,
+        unit="N",
+        lo=0.0,
+        hi=1e4,
+        doc="LuGre Stribeck: static (break-away) force fs, at least f0_n (0: no Stribeck)",
+    )
+    stribeck_mps: float = param(0.01, unit="m/s", lo=1e-5, hi=1.0, doc="LuGre Stribeck velocity vs")
+
+    def __post_init__(self) -> None:
+        if self.model not in FRICTION_MODELS:
+            raise ValueError(f"friction model must be one of {FRICTION_MODELS}, got {self.model!r}")
+        require(
+            1e-9 <= self.presliding_m <= 0.05,
+            f"presliding_m must be in [1e-09, 0.05] m, got {self.presliding_m!r}",
+        )
+        _non_negative(
+            bristle_damping_nspm=self.bristle_damping_nspm,
+            viscous_nspm=self.viscous_nspm,
+            static_n=self.static_n,
+        )
+        _positive(stribeck_mps=self.stribeck_mps)
+
+    @property
+    def stribeck(self) -> bool:
+        """True when the LuGre model has a Stribeck peak (``static_n`` > 0)."""
+        return self.model == "lugre" and self.static_n > 0.0
+
+    def describe(self, f0_n: float) -> str:
+        """One line naming the model and its parameters (``f0_n`` the plant's level, N)."""
+        if f0_n <= 0.0:
+            return "no friction"
+        if self.model == "coulomb":
+            return f"Coulomb {f0_n:g} N"
+        name = {"dahl": "Dahl", "lugre": "LuGre"}[self.model]
+        text = f"{name} {f0_n:g} N, x_ps {self.presliding_m * 1000:g} mm"
+        if self.model == "lugre":
+            text += (
+                f", sigma1 {self.bristle_damping_nspm:g} N s/m, sigma2 {self.viscous_nspm:g} N s/m"
+            )
+            if self.stribeck:
+                text += f", fs {self.static_n:g} N at vs {self.stribeck_mps:g} m/s"
+        return text
+
+
+def _check_friction(friction: FrictionParams, f0_n: float, which: str) -> None:
+    """A Stribeck peak must lie at or above the Coulomb level."""
+    require(
+        not friction.stribeck or friction.static_n >= f0_n,
+        f"{which}.friction.static_n {friction.static_n:g} N is below {which}.f0_n {f0_n:g} N: "
+        "the static (break-away) force of the Stribeck curve is at least the Coulomb level "
+        "(0 for no Stribeck peak)",
+    )
+
+
+def _check_stribeck_step(
+    friction: FrictionParams, f0_n: float, mass_kg: float, dt_s: float, which: str
+) -> None:
+    """LuGre's Stribeck curve is taken at the step-start rate: its steepest (negative) slope,
+    an explicit damping, must stay well inside its stability limit (c dt / m < 2)."""
+    if not friction.stribeck or f0_n <= 0.0:
+        return
+    slope = STRIBECK_MAX_SLOPE * (friction.static_n - f0_n) / friction.stribeck_mps
+    require(
+        slope * dt_s / mass_kg <= 1.0,
+        f"{which}.friction: the Stribeck curve falls by up to {slope:.4g} N s/m ((static_n - "
+        f"f0_n) / stribeck_mps * 0.86), too steep for the {dt_s:g} s step on {mass_kg:g} kg "
+        "(need slope dt / m <= 1): raise stribeck_mps or lower static_n",
+    )
+
+
+@dataclass(frozen=True)
 class IntegratedParams:
     """Integrated electromechanical model, Eq. 1-10 and Table 1."""
 
@@ -109,7 +226,13 @@ class IntegratedParams:
     )
     jm_kgm2: float = param(0.26e-4, unit="kg m^2", doc="rotor inertia Jm (Eq. 7)", lo=0.0, hi=1e-2)
     rg: float = param(20.0, doc="gear reducer ratio rg (Eq. 3)", lo=1.0, hi=200.0)
-    f0_n: float = param(60.0, unit="N", doc="Coulomb friction f0 (Eq. 8)", lo=0.0, hi=1000.0)
+    f0_n: float = param(
+        60.0,
+        unit="N",
+        doc="friction level f0 (Eq. 8): Coulomb force, or where Dahl / LuGre saturate",
+        lo=0.0,
+        hi=1000.0,
+    )
     l0_m: float = param(0.287, unit="m", doc="scissor bar length L0 (Eq. 1)", lo=0.05, hi=2.0)
     h0_m: float = param(
         0.01, unit="m", doc="initial suspension height term h0 (Eq. 1)", lo=-0.5, hi=0.5
@@ -127,6 +250,7 @@ class IntegratedParams:
         hi=1e4,
     )
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
+    friction: FrictionParams = section(FrictionParams, doc="friction model (level f0_n)")
 
     def __post_init__(self) -> None:
         _positive(
@@ -146,6 +270,7 @@ class IntegratedParams:
             "h0_m and test_bias_force_n must be finite",
         )
         _check_stroke(self.l0_m, self.h0_m, self.end_stops, "end_stops")
+        _check_friction(self.friction, self.f0_n, "integrated")
 
 
 @dataclass(frozen=True)
@@ -165,13 +290,19 @@ class SimplifiedParams:
     cc_nspm: float = param(-78.73, unit="N s/m", doc="cc of Eq. 12", lo=-1e6, hi=1e6)
     mass_kg: float = param(80.0, unit="kg", doc="seat load mass m (Eq. 13)", lo=1.0, hi=500.0)
     f0_n: float = param(
-        60.0, unit="N", doc="Coulomb friction, the disturbance Fd of Eq. 14", lo=0.0, hi=1000.0
+        60.0,
+        unit="N",
+        doc="friction level, the disturbance Fd of Eq. 14 (Coulomb force, or Dahl / LuGre level)",
+        lo=0.0,
+        hi=1000.0,
     )
     end_stops: EndStopParams = section(EndStopParams, doc="bump stops at the stroke ends")
+    friction: FrictionParams = section(FrictionParams, doc="friction model (level f0_n)")
 
     def __post_init__(self) -> None:
         _positive(mass_kg=self.mass_kg, bk_ohm=self.bk_ohm, bc_ohm=self.bc_ohm)
         _non_negative(f0_n=self.f0_n)
+        _check_friction(self.friction, self.f0_n, "simplified")
         for name in ("k0_npm", "c0_nspm", "ak", "ck_npm", "ac", "cc_nspm"):
             value = getattr(self, name)
             require(math.isfinite(value), f"{name} must be finite, got {value!r}")
@@ -555,6 +686,8 @@ class SimSeatParams:
         _check_stroke(ip.l0_m, ip.h0_m, sp.end_stops, "simplified.end_stops")
         _check_stop_step(ip.end_stops, ip.mass_kg, self.dt_s, "integrated.end_stops")
         _check_stop_step(sp.end_stops, sp.mass_kg, self.dt_s, "simplified.end_stops")
+        _check_stribeck_step(ip.friction, ip.f0_n, ip.mass_kg, self.dt_s, "integrated")
+        _check_stribeck_step(sp.friction, sp.f0_n, sp.mass_kg, self.dt_s, "simplified")
         exc = self.excitation
         require(
             exc.kind != "replay" or bool(exc.replay.path),

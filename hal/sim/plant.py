@@ -20,10 +20,14 @@ zv'' at the step end (so a seat locked by friction reads exactly the floor) and 
 is m * zs_acc: it differs from the step-mean force that acted, m (h'' + mean zv''), by
 m (zv''_end - mean zv'') = O(dt) (a floor-jerk term; with a 1 ms step it biases a regression
 of the force on h' at 3 Hz by about 15 N s/m). The velocity update is semi-implicit: viscous
-terms (generator, Eq. 12 damping) are implicit in the new velocity, Coulomb friction is an
-implicit stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is
-exactly 0; otherwise it slides with f0 opposing), position follows with the new velocity
-(symplectic Euler). The bump stops are explicit (their frequency is far below 2 / dt).
+terms (generator, Eq. 12 damping) are implicit in the new velocity, and so is the friction
+(:class:`hal.sim.params.FrictionParams`, selected per plant): Coulomb friction is an implicit
+stick-slip update (if the friction impulse f0 dt can stop the relative motion, h' is exactly 0;
+otherwise it slides with f0 opposing); the Dahl and LuGre bristle state z is updated exactly
+for the step's displacement and its force taken at the step end, the velocity solving the
+resulting scalar equation in closed form (:func:`_bristle_solve`, a Lambert W), so stiff
+bristles neither chatter nor go unstable. Position follows with the new velocity (symplectic
+Euler). The bump stops are explicit (their frequency is far below 2 / dt).
 
 Integrated plant, per step with the lever g = 2 rg / sqrt(L0^2 - H^2), H = h0 + h (Eq. 1, 3),
 written once in :func:`_circuit_terms`, :func:`_electromech_step` and :func:`_current_after`,
@@ -36,7 +40,8 @@ which both the free-running :func:`advance_integrated` and the imposed-motion
   i_p = ke (omega - tau omega') / R. The force uses the exact step-average current, which is
   linear in the new velocity and enters the velocity update implicitly.
 * Force on the relative coordinate (Eq. 6-8, Jm omega' = Jm (g h'' + g' h'^2)):
-  (m + Jm g^2) h'' = -m zv'' - g kT i_avg - Jm g g' h'^2 - f0 sgn(h') - ks h - F_stop.
+  (m + Jm g^2) h'' = -m zv'' - g kT i_avg - Jm g g' h'^2 - f_r - ks h - F_stop, f_r the
+  friction (f0 sgn(h') for Coulomb's, Eq. 8).
   Gravity is balanced by the spring preload; h is measured from that equilibrium.
 * An optional rectifier drop Vd turns i_inf into a dead zone (ke omega - Vd sat(ke omega / Vd))
   / R, the saturated part taken at the start of the step (bounded, so explicit is stable).
@@ -50,8 +55,10 @@ import numpy as np
 from numba import njit
 
 from hal.sim.params import (
+    FRICTION_MODELS,
     H_CLAMP_FRACTION,
     EndStopParams,
+    FrictionParams,
     IntegratedParams,
     RheostatParams,
     SimplifiedParams,
@@ -78,7 +85,7 @@ OUT_COLUMNS: tuple[str, ...] = (
     "angle_deg",  # rheostat angle reached, deg
     "endstop_force",  # bump-stop force on the relative coordinate (resisting), N
     "susp_force",  # suspension force on the seat mass, m * zs_acc, N (Eq. 8, -F_t)
-    "friction_force",  # Coulomb friction on the relative coordinate (resisting), N
+    "friction_force",  # friction on the relative coordinate (resisting), N
 )
 COL: dict[str, int] = {name: j for j, name in enumerate(OUT_COLUMNS)}
 N_OUT = len(OUT_COLUMNS)
@@ -93,7 +100,8 @@ S_STEPS = 5  # steps done
 S_HITS = 6  # end-stop entries
 S_REGION = 7  # -1 in the lower stop, +1 in the upper stop, 0 free
 S_AV_PREV = 8  # floor acceleration at the start of the next step, m/s^2
-N_STATE = 9
+S_Z = 9  # Dahl / LuGre bristle deflection z, m (0 for Coulomb friction)
+N_STATE = 10
 
 # --- parameter vector ---------------------------------------------------------------------
 P_DT = 0
@@ -128,7 +136,13 @@ P_CK = 28
 P_AC = 29
 P_BC = 30
 P_CC = 31
-N_PARAM = 32
+P_FR_MODEL = 32  # index of the friction model in FRICTION_MODELS
+P_FR_SIGMA0 = 33  # bristle stiffness sigma0 = f0 / x_ps, N/m
+P_FR_SIGMA1 = 34  # LuGre bristle damping, N s/m
+P_FR_SIGMA2 = 35  # LuGre viscous friction, N s/m
+P_FR_FS = 36  # LuGre Stribeck static force (f0 when there is no Stribeck peak), N
+P_FR_VS = 37  # LuGre Stribeck velocity, m/s
+N_PARAM = 38
 
 
 def pack_params(seat: SimSeatParams) -> np.ndarray:
@@ -145,7 +159,6 @@ def pack_params(seat: SimSeatParams) -> np.ndarray:
     p = np.zeros(N_PARAM)
     p[P_DT] = seat.dt_s
     p[P_MASS] = main.mass_kg
-    p[P_F0] = main.f0_n
     p[P_STOP_LO] = stops.lo_m
     p[P_STOP_HI] = stops.hi_m
     p[P_STOP_K] = stops.stiffness_npm
@@ -175,7 +188,19 @@ def pack_params(seat: SimSeatParams) -> np.ndarray:
     p[P_AC] = sp.ac
     p[P_BC] = sp.bc_ohm
     p[P_CC] = sp.cc_nspm
+    _pack_friction(p, main.friction, main.f0_n)
     return p
+
+
+def _pack_friction(p: np.ndarray, fr: FrictionParams, f0_n: float) -> None:
+    """The friction part of the parameter vector (``P_F0`` and ``P_FR_*``)."""
+    p[P_F0] = f0_n
+    p[P_FR_MODEL] = FRICTION_MODELS.index(fr.model)
+    p[P_FR_SIGMA0] = f0_n / fr.presliding_m
+    p[P_FR_SIGMA1] = fr.bristle_damping_nspm if fr.model == "lugre" else 0.0
+    p[P_FR_SIGMA2] = fr.viscous_nspm if fr.model == "lugre" else 0.0
+    p[P_FR_FS] = fr.static_n if fr.stribeck else f0_n
+    p[P_FR_VS] = fr.stribeck_mps
 
 
 def new_state(
@@ -287,19 +312,177 @@ def _slip_friction(direction: float, f0: float) -> float:
     return 0.0
 
 
-@njit(cache=True)
-def _stick_slip(
-    mom_free: float, dt: float, f0: float, mass_eff: float, c_impl: float
-) -> tuple[float, float]:
+@njit(cache=True, inline="always")
+def _stick_slip(mom_free: float, dt: float, f0: float, a_impl: float) -> tuple[float, float]:
     """Implicit Coulomb friction: new velocity and the friction force that acted.
 
     ``mom_free`` is M v + dt F (momentum after the step without friction and without the
-    implicit viscous term ``c_impl``). Sticks (v = 0 exactly) when f0 dt can absorb it.
+    implicit viscous term), ``a_impl`` = M + dt c_impl (kg). Sticks (v = 0 exactly) when f0 dt
+    can absorb it.
     """
     if abs(mom_free) <= f0 * dt:
         return 0.0, mom_free / dt
     fr = _slip_friction(mom_free, f0)
-    return (mom_free - dt * fr) / (mass_eff + dt * c_impl), fr
+    return (mom_free - dt * fr) / a_impl, fr
+
+
+@njit(cache=True)
+def lambert_w0_exp(ln_x: float) -> float:
+    """The principal Lambert W of X = e^ln_x (w e^w = X, X >= 0), without forming X where it
+    would overflow: Halley's iteration on w e^w = X for X < e, Newton's on w + ln w = ln_x
+    above (both from within a few percent; 2 to 5 iterations to rounding)."""
+    if ln_x < 1.0:
+        x = math.exp(ln_x)
+        if x < 1e-9:
+            return x * (1.0 - x)  # series; the next term (1.5 x^3) is below rounding
+        w = math.log1p(x)
+        for _ in range(20):
+            ew = math.exp(w)
+            f = w * ew - x
+            wp1 = w + 1.0
+            dw = f / (ew * wp1 - 0.5 * (w + 2.0) * f / wp1)
+            w -= dw
+            if abs(dw) <= 4e-16 * w:
+                break
+        return w
+    w = ln_x - math.log(ln_x)
+    if w < 1.0:
+        w = 1.0
+    for _ in range(20):
+        dw = (w + math.log(w) - ln_x) * w / (w + 1.0)
+        w -= dw
+        if abs(dw) <= 4e-16 * w:
+            break
+    return w
+
+
+@njit(cache=True, inline="always")
+def bristle_after(z0: float, dx: float, zs: float) -> float:
+    """Bristle deflection after a displacement ``dx`` (m) from ``z0`` (m): the exact solution
+    of dz/dx = sgn(dx) - z / zs (Dahl, LuGre at constant zs = g / sigma0, m)."""
+    if dx > 0.0:
+        return zs + (z0 - zs) * math.exp(-dx / zs)
+    if dx < 0.0:
+        return -zs + (z0 + zs) * math.exp(dx / zs)
+    return z0
+
+
+@njit(cache=True)
+def _bristle_solve(
+    mom: float, a: float, z0: float, zs: float, pz: float, s1: float, dt: float
+) -> float:
+    """The step's velocity v (m/s) with bristle friction implicit: the root of
+
+        a v + pz z1(v) - s1 z0 = mom,   z1(v) = bristle_after(z0, v dt, zs),
+
+    i.e. the momentum balance with the friction impulse dt (sigma0 z1 + sigma1 (z1 - z0) / dt)
+    at the step end (pz = dt sigma0 + sigma1, s1 = sigma1; ``a`` = M + dt (c_impl + sigma2)).
+    The left side rises with v, so the root is unique; its sign is that of mom - (pz - s1) z0.
+    On the branch v > 0 (the other is its mirror) it is a v - b e^(-k v) = c with b =
+    pz (zs - z0), k = dt / zs: v = c / a + W(b k / a e^(-k c / a)) / k (Lambert W, closed
+    form). Where z0 lies beyond zs (a Stribeck curve fell, b < 0) the left side is convex and
+    Newton's iteration from c / a, where it is positive, falls monotonically to the root.
+    """
+    r0 = (pz - s1) * z0
+    if mom > r0:
+        s = 1.0
+    elif mom < r0:
+        s = -1.0
+    else:
+        return 0.0
+    y0 = s * z0
+    k = dt / zs
+    c = s * mom + s1 * y0 - pz * zs
+    b = pz * (zs - y0)
+    if b > 0.0:
+        v = c / a + lambert_w0_exp(math.log(b * k / a) - k * c / a) / k
+    else:
+        v = c / a
+        if b < 0.0:
+            for _ in range(50):
+                e = math.exp(-k * v)
+                dv = (a * v - b * e - c) / (a + b * k * e)
+                v -= dv
+                if abs(dv) <= 1e-15 * abs(v):
+                    break
+    if v < 0.0:
+        v = 0.0
+    return s * v
+
+
+@njit(cache=True, inline="always")
+def _friction_consts(
+    p: np.ndarray,
+) -> tuple[int, float, float, float, float, float, float]:
+    """The friction's constants, read once per kernel call: (model code, f0, sigma0, sigma1,
+    sigma2, fs, vs); see :func:`_pack_friction`."""
+    return (
+        int(p[P_FR_MODEL]),
+        p[P_F0],
+        p[P_FR_SIGMA0],
+        p[P_FR_SIGMA1],
+        p[P_FR_SIGMA2],
+        p[P_FR_FS],
+        p[P_FR_VS],
+    )
+
+
+@njit(cache=True, inline="always")
+def _bristle_level(fc: tuple, v0: float) -> float:
+    """The bristle's saturation force g (N): f0, or LuGre's Stribeck curve at the rate v0."""
+    f0, fs, vs = fc[1], fc[5], fc[6]
+    if fs > f0:
+        q = v0 / vs
+        return f0 + (fs - f0) * math.exp(-q * q)
+    return f0
+
+
+@njit(cache=True, inline="always")
+def _friction_step(
+    fc: tuple, mom: float, a_impl: float, dt: float, z0: float, v0: float
+) -> tuple[float, float, float]:
+    """One step of the friction implicit in the velocity update, for every model.
+
+    ``mom`` = M v0 + dt F is the step's free momentum (kg m/s), ``a_impl`` = M + dt c_impl (kg),
+    ``z0`` the bristle deflection and ``v0`` the rate at the step start; ``fc`` from
+    :func:`_friction_consts`. Returns (new rate h', friction force over the step resisting h'
+    (N), new bristle deflection), with a_impl h' = mom - dt f_r.
+    """
+    model, f0 = fc[0], fc[1]
+    if model == 0:
+        v, fr = _stick_slip(mom, dt, f0, a_impl)
+        return v, fr, 0.0
+    sig1, sig2 = fc[3], fc[4]
+    a = a_impl + dt * sig2
+    if f0 <= 0.0:
+        v = mom / a
+        return v, sig2 * v, 0.0
+    sig0 = fc[2]
+    zs = _bristle_level(fc, v0) / sig0
+    pz = dt * sig0 + sig1
+    v = _bristle_solve(mom, a, z0, zs, pz, sig1, dt)
+    z1 = bristle_after(z0, dt * v, zs)
+    return v, (pz * z1 - sig1 * z0) / dt + sig2 * v, z1
+
+
+@njit(cache=True, inline="always")
+def _imposed_friction(
+    fc: tuple, z0: float, dh: float, v0: float, v1: float, dt: float
+) -> tuple[float, float]:
+    """The friction force (N, resisting h') over a step whose displacement ``dh`` (m) is
+    imposed, rate ``v0`` at its start and ``v1`` at its end (m/s); and the new bristle
+    deflection. The force the free-running kernels apply for that motion (same step-end
+    force, same bristle update)."""
+    model, f0 = fc[0], fc[1]
+    if model == 0:
+        return _slip_friction(dh, f0), 0.0
+    sig1, sig2 = fc[3], fc[4]
+    if f0 <= 0.0:
+        return sig2 * v1, 0.0
+    sig0 = fc[2]
+    zs = _bristle_level(fc, v0) / sig0
+    z1 = bristle_after(z0, dh, zs)
+    return sig0 * z1 + sig1 * (z1 - z0) / dt + sig2 * v1, z1
 
 
 @njit(cache=True)
@@ -473,13 +656,14 @@ def advance_integrated(
     """
     dt = p[P_DT]
     m = p[P_MASS]
-    f0 = p[P_F0]
     rows = out.shape[0]
     h = state[S_H]
     v = state[S_V]
     i = state[S_I]
     steps = state[S_STEPS]
+    z = state[S_Z]
     c = _electromech_consts(p)
+    fc = _friction_consts(p)
     re_ct = 0.0
     ct = _circuit_terms(c, re_ct)
     for k in range(n):
@@ -493,7 +677,9 @@ def advance_integrated(
         fstop = _stop_force(p, h, v)
         av_mid = 0.5 * (state[S_AV_PREV] + av[j])
         f_free = -m * av_mid - fstop - f_known
-        v_new, fr = _stick_slip(mass_eff * v + dt * f_free, dt, f0, mass_eff, c_gen)
+        v_new, fr, z = _friction_step(
+            fc, mass_eff * v + dt * f_free, mass_eff + dt * c_gen, dt, z, v
+        )
         omega = g * v_new
         i = _current_after(ct, i, g * v, omega, vd_r)
         a_rel = (v_new - v) / dt
@@ -505,6 +691,7 @@ def advance_integrated(
         state[S_I] = i
         state[S_STEPS] = steps
         state[S_AV_PREV] = av[j]
+        state[S_Z] = z
         _count_stop(state, p, h)
         _write_row(
             out,
@@ -555,17 +742,18 @@ def advance_simplified(
     :func:`advance_integrated`.
 
     m zs'' = -k(Re) (zs - zv) - c(Re) (zs' - zv') - Fd - F_stop (Eq. 11-13), with Fd the
-    Coulomb friction f0 sgn(h') (Eq. 14, model error left out). The model has no circuit; the
+    friction of the selected model (Eq. 14, model error left out). The model has no circuit; the
     current, voltage and power columns report the quasi-static generator current
     ke g h' / (Ri + Re) of the integrated model's constants, for harvesting estimates only.
     """
     dt = p[P_DT]
     m = p[P_MASS]
-    f0 = p[P_F0]
     rows = out.shape[0]
     h = state[S_H]
     v = state[S_V]
+    z = state[S_Z]
     steps = state[S_STEPS]
+    fc = _friction_consts(p)
     for k in range(n):
         j = ex_pos + k
         re = _rheostat_step(state, p, steps * dt)
@@ -574,7 +762,7 @@ def advance_simplified(
         fstop = _stop_force(p, h, v)
         av_mid = 0.5 * (state[S_AV_PREV] + av[j])
         f_free = -m * av_mid - stiff * h - fstop
-        v_new, fr = _stick_slip(m * v + dt * f_free, dt, f0, m, damp)
+        v_new, fr, z = _friction_step(fc, m * v + dt * f_free, m + dt * damp, dt, z, v)
         a_rel = (v_new - v) / dt
         h = h + dt * v_new
         v = v_new
@@ -587,6 +775,7 @@ def advance_simplified(
         state[S_I] = i
         state[S_STEPS] = steps
         state[S_AV_PREV] = av[j]
+        state[S_Z] = z
         _count_stop(state, p, h)
         _write_row(
             out,
@@ -695,18 +884,19 @@ def _imposed_kernel(
     """Step the integrated plant's physics (:func:`_electromech_step`, :func:`_current_after`)
     along the imposed deflection h = amp sin(w t) instead of solving for the motion."""
     dt = p[P_DT]
-    f0 = p[P_F0]
     c = _electromech_consts(p)
+    fc = _friction_consts(p)
     ct = _circuit_terms(c, re)
     h = 0.0
     v = amp * w
     i = 0.0
+    z = 0.0
     for k in range(n):
         t1 = (k + 1) * dt
         h1 = amp * math.sin(w * t1)
         v1 = amp * w * math.cos(w * t1)
         g, jm_g2, f_known, c_gen, vd_r = _electromech_step(c, ct, h, v, i)
-        fr = _slip_friction(h1 - h, f0)
+        fr, z = _imposed_friction(fc, z, h1 - h, v, v1, dt)
         force = f_known + c_gen * v1 + jm_g2 * (v1 - v) / dt + fr
         i = _current_after(ct, i, g * v, g * v1, vd_r)
         out[k, 0] = t1
@@ -716,6 +906,7 @@ def _imposed_kernel(
         out[k, 4] = i
         out[k, 5] = force + bias
         out[k, 6] = i * re
+        out[k, 7] = fr
         h = h1
         v = v1
 
@@ -735,9 +926,10 @@ def imposed_deflection(
     uses) with the deflection prescribed instead of solved for. Returns one row per step, at the
     step end t = dt .. n dt: ``t`` (s), ``h`` (m), ``h_dot`` (m/s), ``omega`` (rad/s),
     ``current`` (A, signed, Eq. 5 solved exactly), ``force`` (N: the mean over the step of the
-    resisting force -F_t of Eq. 8, plus the rig bias f_b when ``with_bias``, i.e. Eq. 9) and
-    ``voltage`` (V, i Re, Eq. 10). Starts with no current, so the first cycle holds the
-    transient.
+    resisting force -F_t of Eq. 8, plus the rig bias f_b when ``with_bias``, i.e. Eq. 9),
+    ``voltage`` (V, i Re, Eq. 10) and ``friction_force`` (N, the friction part of ``force``, of
+    the model ``p.friction`` selects). Starts with no current and relaxed bristles (the Dahl
+    and LuGre friction starts from 0, not from -f0), so the first cycle holds the transient.
 
     The spring and rotor terms are explicit in the step (as in the plant), which puts an
     apparent damping of about -ks dt / 2 (-0.02 N s/m at the default 10 us) into
@@ -748,10 +940,10 @@ def imposed_deflection(
     if n < 2:
         raise ValueError("imposed_deflection: fewer than 2 steps; lower dt_s or raise cycles")
     packed = pack_params(SimSeatParams(plant="integrated", dt_s=float(dt_s), integrated=p))
-    out = np.empty((n, 7))
+    out = np.empty((n, 8))
     bias = p.test_bias_force_n if with_bias else 0.0
     _imposed_kernel(packed, float(re_ohm), float(amplitude_m), w, bias, n, out)
-    names = ("t", "h", "h_dot", "omega", "current", "force", "voltage")
+    names = ("t", "h", "h_dot", "omega", "current", "force", "voltage", "friction_force")
     return {name: out[:, j].copy() for j, name in enumerate(names)}
 
 
