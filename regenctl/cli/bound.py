@@ -34,9 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="evaluated length, s (default: the excitation's, or 60 s)",
     )
     p.add_argument("--seed", type=common.seed, default=None, help="seed of the road")
-    p.add_argument(
-        "--no-friction", action="store_true", help="the plant without Coulomb friction (f0 = 0)"
-    )
+    p.add_argument("--no-friction", action="store_true", help="the plant without friction (f0 = 0)")
     p.add_argument(
         "--rate-limit",
         metavar="DEG_S",
@@ -56,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the bound for the config's seat."""
     from hal.sim.excitation import make_excitation, parse_scenario
-    from regenctl.studies.bound.optimum import BoundParams, compute_bound, sim_for
+    from regenctl.studies.bound.optimum import BoundError, BoundParams, compute_bound, sim_for
     from regenctl.studies.evaluation import compare
 
     cfg = common.load(args.config)
@@ -74,6 +72,12 @@ def run(args: argparse.Namespace) -> int:
         duration = float(d) if d else 60.0  # as regenctl evaluate
     params = BoundParams() if args.maxiter is None else BoundParams(maxiter=int(args.maxiter))
     progress = (lambda s: print(s, file=sys.stderr)) if sys.stderr.isatty() else None
-    res = compute_bound(sim, exc, duration, settle, float(cfg.period_s), params, progress=progress)
+    try:
+        res = compute_bound(
+            sim, exc, duration, settle, float(cfg.period_s), params, progress=progress
+        )
+    except BoundError as exc:
+        print(f"error: bound: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(res.to_dict(), indent=2) if args.json else res.text())
     return 0

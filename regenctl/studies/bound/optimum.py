@@ -12,9 +12,10 @@ Problem (all in SI units, Ohm for resistances):
 * Decision variables: the resistance command c_k of each control period (100 Hz by default),
   held over the plant's internal steps of the period (zero-order hold), for the settling time
   and the evaluated window alike (K = (settle + duration) / period of them).
-* The plant: the kernels of :mod:`hal.sim.plant` as :mod:`regenctl.studies.bound.kernels`
-  repeats them, including the rheostat motor, which turns toward c_k at its rate limit each
-  1 ms step exactly as the simulated seat's does. Any command sequence is thus physically
+* The plant: the step physics of :mod:`hal.sim.plant`, called by
+  :mod:`regenctl.studies.bound.kernels` (which adds the reverse pass), including the rheostat
+  motor, which turns toward c_k at its rate limit each 1 ms step exactly as the simulated
+  seat's does. Any command sequence is thus physically
   possible; the motor enforces the rate limit (rate_limit_deg_s / deg_per_ohm, Ohm/s).
 * Range: box bounds r_min <= c_k <= r_max, handled exactly by L-BFGS-B.
 * Rate limit: in the plant (above), plus a smooth penalty
@@ -34,6 +35,10 @@ Problem (all in SI units, Ohm for resistances):
   evaluation; checked against central finite differences in the tests.
 * Optimiser: ``scipy.optimize.minimize(method="L-BFGS-B")`` from two starts (the best fixed
   resistance, and the middle of the range), which should agree within 1 %.
+
+Friction: every model of :class:`hal.sim.params.FrictionParams`. Dahl and LuGre friction enter
+the gradient model as the plant has them (their update is continuous in the velocity); only
+Coulomb friction is smoothed.
 
 Smoothing: Coulomb friction (tanh of the step's free momentum, width ``v_eps_mps``; with
 friction, one L-BFGS-B run per width, 5 then 1 mm/s, each from the previous end) and the stops
@@ -59,8 +64,8 @@ import scipy.fft
 from hal.base import VirtualClock
 from hal.params import param
 from hal.sim.excitation import ExcitationParams, make_excitation
-from hal.sim.params import SimSeatParams
-from hal.sim.plant import P_DEG_PER_OHM, pack_params, resistance_of_angle
+from hal.sim.params import FrictionParams, SimSeatParams
+from hal.sim.plant import P_DEG_PER_OHM, P_VD, pack_params, resistance_of_angle
 from hal.sim.seat import SimulatedSeat
 from regenctl.runtime.control.weighting import get_weighting
 from regenctl.studies.bound import kernels as bound_kernels
@@ -81,8 +86,9 @@ class BoundParams:
         lo=1e-5,
         hi=1.0,
         doc="friction smoothing for the gradient, f0 tanh(v / v_eps): one L-BFGS-B run per "
-        "value, each from the last one's end (continuation; a plant without friction runs "
-        "the first only). 1 mm/s is close to the true stick threshold f0 dt / m = 0.75 mm/s",
+        "value, each from the last one's end (continuation; a plant without Coulomb friction, "
+        "or with Dahl or LuGre friction, which is not smoothed, runs the first only). 1 mm/s "
+        "is close to the true stick threshold f0 dt / m = 0.75 mm/s",
     )
     stop_width_m: float = param(
         2e-4,
@@ -105,6 +111,15 @@ class BoundParams:
         doc="rheostat in the gradient model: the motor (exact, kinked where it reaches its "
         "command inside a period), a ramp from command to command over each period (smooth), "
         "or auto (ramp when the motor cannot cross the range in one period)",
+    )
+    max_record_s: float = param(
+        600.0,
+        unit="s",
+        lo=0.01,
+        hi=86400.0,
+        doc="longest record (settling + evaluated window) the bound accepts: it keeps about "
+        "0.5 kB per plant step (states, adjoint, the Wk FFT, the replay's record), 300 MB for "
+        "600 s at 1 kHz",
     )
     maxiter: int = param(2000, lo=1, hi=100000, doc="L-BFGS-B iterations per start and stage")
     maxcor: int = param(20, lo=3, hi=200, doc="L-BFGS-B memory (correction pairs)")
@@ -147,6 +162,7 @@ class BoundResult:
 
     plant: str
     friction_n: float
+    friction: str  # the friction model and its parameters (FrictionParams.describe)
     rate_limit_ohm_s: float
     period_s: float
     duration_s: float
@@ -174,7 +190,7 @@ class BoundResult:
     def text(self) -> str:
         """The report ``regenctl bound`` prints."""
         lines = [
-            f"Plant: {self.plant}, friction {self.friction_n:g} N, rheostat "
+            f"Plant: {self.plant}, friction: {self.friction}, rheostat "
             f"{self.rate_limit_ohm_s:g} Ohm/s; {self.duration_s:g} s evaluated after "
             f"{self.settle_s:g} s settling, one command per {1000 * self.period_s:g} ms",
             f"best fixed: {self.best_fixed_ohm:.2f} Ohm, a_w {self.best_fixed_aw:.4f} m/s^2",
@@ -197,6 +213,7 @@ class BoundResult:
         return {
             "plant": self.plant,
             "friction_n": self.friction_n,
+            "friction": self.friction,
             "rate_limit_ohm_s": self.rate_limit_ohm_s,
             "period_s": self.period_s,
             "duration_s": self.duration_s,
@@ -270,6 +287,39 @@ def wk_adjoint(op: WkOperator, g: np.ndarray) -> np.ndarray:
 
 
 # --- the problem ---------------------------------------------------------------------------------
+class BoundError(ValueError):
+    """The bound cannot be computed for the record asked (one-line message for the CLI)."""
+
+
+def _check_record(
+    duration_s: float, settle_s: float, period_s: float, dt_s: float, max_record_s: float
+) -> None:
+    """The record must hold at least one control period in its window, a whole number of plant
+    steps per period, and fit in ``max_record_s``; BoundError otherwise."""
+    if not (isinstance(period_s, (int, float)) and math.isfinite(period_s) and period_s > 0):
+        raise BoundError(f"the control period must be a positive number of seconds, got {period_s}")
+    spp = round(period_s / dt_s)
+    if spp < 1 or not math.isclose(spp * dt_s, period_s, rel_tol=1e-9):
+        raise BoundError(
+            f"the control period {period_s:g} s is not a whole number of {dt_s:g} s plant steps"
+        )
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise BoundError(f"the duration must be a positive number of seconds, got {duration_s}")
+    if not (math.isfinite(settle_s) and settle_s >= 0):
+        raise BoundError(f"the settling time must be 0 s or more, got {settle_s}")
+    if round(duration_s / period_s, 6) < 1.0:
+        raise BoundError(
+            f"the duration {duration_s:g} s is shorter than one control period "
+            f"({period_s:g} s): the evaluated window needs at least one command"
+        )
+    if settle_s + duration_s > max_record_s:
+        raise BoundError(
+            f"the record of {settle_s:g} s settling + {duration_s:g} s is longer than "
+            f"{max_record_s:g} s (BoundParams.max_record_s: about 0.5 kB per "
+            f"{dt_s * 1000:g} ms plant step)"
+        )
+
+
 class BoundProblem:
     """A scenario on a plant, with the cost a_w^2 and its gradient over command sequences.
 
@@ -295,11 +345,8 @@ class BoundProblem:
         self.excitation = excitation
         self.params = params or BoundParams()
         dt = float(sim.dt_s)
+        _check_record(duration_s, settle_s, period_s, dt, self.params.max_record_s)
         spp = round(period_s / dt)
-        if spp < 1 or not math.isclose(spp * dt, period_s, rel_tol=1e-9):
-            raise ValueError(f"the period {period_s} s is not a whole number of {dt} s steps")
-        if not (duration_s > 0 and settle_s >= 0):
-            raise ValueError("need duration_s > 0 and settle_s >= 0")
         self.dt_s = dt
         self.fs_hz = 1.0 / dt
         self.period_s = float(period_s)
@@ -315,7 +362,9 @@ class BoundProblem:
         exc = make_excitation(excitation, dt_s=dt, seed=int(sim.seed))
         _, _, av = exc.next_block(self.n_steps + 1)
         self.av = np.ascontiguousarray(av, dtype=np.float64).copy()
+        #: the model's parameter vector: the plant's, without the rectifier drop (see kernels)
         self.p = pack_params(sim)
+        self.p[P_VD] = 0.0
         rh = sim.rheostat
         self.r_min = float(rh.r_min_ohm)
         self.r_max = float(rh.r_max_ohm)
@@ -325,7 +374,11 @@ class BoundProblem:
         self.angle0 = min(max(float(rh.initial_angle_deg), 0.0), float(rh.angle_max_deg))
         self.re0 = resistance_of_angle(self.angle0, rh)
         self.integrated = sim.plant == "integrated"
-        self.friction_n = float(getattr(sim, sim.plant).f0_n)
+        section = getattr(sim, sim.plant)
+        self.friction_n = float(section.f0_n)
+        self.friction = section.friction
+        #: the friction is Coulomb's, smoothed for the gradient (Dahl and LuGre are not)
+        self.smoothed_friction = self.friction_n > 0 and self.friction.model == "coulomb"
         #: friction smoothing in use, m/s (the first of ``params.v_eps_mps`` until optimise)
         self.v_eps = float(self.params.v_eps_mps[0])
         self.ramp = self.params.rheostat_model == "ramp" or (
@@ -336,6 +389,7 @@ class BoundProblem:
         self._h = np.zeros(n)
         self._v = np.zeros(n)
         self._i = np.zeros(n)
+        self._z = np.zeros(n)
         self._ang = np.zeros(n)
         self._re = np.zeros(n)
         self._acc = np.zeros(n)
@@ -358,6 +412,7 @@ class BoundProblem:
             self._h,
             self._v,
             self._i,
+            self._z,
             self._ang,
             self._re,
             self._acc,
@@ -395,6 +450,7 @@ class BoundProblem:
             self._h,
             self._v,
             self._i,
+            self._z,
             self._ang,
             self._re,
             self._acc_b,
@@ -465,7 +521,7 @@ class BoundProblem:
         bp = self.params
         x = np.clip(np.asarray(x0, dtype=np.float64), self.r_min, self.r_max)
         start_ohm = float(x[0])
-        stages = bp.v_eps_mps if self.friction_n > 0 else bp.v_eps_mps[:1]
+        stages = bp.v_eps_mps if self.smoothed_friction else bp.v_eps_mps[:1]
         count = [0]
         iterations = 0
         message = ""
@@ -473,7 +529,7 @@ class BoundProblem:
             self.v_eps = float(v_eps)
             j_ref = self.model_aw2(x)
             if not j_ref > 0:
-                raise ValueError("the start's a_w is zero: nothing to optimise")
+                raise BoundError("the start's a_w is zero (a still floor?): nothing to optimise")
 
             def fun(x: np.ndarray, j_ref: float = j_ref) -> tuple[float, np.ndarray]:
                 count[0] += 1
@@ -559,7 +615,7 @@ def compute_bound(
 
     for name in starts:
         if name not in ("best-fixed", "mid-range") and not name.startswith("constant:"):
-            raise ValueError(f"unknown start {name!r}: best-fixed, mid-range or constant:X")
+            raise BoundError(f"unknown start {name!r}: best-fixed, mid-range or constant:X")
     re_fix, aw_fix, tried = prob.best_fixed()
     say(f"best fixed {re_fix:.2f} Ohm: a_w {aw_fix:.4f} m/s^2 ({time.perf_counter() - t0:.1f} s)")
     results: list[Start] = []
@@ -571,7 +627,7 @@ def compute_bound(
         elif name.startswith("constant:"):
             r0 = float(name.split(":", 1)[1])
         else:
-            raise ValueError(f"unknown start {name!r}: best-fixed, mid-range or constant:X")
+            raise BoundError(f"unknown start {name!r}: best-fixed, mid-range or constant:X")
         s = prob.optimise(prob.constant(r0), name, progress)
         say(
             f"start {name}: true a_w {s.true_aw:.4f} (model {s.model_aw:.4f}) m/s^2, "
@@ -586,7 +642,8 @@ def compute_bound(
         seq = prob.constant(re_fix)
     return BoundResult(
         plant=sim.plant,
-        friction_n=float(getattr(sim, sim.plant).f0_n),
+        friction_n=prob.friction_n,
+        friction=prob.friction.describe(prob.friction_n),
         rate_limit_ohm_s=prob.rate_ohm_s,
         period_s=prob.period_s,
         duration_s=prob.duration_s,
@@ -692,7 +749,8 @@ def sim_for(
     no_friction: bool = False,
     rate_limit_deg_s: float | None = None,
 ) -> SimSeatParams:
-    """``sim`` with the plant, seed, friction (off) and rheostat rate limit replaced."""
+    """``sim`` with the plant, seed, friction (off: f0 = 0 and the Coulomb model, so no LuGre
+    viscous term either) and rheostat rate limit replaced."""
     import dataclasses
 
     changes: dict[str, Any] = {}
@@ -703,7 +761,8 @@ def sim_for(
     sim = dataclasses.replace(sim, **changes) if changes else sim
     if no_friction:
         section = getattr(sim, sim.plant)
-        sim = dataclasses.replace(sim, **{sim.plant: dataclasses.replace(section, f0_n=0.0)})
+        section = dataclasses.replace(section, f0_n=0.0, friction=FrictionParams())
+        sim = dataclasses.replace(sim, **{sim.plant: section})
     if rate_limit_deg_s is not None:
         rh = dataclasses.replace(sim.rheostat, rate_limit_deg_s=float(rate_limit_deg_s))
         sim = dataclasses.replace(sim, rheostat=rh)

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
 from hal.sim.excitation import parse_scenario
-from hal.sim.params import SimSeatParams
+from hal.sim.params import FrictionParams, SimSeatParams
 from regenctl.studies.bound.optimum import (
+    BoundError,
     BoundParams,
     BoundProblem,
     WkOperator,
@@ -23,12 +25,33 @@ from regenctl.studies.evaluation.iso2631 import a_w, weight
 EXC = parse_scenario(STANDARD_RANDOM_SCENARIO)
 
 
-def _sim(plant: str, friction: bool = True, rate_deg_s: float = 600.0) -> SimSeatParams:
-    return sim_for(
+#: Friction models beside Coulomb's: Dahl, and LuGre with every term (a Stribeck peak too).
+DAHL = FrictionParams(model="dahl", presliding_m=0.002)
+LUGRE = FrictionParams(
+    model="lugre",
+    presliding_m=0.001,
+    bristle_damping_nspm=800.0,
+    viscous_nspm=30.0,
+    static_n=80.0,
+    stribeck_mps=0.01,
+)
+
+
+def _sim(
+    plant: str,
+    friction: bool = True,
+    rate_deg_s: float = 600.0,
+    model: FrictionParams | None = None,
+) -> SimSeatParams:
+    sim = sim_for(
         SimSeatParams(plant=plant, seed=STANDARD_SEED),
         no_friction=not friction,
         rate_limit_deg_s=rate_deg_s,
     )
+    if model is None:
+        return sim
+    section = dataclasses.replace(getattr(sim, plant), friction=model)
+    return dataclasses.replace(sim, **{plant: section})
 
 
 def _walk(
@@ -64,28 +87,38 @@ def test_wk_operator_passes_a_sine_with_the_wk_gain() -> None:
 
 
 @pytest.mark.parametrize(
-    ("plant", "friction", "rate", "model"),
+    ("plant", "friction", "rate", "model", "fmodel"),
     [
-        ("simplified", False, 600.0, "motor"),
-        ("simplified", True, 600.0, "motor"),
-        ("integrated", True, 600.0, "motor"),
-        ("integrated", False, 1e5, "motor"),
-        ("integrated", True, 600.0, "ramp"),
+        ("simplified", False, 600.0, "motor", None),
+        ("simplified", True, 600.0, "motor", None),
+        ("integrated", True, 600.0, "motor", None),
+        ("integrated", False, 1e5, "motor", None),
+        ("integrated", True, 600.0, "ramp", None),
+        ("simplified", True, 600.0, "motor", DAHL),
+        ("integrated", True, 600.0, "motor", DAHL),
+        ("simplified", True, 600.0, "motor", LUGRE),
+        ("integrated", True, 1500.0, "motor", LUGRE),
     ],
 )
 def test_gradient_matches_central_finite_differences(
-    plant: str, friction: bool, rate: float, model: str
+    plant: str, friction: bool, rate: float, model: str, fmodel: FrictionParams | None
 ) -> None:
     # a strong road (scale 3) so the stops and friction are both exercised
     exc = parse_scenario(STANDARD_RANDOM_SCENARIO.replace("scale=1.01", "scale=3"))
     prob = BoundProblem(
-        _sim(plant, friction, rate), exc, 2.0, 0.5, params=BoundParams(rheostat_model=model)
+        _sim(plant, friction, rate, fmodel),
+        exc,
+        2.0,
+        0.5,
+        params=BoundParams(rheostat_model=model),
     )
     c = _walk(prob, 1, 2.5)
     j, g = prob.aw2_and_gradient(c)
     assert j == pytest.approx(prob.model_aw2(c), rel=1e-12)
     assert np.max(np.abs(prob._h)) > 0.06  # into a stop
-    eps = 1e-5
+    # the bristle solve (a Lambert W per step) leaves rounding noise of about 1e-7 in the
+    # 1e-5 Ohm difference quotient: a larger step there (the derivative agrees to 1e-6 at 1e-3)
+    eps = 1e-5 if fmodel is None else 1e-4
     for k in (3, 60, 120, 200, 240):
         cp, cm = c.copy(), c.copy()
         cp[k] += eps
@@ -109,8 +142,15 @@ def test_rate_penalty_gradient_matches_finite_differences() -> None:
 
 
 @pytest.mark.parametrize("plant", ["simplified", "integrated"])
-def test_model_is_the_true_plant_without_friction_and_stops(plant: str) -> None:
-    prob = BoundProblem(_sim(plant, False), EXC, 4.0, 1.0)
+@pytest.mark.parametrize("fmodel", ["none", "dahl", "lugre"])
+def test_model_is_the_true_plant_off_the_stops_but_for_coulomb_friction(
+    plant: str, fmodel: str
+) -> None:
+    # the Dahl and LuGre updates are the plant's own, unsmoothed: the model is the plant
+    sim = _sim(plant, False) if fmodel == "none" else _sim(plant, model=DAHL)
+    if fmodel == "lugre":
+        sim = _sim(plant, model=LUGRE)
+    prob = BoundProblem(sim, EXC, 4.0, 1.0)
     c = _walk(prob, 3, 4.0, start=8.0, hi=20.0)  # steps beyond the motor's reach too
     w = prob.replay(c)
     assert np.max(np.abs(w["h"])) < 0.055  # 5 mm off the stops: softplus e^-25 of w
@@ -155,8 +195,44 @@ def test_bound_with_friction_is_never_worse_than_best_fixed() -> None:
 
 
 def test_unknown_start_is_rejected() -> None:
-    with pytest.raises(ValueError, match="unknown start"):
+    with pytest.raises(BoundError, match="unknown start"):
         compute_bound(_sim("simplified", False), EXC, 1.0, 0.0, starts=("nowhere",))
+
+
+@pytest.mark.parametrize(
+    ("duration", "settle", "period", "match"),
+    [
+        (0.001, 5.0, 0.01, r"duration 0\.001 s is shorter than one control period \(0\.01 s\)"),
+        (0.0, 5.0, 0.01, "duration must be a positive number"),
+        (math.nan, 5.0, 0.01, "duration must be a positive number"),
+        (math.inf, 5.0, 0.01, "duration must be a positive number"),
+        (60.0, -1.0, 0.01, "settling time must be 0 s or more"),
+        (60.0, math.nan, 0.01, "settling time"),
+        (1e5, 5.0, 0.01, r"longer than 600 s \(BoundParams\.max_record_s"),
+        (60.0, 5.0, 0.0105, "not a whole number of 0.001 s plant steps"),
+        (60.0, 5.0, 0.0, "control period must be a positive number"),
+    ],
+)
+def test_records_the_bound_cannot_handle_are_refused_in_one_line(
+    duration: float, settle: float, period: float, match: str
+) -> None:
+    with pytest.raises(BoundError, match=match):
+        BoundProblem(_sim("simplified", False), EXC, duration, settle, period)
+    with pytest.raises(BoundError, match=match):
+        compute_bound(_sim("simplified", False), EXC, duration, settle, period)
+
+
+def test_bound_command_refuses_a_too_short_duration_with_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from regenctl.cli import main
+
+    assert main(["bound", "--plant", "simplified", "--duration", "0.001", "--maxiter", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "error: bound: the duration 0.001 s is shorter than one control period (0.01 s): the "
+        "evaluated window needs at least one command"
+    ]
 
 
 def test_captured_share_of_the_bound() -> None:
@@ -167,9 +243,11 @@ def test_captured_share_of_the_bound() -> None:
 
 
 def test_sim_for_replaces_friction_rate_and_plant() -> None:
-    sim = sim_for(SimSeatParams(), plant="simplified", no_friction=True, rate_limit_deg_s=123.0)
+    lugre = _sim("simplified", model=LUGRE)
+    sim = sim_for(lugre, plant="simplified", no_friction=True, rate_limit_deg_s=123.0)
     assert sim.plant == "simplified"
     assert sim.simplified.f0_n == 0.0
+    assert sim.simplified.friction == FrictionParams()  # no LuGre viscous term left either
     assert sim.integrated.f0_n == SimSeatParams().integrated.f0_n
     assert sim.rheostat.rate_limit_deg_s == 123.0
     assert dataclasses.replace(sim, plant="integrated").integrated.f0_n > 0
