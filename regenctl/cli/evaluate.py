@@ -80,16 +80,16 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         common.need_matplotlib()
         os.makedirs(args.plots, exist_ok=True)  # fail now, not after the simulations
+    evaluate = compare.evaluate
+    if args.bound:  # the bound builds on the comparison (it is not part of it)
+        from regenctl.studies.bound import optimum as bound
+
+        common.parsed("--bound", bound.check_evaluate_record, cfg, exc, args.duration)
+        evaluate = bound.evaluate_with_bound
     result = common.parsed(
         "--controllers",
-        lambda c: compare.evaluate(
-            cfg,
-            exc,
-            c,
-            args.duration,
-            progress=common.progress(),
-            dwells_hz=dwells,
-            bound=args.bound,
+        lambda c: evaluate(
+            cfg, exc, c, args.duration, progress=common.progress(), dwells_hz=dwells
         ),
         controllers,
     )

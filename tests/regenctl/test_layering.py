@@ -18,7 +18,6 @@ PACKAGES = ("hal", "regenctl")
 #: on one circle. Must shrink to nothing; a new circle fails the test at once.
 KNOWN_CIRCLES: list[frozenset[str]] = [
     frozenset({"regenctl.runtime.control.laws", "regenctl.runtime.control.lq"}),
-    frozenset({"regenctl.studies.bound.optimum", "regenctl.studies.evaluation.compare"}),
 ]
 
 

@@ -683,8 +683,9 @@ def add_to_comparison(
     on the true plant) and one line per controller giving its gain over best fixed as a share
     of the bound's ("captures N % of the achievable"). Best fixed is the comparison's
     ``best-fixed`` run when it has one, else the bound's own search."""
-    from regenctl.studies.evaluation.compare import BEST_FIXED, Run, _decimated
+    from regenctl.studies.evaluation.compare import Run, decimated_traces
     from regenctl.studies.evaluation.iso2631 import ride_metrics
+    from regenctl.studies.evaluation.report import BEST_FIXED
     from regenctl.studies.evaluation.runs import run_metrics
 
     sim = cfg.hal.sim
@@ -718,7 +719,7 @@ def add_to_comparison(
         controller="bound",
         law="bound",  # not a law: a precomputed sequence (Comparison.labels knows it)
         metrics=metrics,
-        traces=_decimated(w, max(1, round(prob.fs_hz / 250.0))),
+        traces=decimated_traces(w, max(1, round(prob.fs_hz / 250.0))),
     )
     if BEST_FIXED in comparison.runs:
         bf = float(comparison.runs[BEST_FIXED].metrics["fw_rms"])
@@ -740,6 +741,50 @@ def add_to_comparison(
     comparison.notes.extend(lines)
     comparison.extra["bound"] = {**res.to_dict(), "captures_pct": shares, "best_fixed_fw_rms": bf}
     return res
+
+
+def check_evaluate_record(
+    cfg: Any,
+    excitation: ExcitationParams,
+    duration_s: float | None,
+    settle_s: float | None = None,
+    params: BoundParams | None = None,
+) -> None:
+    """BoundError now when the bound cannot be computed for the record ``regenctl evaluate``
+    would take (``duration_s`` / ``settle_s`` None: the evaluation's defaults), before any
+    simulation runs."""
+    from regenctl.studies.evaluation import compare
+
+    settle = compare.default_settle_s(excitation) if settle_s is None else float(settle_s)
+    if duration_s is None:
+        duration_s = compare.natural_duration_s(cfg, excitation)
+    bp = params or BoundParams()
+    _check_record(
+        float(duration_s), settle, float(cfg.period_s), float(cfg.hal.sim.dt_s), bp.max_record_s
+    )
+
+
+def evaluate_with_bound(
+    cfg: Any,
+    excitation: ExcitationParams,
+    controllers: Any = None,
+    duration_s: float | None = None,
+    progress: Progress = None,
+    params: BoundParams | None = None,
+    **kwargs: Any,
+) -> Any:
+    """``regenctl evaluate --bound``: :func:`regenctl.studies.evaluation.compare.evaluate` of
+    ``controllers`` (its default set when None; ``kwargs`` passed on), then the bound added to
+    the comparison (:func:`add_to_comparison`). Returns the
+    :class:`~regenctl.studies.evaluation.compare.Comparison`."""
+    from regenctl.studies.evaluation import compare
+    from regenctl.studies.evaluation.report import DEFAULT_CONTROLLERS
+
+    check_evaluate_record(cfg, excitation, duration_s, kwargs.get("settle_s"), params)
+    names = DEFAULT_CONTROLLERS if controllers is None else controllers
+    result = compare.evaluate(cfg, excitation, names, duration_s, progress=progress, **kwargs)
+    add_to_comparison(result, cfg, excitation, params, progress)
+    return result
 
 
 def sim_for(

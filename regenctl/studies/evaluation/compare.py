@@ -399,7 +399,8 @@ def _window(
     return {k: v[start:stop] for k, v in truth.items()}
 
 
-def _decimated(w: Mapping[str, np.ndarray], stride: int) -> Traces:
+def decimated_traces(w: Mapping[str, np.ndarray], stride: int) -> Traces:
+    """The plot traces of a truth record ``w`` (``OUT_COLUMNS``), every ``stride``-th row."""
     s = slice(None, None, stride)
     return Traces(
         t=w["t"][s].copy(),
@@ -461,7 +462,7 @@ def simulate_run(
     metrics["wall_s"] = wall
     run = Run(controller=controller, law=law_spec, metrics=metrics)
     if keep_traces:
-        run.traces = _decimated(w, max(1, round(fs / p.plot_rate_hz)))
+        run.traces = decimated_traces(w, max(1, round(fs / p.plot_rate_hz)))
     if h1 and metrics["duration_s"] >= 2.0 / p.h1_resolution_hz:
         lo, hi = p.h1_band_hz
         est = h1_transmissibility(w["zv_acc"], w["zs_acc"], fs, resolution_hz=p.h1_resolution_hz)
@@ -494,7 +495,7 @@ def _streamed_run(
     metrics["wall_s"] = wall
     run = Run(controller=controller, law=law_spec, metrics=metrics)
     if keep_traces:
-        run.traces = _decimated(acc.traces(), 1)
+        run.traces = decimated_traces(acc.traces(), 1)
     est = acc.h1() if h1 else None
     if est is not None:
         lo, hi = p.h1_band_hz
@@ -563,7 +564,6 @@ def evaluate(
     dwells_hz: Sequence[float] | None = None,
     params: CompareParams | None = None,
     title: str | None = None,
-    bound: bool = False,
 ) -> Comparison:
     """Run every controller on the same seeded excitation and compare them (Tables 3 and 4).
 
@@ -583,8 +583,9 @@ def evaluate(
             the H1 estimate from each run itself.
         params: comparison settings.
         title: scenario title; default :func:`describe_excitation`.
-        bound: add the comfort bound as a ``bound`` run, and each controller's share of its
-            gain over best fixed (:func:`regenctl.studies.bound.optimum.add_to_comparison`).
+
+    The comfort bound as one more run: :func:`regenctl.studies.bound.optimum.evaluate_with_bound`
+    (the bound builds on this module, not the other way round).
 
     Raises:
         ValueError: an unknown controller form, a repeated controller, or none.
@@ -687,10 +688,6 @@ def evaluate(
         result.transmissibility_method = (
             f"H1 = S_xy / S_xx from the random runs, {p.h1_resolution_hz:g} Hz bins"
         )
-    if bound:
-        from regenctl.studies.bound.optimum import add_to_comparison
-
-        add_to_comparison(result, cfg, excitation, progress=progress)
     return result
 
 

@@ -233,6 +233,9 @@ def test_bound_command_refuses_a_too_short_duration_with_one_line(
         "error: bound: the duration 0.001 s is shorter than one control period (0.01 s): the "
         "evaluated window needs at least one command"
     ]
+    assert main(["evaluate", "--duration", "0.001", "--bound", "--controllers", "fixed:0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --bound: the duration 0.001 s is shorter")
 
 
 def test_captured_share_of_the_bound() -> None:
@@ -259,7 +262,6 @@ def test_evaluate_with_the_bound_adds_its_row_and_the_captured_shares(
     from regenctl.runtime import app
     from regenctl.runtime.config import load_config
     from regenctl.studies.bound import optimum as bound_module
-    from regenctl.studies.evaluation import compare
 
     # fewer iterations than the default 2000 (the record is 3 s)
     monkeypatch.setattr(bound_module, "BoundParams", lambda: BoundParams(maxiter=30))
@@ -268,7 +270,7 @@ def test_evaluate_with_the_bound_adds_its_row_and_the_captured_shares(
     cfg = dataclasses.replace(
         cfg, hal=cfg.hal.with_section("sim", sim_for(cfg.hal.sim, no_friction=True))
     )
-    result = compare.evaluate(cfg, EXC, ["fixed:0", "fixed:5"], 1.5, settle_s=0.5, bound=True)
+    result = bound_module.evaluate_with_bound(cfg, EXC, ["fixed:0", "fixed:5"], 1.5, settle_s=0.5)
     assert list(result.runs) == ["fixed:0", "fixed:5", "bound"]
     extra = result.to_dict()["bound"]
     # no best-fixed run in the comparison: the bound's own search is the reference
