@@ -879,10 +879,18 @@ def simplified_damping(p: SimplifiedParams, re_ohm: float) -> float:
 
 @njit(cache=True)
 def _imposed_kernel(
-    p: np.ndarray, re: float, amp: float, w: float, bias: float, n: int, out: np.ndarray
+    p: np.ndarray,
+    re: float,
+    amp: float,
+    w: float,
+    bias: float,
+    n: int,
+    skip: int,
+    out: np.ndarray,
 ) -> None:
     """Step the integrated plant's physics (:func:`_electromech_step`, :func:`_current_after`)
-    along the imposed deflection h = amp sin(w t) instead of solving for the motion."""
+    along the imposed deflection h = amp sin(w t) instead of solving for the motion; the first
+    ``skip`` steps are run but not written."""
     dt = p[P_DT]
     c = _electromech_consts(p)
     fc = _friction_consts(p)
@@ -891,7 +899,8 @@ def _imposed_kernel(
     v = amp * w
     i = 0.0
     z = 0.0
-    for k in range(n):
+    for step in range(n + skip):
+        k = step - skip
         t1 = (k + 1) * dt
         h1 = amp * math.sin(w * t1)
         v1 = amp * w * math.cos(w * t1)
@@ -899,6 +908,10 @@ def _imposed_kernel(
         fr, z = _imposed_friction(fc, z, h1 - h, v, v1, dt)
         force = f_known + c_gen * v1 + jm_g2 * (v1 - v) / dt + fr
         i = _current_after(ct, i, g * v, g * v1, vd_r)
+        h = h1
+        v = v1
+        if k < 0:
+            continue
         out[k, 0] = t1
         out[k, 1] = h1
         out[k, 2] = v1
@@ -907,8 +920,6 @@ def _imposed_kernel(
         out[k, 5] = force + bias
         out[k, 6] = i * re
         out[k, 7] = fr
-        h = h1
-        v = v1
 
 
 def imposed_deflection(
@@ -919,6 +930,7 @@ def imposed_deflection(
     cycles: int = 4,
     dt_s: float = 1e-5,
     with_bias: bool = False,
+    settle_cycles: int = 0,
 ) -> dict[str, np.ndarray]:
     """The paper's Fig. 7 test: the test machine imposes h(t) = A sin(2 pi f t).
 
@@ -929,7 +941,9 @@ def imposed_deflection(
     resisting force -F_t of Eq. 8, plus the rig bias f_b when ``with_bias``, i.e. Eq. 9),
     ``voltage`` (V, i Re, Eq. 10) and ``friction_force`` (N, the friction part of ``force``, of
     the model ``p.friction`` selects). Starts with no current and relaxed bristles (the Dahl
-    and LuGre friction starts from 0, not from -f0), so the first cycle holds the transient.
+    and LuGre friction starts from 0, not from -f0), so the first cycle holds the transient;
+    ``settle_cycles`` whole cycles are run before t = 0 and not returned (a rig that records
+    once the loop repeats: a bristle forgets its start by e^(-4 A / x_ps) per cycle).
 
     The spring and rotor terms are explicit in the step (as in the plant), which puts an
     apparent damping of about -ks dt / 2 (-0.02 N s/m at the default 10 us) into
@@ -939,12 +953,63 @@ def imposed_deflection(
     n = round(cycles / (freq_hz * dt_s))
     if n < 2:
         raise ValueError("imposed_deflection: fewer than 2 steps; lower dt_s or raise cycles")
+    if settle_cycles < 0:
+        raise ValueError("imposed_deflection: settle_cycles must be 0 or more")
+    skip = round(settle_cycles / (freq_hz * dt_s))
     packed = pack_params(SimSeatParams(plant="integrated", dt_s=float(dt_s), integrated=p))
     out = np.empty((n, 8))
     bias = p.test_bias_force_n if with_bias else 0.0
-    _imposed_kernel(packed, float(re_ohm), float(amplitude_m), w, bias, n, out)
+    _imposed_kernel(packed, float(re_ohm), float(amplitude_m), w, bias, n, skip, out)
     names = ("t", "h", "h_dot", "omega", "current", "force", "voltage", "friction_force")
     return {name: out[:, j].copy() for j, name in enumerate(names)}
+
+
+@njit(cache=True)
+def _friction_along_kernel(
+    fc: tuple, h: np.ndarray, v: np.ndarray, dt: float, z0: float, passes: int, out: np.ndarray
+) -> float:
+    """:func:`_imposed_friction` along a prescribed motion, ``passes`` times over (each pass
+    from the bristle state the last one left); returns the final bristle state."""
+    z = z0
+    out[0] = 0.0
+    for _ in range(passes):
+        for k in range(1, h.shape[0]):
+            fr, z = _imposed_friction(fc, z, h[k] - h[k - 1], v[k - 1], v[k], dt)
+            out[k] = fr
+    return z
+
+
+def friction_along(
+    friction: FrictionParams,
+    f0_n: float,
+    h: np.ndarray,
+    h_dot: np.ndarray,
+    dt_s: float,
+    z0_m: float = 0.0,
+    passes: int = 1,
+) -> tuple[np.ndarray, float]:
+    """The friction force (N, resisting h') of a model along a prescribed deflection ``h`` (m)
+    with rate ``h_dot`` (m/s), sampled every ``dt_s``: the force the plant kernels apply over
+    each step from sample k - 1 to k (row 0: none yet), starting from the bristle deflection
+    ``z0_m``. ``passes`` > 1 runs the path that many times, each from where the last ended (a
+    periodic path: the repeating loop) and returns the last. Returns (force, final bristle
+    deflection). For identification from records."""
+    p = np.zeros(N_PARAM)
+    _pack_friction(p, friction, float(f0_n))
+    fc = (
+        int(p[P_FR_MODEL]),
+        p[P_F0],
+        p[P_FR_SIGMA0],
+        p[P_FR_SIGMA1],
+        p[P_FR_SIGMA2],
+        p[P_FR_FS],
+        p[P_FR_VS],
+    )
+    h = np.ascontiguousarray(h, dtype=np.float64)
+    v = np.ascontiguousarray(h_dot, dtype=np.float64)
+    out = np.empty(h.shape[0])
+    z = _friction_along_kernel(fc, h, v, float(dt_s), float(z0_m), max(1, int(passes)), out)
+    return out, float(z)
 
 
 def equivalent_damping(

@@ -12,19 +12,26 @@ Three steps, each from the records of :mod:`regenctl.studies.design.records`:
    and c0 are k_eq and c_eq at the highest resistance, and (ak, bk, ck), (ac, bc, cc) fit
    k_eq - k0 and c_eq - c0 against Re by variable projection (bk, bc by a bounded scalar
    search; ak, ck and ac, cc by linear least squares for each). Needs 4 resistances or more.
-3. The integrated model (Eq. 1-10): ke (= kT, Eq. 6 in SI), Ri, f0, ks and f_b by
-   ``scipy.optimize.least_squares`` on the measured force of every test at once. The model
-   force along the measured deflection is
+3. The integrated model (Eq. 1-10): ke (= kT, Eq. 6 in SI), Ri, f0, ks and f_b, and the
+   friction model's own parameters, by ``scipy.optimize.least_squares`` on the measured force
+   of every test at once. The model force along the measured deflection is
 
-       F = ks h + g kT i + Jm g (g h'' + g' h'^2) + f0 sgn(h') + f_b       (Eq. 7-9)
+       F = ks h + g kT i + Jm g (g h'' + g' h'^2) + f_r + f_b       (Eq. 7-9)
 
    with g = 2 rg / sqrt(L0^2 - (h0 + h)^2) (Eq. 1, 3) and the current from L di/dt = ke g h' -
    (Ri + Re) i (Eq. 4-5) solved exactly for a shaft speed linear between samples. h' and h''
-   come from a cubic Savitzky-Golay filter of the measured deflection (over 1/10 of a period);
-   sgn is smoothed over 0.5 % of the peak rate. L, Jm, rg, L0 and h0 are held at the config's
-   values (geometry and nameplate data, not identifiable from these tests: the inductance's lag
-   and the rotor's inertia are a few percent of the force). Each test's residuals are weighted
-   by 1/sqrt(rows) so every test counts the same.
+   come from a cubic Savitzky-Golay filter of the measured deflection (over 1/10 of a period).
+   The friction f_r is each model of :class:`hal.sim.params.FrictionParams` in turn: Coulomb
+   f0 sgn(h') (sgn smoothed over 0.5 % of the peak rate), then Dahl (f0, x_ps) and LuGre (f0,
+   x_ps, sigma1, sigma2; no Stribeck peak), their force computed along the smoothed deflection
+   by the plant's own bristle update (:func:`hal.sim.plant.friction_along`), each test started
+   in its repeating loop. Each model starts from the simpler one's end (x_ps from a log grid);
+   :func:`select_friction` keeps the simplest that no more complex one beats by 3 % of the rms
+   residual and on BIC, with an x_ps resolved by the strokes tested. L, Jm, rg, L0 and h0 are
+   held at the config's values (geometry and nameplate data, not identifiable from these
+   tests: the inductance's lag and the rotor's inertia are a few percent of the force). Each
+   test's residuals are weighted by 1/sqrt(rows) so every test counts the same; standard
+   errors come from the Jacobian at the solution.
 
 A rheostat step test gives the motor's rate limit: the slope of the angle between 10 % and
 90 % of each step (least squares), and the dead time before it moves.
@@ -257,13 +264,31 @@ def fit_table2(tests: list[TestResult]) -> Table2Fit:
 
 
 # --- step 3: the integrated model ------------------------------------------------------------
-#: Names of the fitted integrated-model parameters, in the order of the parameter vector.
+#: Names of the fitted integrated-model parameters, in the order of the parameter vector; the
+#: friction model's own follow (:data:`FRICTION_NAMES`).
 INTEGRATED_NAMES = ("ke_vspr", "ri_ohm", "f0_n", "ks_npm", "bias_n")
+#: The friction models step 3 fits (``hal.sim.params.FRICTION_MODELS``) and their parameters
+#: beyond f0 (the :class:`hal.sim.params.FrictionParams` fields; LuGre's Stribeck peak is not
+#: fitted: sine tests barely excite it).
+FRICTION_NAMES: dict[str, tuple[str, ...]] = {
+    "coulomb": (),
+    "dahl": ("presliding_m",),
+    "lugre": ("presliding_m", "bristle_damping_nspm", "viscous_nspm"),
+}
+#: A more complex friction model is preferred only when it lowers the weighted rms residual of
+#: every test together by at least this fraction (and its BIC): a real improvement of the fit,
+#: not the noise or the sampling of a few reversals.
+MODEL_GAIN = 0.03
+#: A pre-sliding displacement below this fraction of the smallest stroke tested is not resolved
+#: (its loop differs from Coulomb's by about 2 % there, less than the reversal's noise).
+RESOLVED_FRACTION = 0.02
+#: Range searched for x_ps, m.
+PRESLIDING_RANGE_M = (1e-6, 0.02)
 
 
 @dataclass
 class IntegratedFit:
-    """Eq. 1-10's main parameters fitted to every force test at once."""
+    """Eq. 1-10's main parameters and one friction model fitted to every force test at once."""
 
     values: dict[str, float]
     held: dict[str, float]  # L, Jm, rg, L0, h0 as given
@@ -273,16 +298,35 @@ class IntegratedFit:
     nrmse: dict[str, float]  # per test: rms residual / std of the measured force
     r2: float  # over all tests
     fitted: dict[str, tuple[np.ndarray, np.ndarray]] = field(repr=False)  # name: (mask, force)
+    friction: str = "coulomb"
+    stderr: dict[str, float] = field(default_factory=dict)  # 1-sigma, from the Jacobian
+    rms_weighted: float = math.nan  # N: rms over the tests, each counting the same
+    bic: float = math.nan
+    selected: bool = True
+    #: per test: the friction part of the fitted force (N), every row
+    friction_force: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def friction_params(self) -> Any:
+        """The fitted friction as a :class:`hal.sim.params.FrictionParams`."""
+        from hal.sim.params import FrictionParams
+
+        kw = {name: self.values[name] for name in FRICTION_NAMES[self.friction]}
+        return FrictionParams(model=self.friction, **kw)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             **self.values,
+            "friction": self.friction,
+            "stderr": self.stderr,
             "held": self.held,
             "converged": self.converged,
             "message": self.message,
             "rms_n": self.rms_n,
             "nrmse": self.nrmse,
             "r2": self.r2,
+            "rms_weighted_n": self.rms_weighted,
+            "bic": self.bic,
+            "selected": self.selected,
         }
 
 
@@ -313,14 +357,24 @@ class _ForceModel:
         self.g = 2.0 * known.rg / np.sqrt(s2)
         gp = self.g * big_h / s2
         self.h = h
+        self.v = v
         self.omega = self.g * v
         self.inertia = known.jm_kgm2 * self.g * (self.g * a + gp * v * v)
+        # Coulomb's sgn(h'), smoothed over 0.5 % of the peak rate: the measured rate is noisy
+        # at a reversal, and a hard sign there fits worse than this (7.8 against 6.5 N rms on
+        # generated Coulomb records with 0.5 mm strokes and 10 um deflection noise)
         v_eps = 0.005 * float(np.max(np.abs(v)))
         self.sgn = np.tanh(v / v_eps) if v_eps > 0.0 else np.zeros_like(v)
         self.inductance = known.inductance_h
         self.dt = rec.dt_s
         self.mask = rec.t >= test.t0_s
         self.weight = 1.0 / math.sqrt(int(self.mask.sum()))
+        # the bristle models start each evaluation in the repeating loop: the cycle before the
+        # analysed window, run until its start is forgotten (the record's first cycle is the
+        # rig's transient, which the fit skips)
+        self.k0 = int(np.argmax(self.mask))
+        self.period_n = max(2, round(1.0 / (test.freq_hz * self.dt)))
+        self.amplitude = test.amplitude_m
 
     def current(self, ke: float, ri: float) -> np.ndarray:
         """Eq. 5 solved exactly between samples (shaft speed linear), from the steady state."""
@@ -336,25 +390,47 @@ class _ForceModel:
         i, _ = lfilter(b, [1.0, -e], self.omega, zi=zi)
         return i
 
-    def force(self, p: np.ndarray) -> np.ndarray:
-        ke, ri, f0, ks, bias = p
+    def friction(self, model: str, f0: float, extra: np.ndarray) -> np.ndarray:
+        """The friction force (N) of ``model`` with level ``f0`` and its parameters ``extra``
+        (as :data:`FRICTION_NAMES`, x_ps as its natural log), along the measured motion."""
+        if model == "coulomb":
+            return f0 * self.sgn
+        from hal.sim.params import FrictionParams
+        from hal.sim.plant import friction_along
+
+        x_ps = math.exp(float(extra[0]))
+        kw: dict[str, float] = {"presliding_m": x_ps}
+        if model == "lugre":
+            kw["bristle_damping_nspm"] = float(extra[1])
+            kw["viscous_nspm"] = float(extra[2])
+        fp = FrictionParams(model=model, **kw)
+        k0, n = self.k0, self.period_n
+        first = max(0, k0 - n)
+        passes = min(200, max(2, math.ceil(2.3 * x_ps / max(self.amplitude, 1e-9)) + 1))
+        pre, z = friction_along(
+            fp, f0, self.h[first : k0 + 1], self.v[first : k0 + 1], self.dt, 0.0, passes
+        )
+        main, _ = friction_along(fp, f0, self.h[k0:], self.v[k0:], self.dt, z)
+        main[0] = pre[-1]
+        out = np.zeros_like(self.h)
+        out[k0:] = main
+        return out
+
+    def force(self, p: np.ndarray, model: str = "coulomb") -> np.ndarray:
+        ke, ri, f0, ks, bias = p[:5]
         return (
-            ks * self.h + self.g * ke * self.current(ke, ri) + self.inertia + f0 * self.sgn + bias
+            ks * self.h
+            + self.g * ke * self.current(ke, ri)
+            + self.inertia
+            + self.friction(model, f0, p[5:])
+            + bias
         )
 
 
-def fit_integrated(
-    recs: list[ForceRecord], tests: list[TestResult], known: Any, table2: Table2Fit | None
-) -> IntegratedFit:
-    """Step 3: least squares of the integrated model on every test at once."""
-    from scipy.optimize import least_squares
-
-    if len({round(r.re_ohm, 3) for r in recs}) < 2:
-        raise IdentifyError(
-            "the integrated model needs tests at 2 or more resistances (ke and Ri are told "
-            "apart by how the damping changes with Re)"
-        )
-    models = [_ForceModel(r, t, known) for r, t in zip(recs, tests, strict=True)]
+def _start_values(
+    tests: list[TestResult], known: Any, table2: Table2Fit | None
+) -> tuple[list[float], list[float], list[float]]:
+    """(p0, lower, upper) of the five integrated-model parameters."""
     g0 = 2.0 * known.rg / math.sqrt(known.l0_m**2 - known.h0_m**2)
     bias0 = float(np.mean([t.bias_n for t in tests]))
     if table2 is not None and table2.ac > 0.0:
@@ -375,25 +451,72 @@ def fit_integrated(
         min(max(x, lo * 1.0001 if lo > 0 else lo), hi)
         for x, lo, hi in zip(p0, lower, upper, strict=True)
     ]
+    return p0, lower, upper
+
+
+def fit_integrated(
+    recs: list[ForceRecord],
+    tests: list[TestResult],
+    known: Any,
+    table2: Table2Fit | None,
+    friction: str = "coulomb",
+    start: IntegratedFit | None = None,
+) -> IntegratedFit:
+    """Step 3: least squares of the integrated model with the ``friction`` model on every test
+    at once. ``start`` (a simpler model's fit) gives the starting values; for a bristle model
+    without one, x_ps starts at the best of a log grid over :data:`PRESLIDING_RANGE_M`."""
+    from scipy.optimize import least_squares
+
+    if friction not in FRICTION_NAMES:
+        raise IdentifyError(f"unknown friction model {friction!r}: {', '.join(FRICTION_NAMES)}")
+    if len({round(r.re_ohm, 3) for r in recs}) < 2:
+        raise IdentifyError(
+            "the integrated model needs tests at 2 or more resistances (ke and Ri are told "
+            "apart by how the damping changes with Re)"
+        )
+    models = [_ForceModel(r, t, known) for r, t in zip(recs, tests, strict=True)]
+    p0, lower, upper = _start_values(tests, known, table2)
+    if start is not None:
+        p0 = [start.values[name] for name in INTEGRATED_NAMES]
+    scale = [max(abs(x), 1e-3) for x in p0[:4]] + [max(abs(p0[4]), 1.0)]
+    names = FRICTION_NAMES[friction]
+    lo_x, hi_x = (math.log(x) for x in PRESLIDING_RANGE_M)
+    if names:
+        lower += [lo_x] + [0.0] * (len(names) - 1)
+        upper += [hi_x] + [1e5] * (len(names) - 1)
+        scale += [1.0] + [100.0] * (len(names) - 1)
 
     def resid(p: np.ndarray) -> np.ndarray:
-        parts = [(m.force(p) - m.rec.force)[m.mask] * m.weight for m in models]
+        parts = [(m.force(p, friction) - m.rec.force)[m.mask] * m.weight for m in models]
         return np.concatenate(parts)
 
-    scale = [max(abs(x), 1e-3) for x in p0[:4]] + [max(abs(bias0), 1.0)]
+    if names:
+        extra = [0.0] * (len(names) - 1)
+        if start is not None and "presliding_m" in start.values:
+            x0 = [math.log(start.values["presliding_m"])]
+            extra = [start.values.get(n, 0.0) for n in names[1:]]
+        else:
+            grid = np.linspace(lo_x + 0.5, hi_x - 0.5, 13)
+            costs = [float(np.sum(resid(np.array([*p0, g, *extra])) ** 2)) for g in grid]
+            x0 = [float(grid[int(np.argmin(costs))])]
+        p0 = [*p0, *x0, *extra]
+        p0 = [min(max(x, lo), hi) for x, lo, hi in zip(p0, lower, upper, strict=True)]
     sol = least_squares(resid, p0, bounds=(lower, upper), x_scale=scale, method="trf")
     p = sol.x
-    rms, nrmse, fitted = {}, {}, {}
+    rms, nrmse, fitted, friction_force = {}, {}, {}, {}
     ss_res = ss_tot = 0.0
+    n_all = 0
     for m in models:
-        f_model = m.force(p)
+        f_model = m.force(p, friction)
         e = (f_model - m.rec.force)[m.mask]
         meas = m.rec.force[m.mask]
         rms[m.rec.name] = float(np.sqrt(np.mean(e**2)))
         nrmse[m.rec.name] = float(rms[m.rec.name] / max(np.std(meas), 1e-12))
         ss_res += float(np.sum(e**2))
         ss_tot += float(np.sum((meas - meas.mean()) ** 2))
+        n_all += len(e)
         fitted[m.rec.name] = (m.mask, f_model)
+        friction_force[m.rec.name] = m.friction(friction, float(p[2]), p[5:])
     held = {
         "inductance_h": known.inductance_h,
         "jm_kgm2": known.jm_kgm2,
@@ -401,8 +524,24 @@ def fit_integrated(
         "l0_m": known.l0_m,
         "h0_m": known.h0_m,
     }
+    values = {name: float(x) for name, x in zip(INTEGRATED_NAMES, p, strict=False)}
+    stderr = _stderr(sol, len(models))
+    for j, name in enumerate(names):
+        x = float(p[5 + j])
+        if name == "presliding_m":
+            values[name] = math.exp(x)
+            stderr[name] = math.exp(x) * stderr.pop(f"p{5 + j}", math.nan)
+        else:
+            values[name] = x
+            stderr[name] = stderr.pop(f"p{5 + j}", math.nan)
+    for j, name in enumerate(INTEGRATED_NAMES):
+        stderr[name] = stderr.pop(f"p{j}", math.nan)
+    # each test counts the same: the mean of the per-test mean squares
+    rms_w = math.sqrt(float(np.sum(sol.fun**2)) / len(models))
+    k = len(p)
+    bic = n_all * math.log(max(rms_w, 1e-300) ** 2) + k * math.log(n_all)
     return IntegratedFit(
-        values={name: float(x) for name, x in zip(INTEGRATED_NAMES, p, strict=True)},
+        values=values,
         held=held,
         converged=bool(sol.success),
         message=str(sol.message),
@@ -410,7 +549,49 @@ def fit_integrated(
         nrmse=nrmse,
         r2=1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan"),
         fitted=fitted,
+        friction=friction,
+        stderr=stderr,
+        rms_weighted=rms_w,
+        bic=bic,
+        friction_force=friction_force,
     )
+
+
+def _stderr(sol: Any, n_tests: int) -> dict[str, float]:
+    """1-sigma standard errors of the fitted vector from the Jacobian at the solution (the
+    Gauss-Newton covariance, scaled by the residual variance), as ``p0``, ``p1``, ..."""
+    jac = np.asarray(sol.jac, dtype=np.float64)
+    m, k = jac.shape
+    out = {f"p{j}": math.nan for j in range(k)}
+    if m <= k:
+        return out
+    # the residuals carry 1 / sqrt(rows) per test: their variance is sum(r^2) / (m - k) per
+    # residual, in the same weighting as the Jacobian's rows
+    s2 = float(np.sum(sol.fun**2)) / (m - k)
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2
+    except np.linalg.LinAlgError:
+        return out
+    for j in range(k):
+        out[f"p{j}"] = float(math.sqrt(max(cov[j, j], 0.0)))
+    return out
+
+
+def select_friction(fits: dict[str, IntegratedFit], smallest_stroke_m: float) -> str:
+    """The friction model the tests support: the simplest whose fit a more complex one does not
+    beat by :data:`MODEL_GAIN` of the weighted rms residual (and on BIC); coulomb < dahl <
+    lugre. A bristle model whose x_ps is below :data:`RESOLVED_FRACTION` of the smallest stroke
+    tested (``smallest_stroke_m``) has no pre-sliding these tests can show: Coulomb."""
+    order = [m for m in ("coulomb", "dahl", "lugre") if m in fits]
+    best = order[0]
+    for m in order[1:]:
+        a, b = fits[best], fits[m]
+        if b.rms_weighted < (1.0 - MODEL_GAIN) * a.rms_weighted and b.bic < a.bic:
+            best = m
+    x_ps = fits[best].values.get("presliding_m", math.inf)
+    if x_ps < RESOLVED_FRACTION * smallest_stroke_m and "coulomb" in fits:
+        return "coulomb"
+    return best
 
 
 # --- the rheostat step test -------------------------------------------------------------------
@@ -492,10 +673,11 @@ class Report:
     tests: list[TestResult]
     table2: Table2Fit | None
     table2_note: str
-    integrated: IntegratedFit | None
+    integrated: IntegratedFit | None  # the fit with the friction model selected
     integrated_note: str
     rates: list[RateFit]
     plots: list[str] = field(default_factory=list)
+    friction_fits: dict[str, IntegratedFit] = field(default_factory=dict)  # every model fitted
 
     @property
     def converged(self) -> bool:
@@ -508,6 +690,7 @@ class Report:
             "table2_note": self.table2_note,
             "integrated": self.integrated.to_dict() if self.integrated else None,
             "integrated_note": self.integrated_note,
+            "friction_fits": {m: f.to_dict() for m, f in self.friction_fits.items()},
             "rheostat": [r.to_dict() for r in self.rates],
             "plots": self.plots,
         }
@@ -557,15 +740,43 @@ class Report:
             out += [
                 "",
                 "Integrated model (Eq. 1-10), least squares on every test "
-                f"({'converged' if fit.converged else 'NOT converged: ' + fit.message})",
+                f"({'converged' if fit.converged else 'NOT converged: ' + fit.message}), "
+                f"{fit.friction} friction",
                 f"  ke = kT {v['ke_vspr']:.4f} V s/rad   Ri {v['ri_ohm']:.3f} Ohm   f0 "
                 f"{v['f0_n']:.2f} N   ks {v['ks_npm']:.1f} N/m   f_b {v['bias_n']:.2f} N",
+                *_friction_lines(fit),
                 "  held: " + ", ".join(f"{k} {x:g}" for k, x in fit.held.items()),
                 f"  fit quality: R^2 {fit.r2:.5f}; rms residual / std of the measured force: "
                 f"worst test {worst:.2%} (per test: the table's last column)",
             ]
         elif self.integrated_note:
             out += ["", f"Integrated model: not fitted: {self.integrated_note}"]
+        if len(self.friction_fits) > 1:
+            out += ["", "Friction models (each fitted with the integrated model to every test)"]
+            out.append(
+                f"  {'model':<8} {'f0 N':>7} {'x_ps mm':>15} {'sigma1 N s/m':>13} "
+                f"{'sigma2 N s/m':>13} {'rms N':>7} {'worst nrmse':>11} {'BIC':>12}"
+            )
+            for m, f in self.friction_fits.items():
+                fv, se = f.values, f.stderr
+                xps = (
+                    f"{fv['presliding_m'] * 1e3:.3f} +- {se['presliding_m'] * 1e3:.3f}"
+                    if "presliding_m" in fv
+                    else "-"
+                )
+                s1 = f"{fv['bristle_damping_nspm']:.1f}" if "bristle_damping_nspm" in fv else "-"
+                s2 = f"{fv['viscous_nspm']:.1f}" if "viscous_nspm" in fv else "-"
+                worst = max(f.nrmse.values()) if f.nrmse else math.nan
+                mark = "  <- selected" if f.selected else ""
+                out.append(
+                    f"  {m:<8} {fv['f0_n']:>7.2f} {xps:>15} {s1:>13} {s2:>13} "
+                    f"{f.rms_weighted:>7.3f} {worst:>11.2%} {f.bic:>12.0f}{mark}"
+                )
+            out.append(
+                f"  selected: the simplest model no other beats by {MODEL_GAIN:.0%} of the rms "
+                f"residual and on BIC, with an x_ps of at least {RESOLVED_FRACTION:.0%} of the "
+                "smallest stroke"
+            )
         for r in self.rates:
             out += [
                 "",
@@ -582,9 +793,31 @@ class Report:
         return "\n".join(out)
 
 
-def identify(records: list[Record], known: Any = None) -> Report:
+def _friction_lines(fit: IntegratedFit) -> list[str]:
+    v, se = fit.values, fit.stderr
+    if fit.friction == "coulomb":
+        return []
+    line = (
+        f"  friction {fit.friction}: x_ps {v['presliding_m'] * 1e3:.4f} mm "
+        f"(+- {se['presliding_m'] * 1e3:.4f}), sigma0 = f0 / x_ps "
+        f"{v['f0_n'] / v['presliding_m']:.4g} N/m"
+    )
+    if fit.friction == "lugre":
+        line += (
+            f", sigma1 {v['bristle_damping_nspm']:.1f} N s/m, sigma2 {v['viscous_nspm']:.1f} N s/m"
+        )
+    return [line]
+
+
+#: What :func:`identify` fits for the friction: every model, then the one the tests support.
+FRICTION_CHOICES = ("auto", "coulomb", "dahl", "lugre")
+
+
+def identify(records: list[Record], known: Any = None, friction: str = "auto") -> Report:
     """All steps on ``records``; ``known`` gives the held integrated-model values (an
-    :class:`hal.sim.params.IntegratedParams`; default Table 1)."""
+    :class:`hal.sim.params.IntegratedParams`; default Table 1). ``friction`` is the friction
+    model of step 3; ``auto`` fits Coulomb, Dahl and LuGre (each from the simpler one's end)
+    and keeps the one :func:`select_friction` picks."""
     if known is None:
         from hal.sim.params import IntegratedParams
 
@@ -600,10 +833,36 @@ def identify(records: list[Record], known: Any = None) -> Report:
         except IdentifyError as exc:
             t2_note = str(exc)
         try:
-            integrated = fit_integrated(force, tests, known, table2)
+            fits = _fit_frictions(force, tests, known, table2, friction)
         except IdentifyError as exc:
             int_note = str(exc)
+            fits = {}
     rates = [fit_rate(r) for r in steps]
     if not force and not steps:
         raise IdentifyError("no records")
-    return Report(tests, table2, t2_note, integrated, int_note, rates)
+    if fits:
+        chosen = select_friction(fits, min(t.amplitude_m for t in tests))
+        for m, f in fits.items():
+            f.selected = m == chosen
+        integrated = fits[chosen]
+    return Report(tests, table2, t2_note, integrated, int_note, rates, friction_fits=fits)
+
+
+def _fit_frictions(
+    force: list[ForceRecord],
+    tests: list[TestResult],
+    known: Any,
+    table2: Table2Fit | None,
+    friction: str,
+) -> dict[str, IntegratedFit]:
+    """Step 3 with the friction model(s) asked: one, or (``auto``) each of Coulomb, Dahl and
+    LuGre, every one started from the simpler one's end."""
+    if friction not in FRICTION_CHOICES:
+        raise IdentifyError(f"unknown friction {friction!r}: {', '.join(FRICTION_CHOICES)}")
+    if friction != "auto":
+        return {friction: fit_integrated(force, tests, known, table2, friction)}
+    fits: dict[str, IntegratedFit] = {}
+    fits["coulomb"] = fit_integrated(force, tests, known, table2, "coulomb")
+    fits["dahl"] = fit_integrated(force, tests, known, table2, "dahl", start=fits["coulomb"])
+    fits["lugre"] = fit_integrated(force, tests, known, table2, "lugre", start=fits["dahl"])
+    return fits

@@ -8,9 +8,13 @@ Two kinds of CSV file, told apart by their header row (column order free, names 
 - rheostat step test: ``time_s, command_deg, angle_deg`` (the angle read back after step
   commands).
 
-Lines starting with ``#`` are comments. Times must rise in equal steps (within 1 %); every cell
-must be a finite number. Every problem is a :class:`RecordError` with a one-line message naming
-the file (and the line).
+Lines starting with ``#`` are comments. Times must rise in equal steps (within 1 %) of 1 us to
+0.1 s; every cell must be a finite number inside a plausible range (:data:`LIMITS`: a force of
+1e308 N or a deflection of a kilometre is a broken file, not a test). A file is read only if it
+is a regular file of at most :data:`MAX_RECORD_BYTES` (its size is checked before reading) and
+at most :data:`MAX_RECORD_ROWS` data rows, parsed line by line into arrays (about 8 bytes a
+value). Every problem is a :class:`RecordError` with a one-line message naming the file (and the
+line).
 
 :func:`generate` writes such files from the simulated seat: the force tests run the integrated
 plant's own step physics along an imposed sine deflection (:func:`hal.sim.plant.
@@ -34,9 +38,9 @@ STEP_COLUMNS = ("time_s", "command_deg", "angle_deg")
 MIN_FORCE_ROWS = 100
 MIN_STEP_ROWS = 20
 
-#: The generator's tests, (resistance Ohm, amplitude m, frequency Hz): the paper's Fig. 7
-#: resistances at 20 mm, 2 Hz (plus 20 Ohm), Fig. 8 frequencies and Fig. 9 amplitudes at 4 Ohm.
-DEFAULT_TESTS: tuple[tuple[float, float, float], ...] = (
+#: The paper's tests, (resistance Ohm, amplitude m, frequency Hz): the Fig. 7 resistances at
+#: 20 mm, 2 Hz (plus 20 Ohm), Fig. 8 frequencies and Fig. 9 amplitudes at 4 Ohm.
+PAPER_TESTS: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.02, 2.0),
     (3.0, 0.02, 2.0),
     (5.0, 0.02, 2.0),
@@ -49,6 +53,39 @@ DEFAULT_TESTS: tuple[tuple[float, float, float], ...] = (
     (4.0, 0.01, 2.0),
     (4.0, 0.03, 2.0),
 )
+#: Small strokes for the friction's pre-sliding (not in the paper): 0.5 to 5 mm at 2 Hz, and
+#: 1 mm at 0.5 and 5 Hz (a rate-dependent bristle damping against a rate-independent Dahl
+#: loop), all at 50 Ohm where the generator's force is smallest.
+SMALL_STROKE_TESTS: tuple[tuple[float, float, float], ...] = (
+    (50.0, 0.0005, 2.0),
+    (50.0, 0.001, 2.0),
+    (50.0, 0.002, 2.0),
+    (50.0, 0.005, 2.0),
+    (50.0, 0.001, 0.5),
+    (50.0, 0.001, 5.0),
+)
+#: The generator's tests: the paper's and the small strokes.
+DEFAULT_TESTS: tuple[tuple[float, float, float], ...] = PAPER_TESTS + SMALL_STROKE_TESTS
+
+#: Largest record file read, bytes (checked on the open file before reading): 64 MB is about
+#: 1.5 million rows of a force test, 25 minutes at 1 kHz.
+MAX_RECORD_BYTES = 64 * 1024 * 1024
+#: Most data rows of a record (4 columns of 8-byte floats each: 64 MB at most).
+MAX_RECORD_ROWS = 2_000_000
+#: Plausible range of each column (unit, lo, hi): a value outside is a broken file or a unit
+#: error, refused with one line (a seat rig's load cell reads kilonewtons, its stroke is
+#: centimetres, a rheostat turns 100 degrees).
+LIMITS: dict[str, tuple[str, float, float]] = {
+    "time_s": ("s", -1e7, 1e7),
+    "deflection_m": ("m", -1.0, 1.0),
+    "force_n": ("N", -1e6, 1e6),
+    "resistance_ohm": ("Ohm", 0.0, 1e6),
+    "command_deg": ("deg", -3600.0, 3600.0),
+    "angle_deg": ("deg", -3600.0, 3600.0),
+}
+#: Time step of a record, s: shortest and longest accepted.
+MIN_DT_S = 1e-6
+MAX_DT_S = 0.1
 
 
 class RecordError(ValueError):
@@ -91,33 +128,127 @@ class StepRecord:
 Record = ForceRecord | StepRecord
 
 
-def _read_rows(path: str) -> tuple[list[str], list[tuple[int, list[str]]]]:
+def _open_bounded(path: str) -> int:
+    """A read-only descriptor of ``path``, a regular file of at most MAX_RECORD_BYTES (checked
+    on the open descriptor, before reading; a FIFO is refused without blocking)."""
+    import stat
+
     try:
-        with open(path, encoding="utf-8", newline="") as f:
-            lines = [(n, line) for n, line in enumerate(f, start=1)]
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except IsADirectoryError:
         raise RecordError(f"{path}: is a directory, not a CSV file") from None
     except FileNotFoundError:
         raise RecordError(f"{path}: no such file") from None
-    except UnicodeDecodeError as exc:
-        raise RecordError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise RecordError(f"{path}: cannot read: {exc.strerror}") from None
-    body = [(n, line) for n, line in lines if line.strip() and not line.lstrip().startswith("#")]
-    if not body:
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise RecordError(f"{path}: is a directory, not a CSV file")
+        if not stat.S_ISREG(st.st_mode):
+            raise RecordError(f"{path}: not a regular file (a FIFO, socket or device)")
+        if st.st_size > MAX_RECORD_BYTES:
+            raise RecordError(
+                f"{path}: {st.st_size} bytes: larger than a record can be "
+                f"({MAX_RECORD_BYTES} bytes, {MAX_RECORD_ROWS} rows); split the test"
+            )
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _lines(path: str, fd: int):
+    """(line number, text) of the file's lines, decoded as UTF-8, at most MAX_RECORD_BYTES."""
+    import io
+
+    read = 0
+    with os.fdopen(fd, "rb") as raw:
+        for n, line in enumerate(io.BufferedReader(raw, 1 << 16), start=1):
+            read += len(line)
+            if read > MAX_RECORD_BYTES:  # the file grew after its size was checked
+                raise RecordError(f"{path}: larger than {MAX_RECORD_BYTES} bytes")
+            try:
+                yield n, line.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise RecordError(f"{path}: not UTF-8 text (line {n}, byte {exc.start})") from None
+
+
+def _parse(path: str) -> tuple[str, tuple[str, ...], list[int], np.ndarray]:
+    """Read a record line by line: (kind, column names, line number of each row, values in
+    the order of the names, one row each)."""
+    import array
+
+    fd = _open_bounded(path)
+    header: list[str] | None = None
+    kind, names, index = "", (), []
+    cols: list[array.array] = []
+    line_nos: list[int] = []
+    try:
+        for n, text in _lines(path, fd):
+            if not text.strip() or text.lstrip().startswith("#"):
+                continue
+            try:
+                (cells,) = csv.reader([text])
+            except csv.Error as exc:
+                raise RecordError(f"{path}: line {n}: not CSV ({exc})") from None
+            except ValueError:  # csv.reader of a line holding only a line break
+                raise RecordError(f"{path}: line {n}: not CSV") from None
+            if header is None:
+                header = [c.strip().lower() for c in cells]
+                kind, names = _columns(path, header)
+                index = [header.index(name) for name in names]
+                cols = [array.array("d") for _ in names]
+                continue
+            if len(cells) != len(header):
+                raise RecordError(
+                    f"{path}: line {n}: {len(cells)} cells, expected {len(header)} "
+                    f"({','.join(header)})"
+                )
+            if len(line_nos) >= MAX_RECORD_ROWS:
+                raise RecordError(f"{path}: more than {MAX_RECORD_ROWS} data rows; split the test")
+            for j, col in enumerate(index):
+                cols[j].append(_cell(path, n, names[j], cells[col]))
+            line_nos.append(n)
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot read: {exc.strerror}") from None
+    if header is None:
         raise RecordError(f"{path}: empty (expected a header row and data rows)")
-    parsed = list(csv.reader([line for _, line in body]))
-    header = [c.strip().lower() for c in parsed[0]]
-    rows = [(body[j][0], parsed[j]) for j in range(1, len(parsed))]
-    return header, rows
+    data = (
+        np.column_stack([np.frombuffer(c, dtype=np.float64) for c in cols])
+        if line_nos
+        else (np.empty((0, len(names))))
+    )
+    return kind, names, line_nos, data
+
+
+def _cell(path: str, line_no: int, name: str, cell: str) -> float:
+    """One cell as a finite number inside the column's plausible range."""
+    text = cell.strip()
+    try:
+        value = float(text)
+    except ValueError:
+        shown = text if len(text) <= 40 else text[:40] + "..."
+        raise RecordError(f"{path}: line {line_no}: {name}: {shown!r} is not a number") from None
+    if not math.isfinite(value):
+        raise RecordError(f"{path}: line {line_no}: {name}: {text} is not finite")
+    unit, lo, hi = LIMITS[name]
+    if not lo <= value <= hi:
+        raise RecordError(
+            f"{path}: line {line_no}: {name}: {value:g} {unit} is outside the plausible range "
+            f"[{lo:g}, {hi:g}] {unit}"
+        )
+    return value
 
 
 def _columns(path: str, header: list[str]) -> tuple[str, tuple[str, ...]]:
     for kind, names in (("force", FORCE_COLUMNS), ("step", STEP_COLUMNS)):
         if sorted(header) == sorted(names):
             return kind, names
+    shown = ",".join(header)
+    shown = shown if len(shown) <= 120 else shown[:120] + "..."
     raise RecordError(
-        f"{path}: header {','.join(header)!r} is neither a force test "
+        f"{path}: header {shown!r} is neither a force test "
         f"({','.join(FORCE_COLUMNS)}) nor a rheostat step test ({','.join(STEP_COLUMNS)})"
     )
 
@@ -125,47 +256,30 @@ def _columns(path: str, header: list[str]) -> tuple[str, tuple[str, ...]]:
 def read_record(path: str | os.PathLike[str]) -> Record:
     """Read one record file; raise RecordError (one line) on any problem."""
     path = os.fspath(path)
-    header, rows = _read_rows(path)
-    kind, names = _columns(path, header)
-    index = [header.index(n) for n in names]
-    data = np.empty((len(rows), len(names)))
-    for r, (line_no, cells) in enumerate(rows):
-        if len(cells) != len(header):
-            raise RecordError(
-                f"{path}: line {line_no}: {len(cells)} cells, expected {len(header)} "
-                f"({','.join(header)})"
-            )
-        for j, col in enumerate(index):
-            text = cells[col].strip()
-            try:
-                value = float(text)
-            except ValueError:
-                raise RecordError(
-                    f"{path}: line {line_no}: {names[j]}: {text!r} is not a number"
-                ) from None
-            if not math.isfinite(value):
-                raise RecordError(f"{path}: line {line_no}: {names[j]}: {text} is not finite")
-            data[r, j] = value
+    kind, _, line_nos, data = _parse(path)
     need = MIN_FORCE_ROWS if kind == "force" else MIN_STEP_ROWS
-    if len(rows) < need:
-        raise RecordError(f"{path}: {len(rows)} data rows; a {kind} test needs at least {need}")
+    if len(line_nos) < need:
+        raise RecordError(f"{path}: {len(line_nos)} data rows; a {kind} test needs at least {need}")
     t = data[:, 0]
     dt = np.diff(t)
     if not np.all(dt > 0.0):
         k = int(np.argmax(~(dt > 0.0)))
-        raise RecordError(f"{path}: line {rows[k + 1][0]}: time_s does not increase")
+        raise RecordError(f"{path}: line {line_nos[k + 1]}: time_s does not increase")
     mean_dt = float((t[-1] - t[0]) / (len(t) - 1))
+    if not MIN_DT_S <= mean_dt <= MAX_DT_S:
+        raise RecordError(
+            f"{path}: time step {mean_dt:.6g} s is outside [{MIN_DT_S:g}, {MAX_DT_S:g}] s "
+            f"(a force or step test is sampled at 10 Hz to 1 MHz)"
+        )
     if np.max(np.abs(dt - mean_dt)) > 0.01 * mean_dt:
         k = int(np.argmax(np.abs(dt - mean_dt)))
         raise RecordError(
-            f"{path}: line {rows[k + 1][0]}: uneven time step {dt[k]:.6g} s (mean "
+            f"{path}: line {line_nos[k + 1]}: uneven time step {dt[k]:.6g} s (mean "
             f"{mean_dt:.6g} s); resample to equal steps"
         )
     if kind == "step":
         return StepRecord(path, t, data[:, 1].copy(), data[:, 2].copy())
     re = data[:, 3]
-    if re.min() < 0.0:
-        raise RecordError(f"{path}: resistance_ohm is negative ({re.min():g})")
     if re.max() - re.min() > 0.01 + 1e-3 * re.max():
         raise RecordError(
             f"{path}: resistance_ohm changes within the test ({re.min():g} to {re.max():g} "
@@ -228,12 +342,18 @@ def simulate_force_test(
     deflection_noise_m: float = 0.0,
     rng: np.random.Generator | None = None,
     internal_dt_s: float = 1e-5,
+    settle_cycles: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One imposed-deflection test on the simulated integrated seat (``sim``: a
-    :class:`hal.sim.params.SimSeatParams`), sampled at ``sample_hz``: (t, h, force), with the
-    rig bias of Eq. 9 and optional Gaussian measurement noise."""
+    :class:`hal.sim.params.SimSeatParams`, its friction model included), sampled at
+    ``sample_hz``: (t, h, force), with the rig bias of Eq. 9 and optional Gaussian measurement
+    noise. The rig runs ``settle_cycles`` before it records (default: none for Coulomb
+    friction; for a bristle model enough for its start to be forgotten to 1e-4, 2.3 x_ps / A
+    cycles, at least 1), so a record shows the repeating loop."""
     from hal.sim.plant import imposed_deflection
 
+    if settle_cycles is None:
+        settle_cycles = settle_cycles_for(sim.integrated, amplitude_m)
     every = round(1.0 / (sample_hz * internal_dt_s))
     r = imposed_deflection(
         sim.integrated,
@@ -243,6 +363,7 @@ def simulate_force_test(
         cycles=cycles,
         dt_s=1.0 / (sample_hz * every),
         with_bias=True,
+        settle_cycles=settle_cycles,
     )
     t, h, force = (
         r["t"][every - 1 :: every],
@@ -253,6 +374,17 @@ def simulate_force_test(
         h = h + rng.normal(0.0, deflection_noise_m, len(h)) if deflection_noise_m > 0 else h
         force = force + rng.normal(0.0, force_noise_n, len(force)) if force_noise_n > 0 else force
     return t, h, force
+
+
+def settle_cycles_for(ip, amplitude_m: float) -> int:
+    """Cycles a rig runs before recording so that the friction's bristle state (decaying by
+    e^(-4 A / x_ps) a cycle) has forgotten its start to 1e-4: 0 for Coulomb friction, else
+    ceil(2.3 x_ps / A), at least 1 and at most 100 (``ip``: an IntegratedParams)."""
+    fr = ip.friction
+    if fr.model == "coulomb" or ip.f0_n <= 0.0:
+        return 0
+    zs = fr.presliding_m * max(1.0, fr.static_n / ip.f0_n if fr.stribeck else 1.0)
+    return int(min(100, max(1, math.ceil(2.3 * zs / amplitude_m))))
 
 
 def simulate_step_test(
@@ -309,9 +441,10 @@ def generate(
     """Write the generator's records into ``directory`` (created if needed); return the paths.
 
     ``sim`` is the config's simulated seat (:class:`hal.sim.params.SimSeatParams`): the force
-    tests use its integrated plant (Table 1 by default), the step test its rheostat and angle
-    sensor. Noise (seeded): ``force_noise_n`` on the load cell, ``deflection_noise_m`` on the
-    rig's displacement transducer.
+    tests use its integrated plant (Table 1 by default) with its friction model
+    (``hal.sim.integrated.friction``: a Dahl or LuGre seat gives Dahl or LuGre records), the
+    step test its rheostat and angle sensor. Noise (seeded): ``force_noise_n`` on the load
+    cell, ``deflection_noise_m`` on the rig's displacement transducer.
     """
     out = Path(directory)
     try:
@@ -333,7 +466,8 @@ def generate(
             h,
             force,
             re_ohm,
-            comment=f"simulated MTS test: {amp * 1000:g} mm, {freq:g} Hz sine, Re {re_ohm:g} Ohm",
+            comment=f"simulated MTS test: {amp * 1000:g} mm, {freq:g} Hz sine, Re {re_ohm:g} Ohm; "
+            f"friction {sim.integrated.friction.describe(sim.integrated.f0_n)}",
         )
         written.append(str(name))
     t, cmd, angle = simulate_step_test(sim, sample_hz=sample_hz)

@@ -40,6 +40,8 @@ def test_identify_generated_records_round_trip(record_dir, capsys, tmp_path) -> 
         "fig09_amplitude.png",
         "fig12_stiffness.png",
         "fig13_damping.png",
+        "friction_loops.png",
+        "friction_small_strokes.png",
         "rheostat_step.png",
     ]
 
