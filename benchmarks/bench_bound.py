@@ -1,13 +1,16 @@
 """The comfort bound on the standard random scenario: figures and wall time.
 
 For three plants (simplified without friction, integrated without friction, integrated with its
-60 N Coulomb friction) at five rheostat motor rates (at 2 deg/Ohm: 1500 deg/s = 750 Ohm/s, the
+60 N Coulomb friction; cases 15 to 19: the integrated plant with the friction models of
+docs/friction.md, Dahl at x_ps 2 and 5 mm and LuGre with the bristle damping that matches the
+20 mm loops) at five rheostat motor rates (at 2 deg/Ohm: 1500 deg/s = 750 Ohm/s, the
 config's default; 600 deg/s = 300 Ohm/s, the slow case and the issue's "300 Ohm/s slew";
 100000 deg/s, in effect instant: 50 Ohm per 1 ms step; 2000 deg/s = 1000 Ohm/s; 150 deg/s =
 75 Ohm/s, a very slow motor), prints best fixed, the bound, its gain, both starts and the wall
 time of each (every cost evaluation is one forward and one adjoint pass over the 65 s record at
 1 kHz). Figures only; nothing is asserted. The same numbers come from
-``regenctl bound --config config/sim.yaml --plant P [--no-friction] --rate-limit R``.
+``regenctl bound --config config/sim.yaml --plant P [--no-friction] --rate-limit R`` (for a
+friction model: a config with ``hal.sim.integrated.friction`` set, as in docs/friction.md).
 
     .venv/bin/python benchmarks/bench_bound.py [--duration 60] [--cases all|N,N,...] [--json]
 """
@@ -15,32 +18,46 @@ time of each (every cost evaluation is one forward and one adjoint pass over the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
 
 from hal.sim.excitation import parse_scenario
-from hal.sim.params import SimSeatParams
+from hal.sim.params import FrictionParams, SimSeatParams
 from regenctl.studies.bound.optimum import BoundParams, compute_bound, sim_for
 from regenctl.studies.evaluation.compare import STANDARD_RANDOM_SCENARIO, STANDARD_SEED
 
-#: (plant, friction on, rate limit deg/s)
-CASES: tuple[tuple[str, bool, float], ...] = (
-    ("simplified", False, 100000.0),
-    ("simplified", False, 600.0),
-    ("integrated", False, 100000.0),
-    ("integrated", False, 600.0),
-    ("integrated", True, 100000.0),
-    ("integrated", True, 600.0),
-    ("simplified", False, 2000.0),
-    ("integrated", False, 2000.0),
-    ("integrated", True, 2000.0),
-    ("simplified", False, 150.0),
-    ("integrated", False, 150.0),
-    ("integrated", True, 150.0),
-    ("simplified", False, 1500.0),
-    ("integrated", False, 1500.0),
-    ("integrated", True, 1500.0),
+#: Friction of a case: none (f0 = 0), or a model at the plant's 60 N.
+FRICTIONS: dict[str, FrictionParams | None] = {
+    "none": None,
+    "coulomb": FrictionParams(),
+    "dahl-2mm": FrictionParams(model="dahl", presliding_m=0.002),
+    "dahl-5mm": FrictionParams(model="dahl", presliding_m=0.005),
+    "lugre-2mm-626": FrictionParams(model="lugre", presliding_m=0.002, bristle_damping_nspm=626.0),
+}
+#: (plant, friction, rate limit deg/s)
+CASES: tuple[tuple[str, str, float], ...] = (
+    ("simplified", "none", 100000.0),
+    ("simplified", "none", 600.0),
+    ("integrated", "none", 100000.0),
+    ("integrated", "none", 600.0),
+    ("integrated", "coulomb", 100000.0),
+    ("integrated", "coulomb", 600.0),
+    ("simplified", "none", 2000.0),
+    ("integrated", "none", 2000.0),
+    ("integrated", "coulomb", 2000.0),
+    ("simplified", "none", 150.0),
+    ("integrated", "none", 150.0),
+    ("integrated", "coulomb", 150.0),
+    ("simplified", "none", 1500.0),
+    ("integrated", "none", 1500.0),
+    ("integrated", "coulomb", 1500.0),
+    ("integrated", "dahl-2mm", 1500.0),
+    ("integrated", "dahl-5mm", 1500.0),
+    ("integrated", "lugre-2mm-626", 1500.0),
+    ("integrated", "dahl-2mm", 100000.0),
+    ("integrated", "dahl-5mm", 100000.0),
 )
 
 
@@ -58,11 +75,15 @@ def main() -> None:
     rows = []
     for i in idx:
         plant, friction, rate = CASES[i]
+        model = FRICTIONS[friction]
         sim = sim_for(
             SimSeatParams(plant=plant, seed=STANDARD_SEED),
-            no_friction=not friction,
+            no_friction=model is None,
             rate_limit_deg_s=rate,
         )
+        if model is not None:
+            section = dataclasses.replace(getattr(sim, plant), friction=model)
+            sim = dataclasses.replace(sim, **{plant: section})
         t0 = time.perf_counter()
         res = compute_bound(sim, exc, args.duration, 5.0, 0.01, params)
         wall = time.perf_counter() - t0
@@ -70,26 +91,26 @@ def main() -> None:
         rows.append(d)
         cmd = (
             f"regenctl bound --config config/sim.yaml --plant {plant}"
-            f"{'' if friction else ' --no-friction'} --rate-limit {rate:g}"
+            f"{' --no-friction' if model is None else ''} --rate-limit {rate:g}"
             f" --duration {args.duration:g}"
         )
         if args.json:
             print(json.dumps(d))
         else:
-            print(f"[{i}] {cmd}")
+            print(f"[{i}] {cmd}{'' if model is None else f' ({friction} friction)'}")
             print("    " + res.text().replace("\n", "\n    "))
             print(f"    wall {wall:.1f} s")
     if not args.json:
         print()
         print(
-            "| plant | f0 (N) | rheostat (Ohm/s) | best fixed (Ohm) | a_w best fixed | a_w bound |"
-            " gain | start best-fixed | start mid-range | wall (s) |"
+            "| plant | friction | rheostat (Ohm/s) | best fixed (Ohm) | a_w best fixed |"
+            " a_w bound | gain | start best-fixed | start mid-range | wall (s) |"
         )
         print("|---|---|---|---|---|---|---|---|---|---|")
         for d in rows:
             s = {x["name"]: x["true_aw"] for x in d["starts"]}
             print(
-                f"| {d['plant']} | {d['friction_n']:g} | {d['rate_limit_ohm_s']:g} | "
+                f"| {d['plant']} | {d['friction']} | {d['rate_limit_ohm_s']:g} | "
                 f"{d['best_fixed_ohm']:.2f} | {d['best_fixed_aw']:.4f} | {d['bound_aw']:.4f} | "
                 f"{d['gain_pct']:+.1f} % | {s.get('best-fixed', float('nan')):.4f} | "
                 f"{s.get('mid-range', float('nan')):.4f} | {d['wall_s']:.0f} |"

@@ -165,6 +165,7 @@ def test_bound_beats_best_fixed_and_two_starts_agree() -> None:
     )
     assert res.bound_aw <= res.best_fixed_aw
     assert res.gain_pct < -15.0  # the issue measured -27 % over 65 s
+    assert res.friction == "no friction" and res.to_dict()["friction"] == "no friction"
     assert len(res.starts) == 2
     assert res.starts_spread_pct < 1.0
     for s in res.starts:
