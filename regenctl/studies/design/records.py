@@ -12,9 +12,9 @@ Lines starting with ``#`` are comments. Times must rise in equal steps (within 1
 0.1 s; every cell must be a finite number inside a plausible range (:data:`LIMITS`: a force of
 1e308 N or a deflection of a kilometre is a broken file, not a test). A file is read only if it
 is a regular file of at most :data:`MAX_RECORD_BYTES` (its size is checked before reading) and
-at most :data:`MAX_RECORD_ROWS` data rows, parsed line by line into arrays (about 8 bytes a
-value). Every problem is a :class:`RecordError` with a one-line message naming the file (and the
-line).
+at most :data:`MAX_RECORD_ROWS` data rows, read through the shared bounded reader
+(:func:`hal.files.open_regular`) and parsed line by line into arrays (about 8 bytes a value).
+Every problem is a :class:`RecordError` with a one-line message naming the file (and the line).
 
 :func:`generate` writes such files from the simulated seat: the force tests run the integrated
 plant's own step physics along an imposed sine deflection (:func:`hal.sim.plant.
@@ -128,50 +128,25 @@ class StepRecord:
 Record = ForceRecord | StepRecord
 
 
-def _open_bounded(path: str) -> int:
-    """A read-only descriptor of ``path``, a regular file of at most MAX_RECORD_BYTES (checked
-    on the open descriptor, before reading; a FIFO is refused without blocking)."""
-    import stat
+def _lines(path: str):
+    """(line number, text) of a record's lines: the file read through the shared bounded reader
+    (:func:`hal.files.open_regular`: a regular file of at most MAX_RECORD_BYTES, its size
+    checked before anything is read, a FIFO refused without blocking), decoded as UTF-8."""
+    from hal.files import FileRefused, open_regular
 
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except IsADirectoryError:
-        raise RecordError(f"{path}: is a directory, not a CSV file") from None
-    except FileNotFoundError:
-        raise RecordError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise RecordError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise RecordError(f"{path}: is a directory, not a CSV file")
-        if not stat.S_ISREG(st.st_mode):
-            raise RecordError(f"{path}: not a regular file (a FIFO, socket or device)")
-        if st.st_size > MAX_RECORD_BYTES:
-            raise RecordError(
-                f"{path}: {st.st_size} bytes: larger than a record can be "
-                f"({MAX_RECORD_BYTES} bytes, {MAX_RECORD_ROWS} rows); split the test"
-            )
-    except BaseException:
-        os.close(fd)
-        raise
-    return fd
-
-
-def _lines(path: str, fd: int):
-    """(line number, text) of the file's lines, decoded as UTF-8, at most MAX_RECORD_BYTES."""
-    import io
-
-    read = 0
-    with os.fdopen(fd, "rb") as raw:
-        for n, line in enumerate(io.BufferedReader(raw, 1 << 16), start=1):
-            read += len(line)
-            if read > MAX_RECORD_BYTES:  # the file grew after its size was checked
-                raise RecordError(f"{path}: larger than {MAX_RECORD_BYTES} bytes")
-            try:
-                yield n, line.decode("utf-8")
-            except UnicodeDecodeError as exc:
-                raise RecordError(f"{path}: not UTF-8 text (line {n}, byte {exc.start})") from None
+        with open_regular(path, MAX_RECORD_BYTES, "record (split the test)") as raw:
+            for n, line in enumerate(raw, start=1):
+                try:
+                    yield n, line.decode("utf-8")
+                except UnicodeDecodeError as exc:
+                    raise RecordError(
+                        f"{path}: not UTF-8 text (line {n}, byte {exc.start})"
+                    ) from None
+    except FileRefused as exc:
+        if exc.strerror == "not a regular file (a directory)":
+            raise RecordError(f"{path}: is a directory, not a CSV file") from None
+        raise RecordError(str(exc)) from None
 
 
 def _parse(path: str) -> tuple[str, tuple[str, ...], list[int], np.ndarray]:
@@ -179,13 +154,12 @@ def _parse(path: str) -> tuple[str, tuple[str, ...], list[int], np.ndarray]:
     the order of the names, one row each)."""
     import array
 
-    fd = _open_bounded(path)
     header: list[str] | None = None
     kind, names, index = "", (), []
     cols: list[array.array] = []
     line_nos: list[int] = []
     try:
-        for n, text in _lines(path, fd):
+        for n, text in _lines(path):
             if not text.strip() or text.lstrip().startswith("#"):
                 continue
             try:

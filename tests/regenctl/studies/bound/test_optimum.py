@@ -228,15 +228,18 @@ def test_bound_command_refuses_a_too_short_duration_with_one_line(
 ) -> None:
     from regenctl.cli import main
 
+    # the command line checks --duration itself; the library refuses it too (above)
     assert main(["bound", "--plant", "simplified", "--duration", "0.001", "--maxiter", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
-        "error: bound: the duration 0.001 s is shorter than one control period (0.01 s): the "
-        "evaluated window needs at least one command"
-    ]
+    assert len(err) == 1 and "0.001 s is shorter than one control period (0.01 s)" in err[0]
     assert main(["evaluate", "--duration", "0.001", "--bound", "--controllers", "fixed:0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --bound: the duration 0.001 s is shorter")
+    assert len(err) == 1 and "0.001 s is shorter than one control period" in err[0]
+    # a record too long for the bound, which the command line lets through: before any run
+    argv = ["evaluate", "--duration", "3600", "--bound", "--controllers", "fixed:0"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --bound: the record of 5 s settling")
 
 
 def test_captured_share_of_the_bound() -> None:

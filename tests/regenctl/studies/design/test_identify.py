@@ -305,7 +305,7 @@ def test_a_huge_sparse_file_is_refused_by_its_size_before_reading(tmp_path) -> N
     with open(path, "wb") as f:
         f.truncate(2 * 1024**3)  # 2 GB of holes: no disk used
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    with pytest.raises(records.RecordError, match=r"2147483648 bytes: larger than a record"):
+    with pytest.raises(records.RecordError, match=r"2147483648 bytes, more than the 67108864"):
         records.read_record(path)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 50_000  # kB
 
