@@ -30,16 +30,11 @@ from hal.base import (
     VirtualClock,
     WallClock,
 )
-from hal.params import ConfigError, check, to_plain
+from hal.params import to_plain
 from regenctl.runtime.config import Config
+from regenctl.runtime.control import laws
 from regenctl.runtime.control.controller import Controller
-from regenctl.runtime.control.laws import (
-    FixedResistanceLaw,
-    HInfinityLaw,
-    Law,
-    SkyhookLaw,
-    parse_controller,
-)
+from regenctl.runtime.control.laws import Law
 from regenctl.runtime.loop import ControlLoop, FaultDetection, LiveChange, LoopResult
 from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
 
@@ -47,52 +42,17 @@ from regenctl.runtime.telemetry.writer import TelemetryWriter, replace_path
 DEFAULT_SIM_DURATION_S = 60.0
 
 
-def _check_law_bounds(c: Any, law: Law, spec: str) -> None:
-    """A law given as a spec obeys the bounds its config keys have (``control.gains``,
-    ``control.skyhook_c_ns_m``, ``control.fixed_ohm``); ValueError ``'<spec>': <key>: <what>``."""
-    changes: dict[str, Any] = {}
-    if isinstance(law, HInfinityLaw):
-        changes["gains"] = tuple(law.gains)
-    elif isinstance(law, SkyhookLaw):
-        changes["skyhook_c_ns_m"] = law.c_sky_ns_m
-    elif law.fixed_re_ohm is not None:
-        changes["fixed_ohm"] = law.fixed_re_ohm
-    if not changes:
-        return
-    try:
-        check(dataclasses.replace(c, **changes), "control")
-    except ConfigError as exc:
-        raise ValueError(f"{spec!r}: {exc.key}: {exc.message}") from None
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"{spec!r}: {exc}") from None
-
-
 def build_law(cfg: Config, spec: str | None = None) -> Law:
-    """The law from the config, or from a command-line ``spec`` (``hinf``, ``fixed:10``, ...).
+    """The law from the config (``control.law`` and its keys), or from a command-line ``spec``
+    (``hinf``, ``fixed:10``, ...) checked against the bounds of the keys it stands for.
 
-    Raises ValueError for a spec that does not parse or names a resistance out of range.
+    Raises ValueError for a spec that does not parse or is out of bounds
+    (:func:`regenctl.runtime.control.laws.from_spec`).
     """
     c = cfg.control
     if spec:
-        law = parse_controller(spec, c.model, cfg.period_s)
-        fixed = law.fixed_re_ohm
-        if fixed is not None and not c.model.r_min <= fixed <= c.model.r_max:
-            raise ValueError(
-                f"{spec!r}: resistance {fixed:g} Ohm is outside the rheostat's range "
-                f"[{c.model.r_min:g}, {c.model.r_max:g}] Ohm"
-            )
-        _check_law_bounds(c, law, spec)
-        return law
-    if c.law == "hinf":
-        return HInfinityLaw(gains=c.gains)
-    if c.law == "skyhook":
-        return SkyhookLaw(c_sky_ns_m=c.skyhook_c_ns_m)
-    if c.law in ("lq", "plan"):
-        from regenctl.runtime.control.lq import LQLaw, PlannedLQLaw
-
-        cls = LQLaw if c.law == "lq" else PlannedLQLaw
-        return cls(c.lq, c.model, cfg.period_s)
-    return FixedResistanceLaw(re_ohm=c.fixed_ohm)
+        return laws.from_spec(spec, c.model, cfg.period_s)
+    return laws.from_config(c, cfg.period_s)
 
 
 def build_controller(cfg: Config, law: Law) -> Controller:

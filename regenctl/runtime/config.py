@@ -4,8 +4,10 @@ Layout of a file (every section optional; see ``config/sim.yaml`` and ``regenctl
 
     loop:       rate, time-grid phase, wake-up spin, real-time setup (priority, CPU, memory
                 lock), fault/stats intervals, the faults the loop detects (``loop.detect``)
-    control:    law and its gains (live), fail-safe resistance, rheostat limits as the controller
-                knows them, the controller's seat model (Table 2) and the estimator
+    control:    law (live) and each law's parameters as its module declares them (control.gains,
+                control.skyhook_c_ns_m, control.fixed_ohm, control.lq; live), fail-safe
+                resistance, rheostat limits as the controller knows them, the controller's seat
+                model (Table 2) and the estimator
     hal:        which backend serves the sensors and which the rheostat, and each backend's own
                 section (``sim``: plant, rheostat, sensors, faults and floor excitation; ``can``;
                 ``serial``), see :mod:`hal.config` and :mod:`hal.registry`
@@ -21,14 +23,15 @@ and what is wrong, e.g. ``config/sim.yaml: control.gains: expected 2 numbers, go
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 
 from hal.config import HalConfig
 from hal.params import ConfigError, build, live_keys, load_yaml, param, render, section, to_plain
+from regenctl.runtime.control import laws
 from regenctl.runtime.control.controller import EndStopParams
 from regenctl.runtime.control.estimator import EstimatorParams
-from regenctl.runtime.control.lq import LQParams
 from regenctl.runtime.control.mapping import MAPPING_RULES
 from regenctl.runtime.control.model import SeatModel
 from regenctl.runtime.telemetry.writer import TelemetryConfig
@@ -139,61 +142,79 @@ class RheostatConfig:
     )
 
 
-@dataclass(frozen=True)
-class ControlConfig:
-    """What decides: the law, its gains, the fail-safe, and the model behind the mapping."""
+def _control_post_init(self: ControlConfig) -> None:
+    lo, hi = self.model.r_min, self.model.r_max
+    if not lo <= self.fail_safe_ohm <= hi:
+        raise ValueError(
+            f"fail_safe_ohm: {self.fail_safe_ohm:g} Ohm is outside the model's resistance "
+            f"range [{lo:g}, {hi:g}] Ohm (control.model.r_min / r_max)"
+        )
+    laws.check_config(self)
 
-    law: str = param(
-        "hinf",
-        choices=("hinf", "skyhook", "fixed", "lq", "plan"),
-        live=True,
-        doc="hinf: u = K X (Eq. 18); skyhook: u = -c zs'; fixed: constant resistance; "
-        "lq: clipped-optimal LQ on a Wk-shaped cost; plan: LQ cost, rheostat planned under "
-        "its rate limit (control.lq)",
-    )
-    mapping: str = param(
-        "closest",
-        choices=MAPPING_RULES,
-        doc="force to resistance: closest (the Re in range whose force is closest to u) or "
-        "paper (Eq. 23 as written)",
-    )
-    gains: tuple[float, float] = param(
-        (4600.0, -600.0),
-        unit="N/m, N s/m",
-        lo=-1e6,
-        hi=1e6,
-        live=True,
-        doc="K = [k1, k2] of u = k1 (zs - zv) + k2 zs' (Eq. 18); the paper's design",
-    )
-    skyhook_c_ns_m: float = param(
-        1500.0, unit="N s/m", lo=0.0, hi=1e5, live=True, doc="skyhook damping of u = -c zs'"
-    )
-    fixed_ohm: float = param(
-        50.0, unit="Ohm", lo=0.0, hi=50.0, live=True, doc="resistance of the fixed law"
-    )
-    fail_safe_ohm: float = param(
-        5.0,
-        unit="Ohm",
-        lo=0.0,
-        hi=50.0,
-        live=True,
-        doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
-    )
-    lq: LQParams = section(LQParams, doc="weights of the lq and plan laws (regenctl tune)")
-    rheostat: RheostatConfig = section(RheostatConfig, doc="rheostat limits")
-    end_stop: EndStopParams = section(EndStopParams, doc="end-stop protection")
-    model: SeatModel = section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)")
-    estimator: EstimatorParams = section(EstimatorParams, doc="state estimator")
 
-    def __post_init__(self) -> None:
-        lo, hi = self.model.r_min, self.model.r_max
-        for name in ("fail_safe_ohm", "fixed_ohm"):
-            value = getattr(self, name)
-            if not lo <= value <= hi:
-                raise ValueError(
-                    f"{name}: {value:g} Ohm is outside the model's resistance range "
-                    f"[{lo:g}, {hi:g}] Ohm (control.model.r_min / r_max)"
-                )
+def _control_config() -> type:
+    """``control``: what decides. Its keys: the law (``control.law``, one of the registry's),
+    the mapping, each law's own parameters as the law declares them (flat, like
+    ``control.gains``, or a section, like ``control.lq``; :mod:`regenctl.runtime.control.laws`),
+    the fail-safe, and the model behind the mapping."""
+    flat, sections = laws.config_fields()
+    fields = [
+        (
+            "law",
+            str,
+            param("hinf", choices=laws.names(), live=True, doc=laws.law_doc()),
+        ),
+        (
+            "mapping",
+            str,
+            param(
+                "closest",
+                choices=MAPPING_RULES,
+                doc="force to resistance: closest (the Re in range whose force is closest to u) "
+                "or paper (Eq. 23 as written)",
+            ),
+        ),
+        *flat,
+        (
+            "fail_safe_ohm",
+            float,
+            param(
+                5.0,
+                unit="Ohm",
+                lo=0.0,
+                hi=50.0,
+                live=True,
+                doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio "
+                "~0.35)",
+            ),
+        ),
+        *sections,
+        ("rheostat", RheostatConfig, section(RheostatConfig, doc="rheostat limits")),
+        ("end_stop", EndStopParams, section(EndStopParams, doc="end-stop protection")),
+        (
+            "model",
+            SeatModel,
+            section(SeatModel, doc="controller's seat model, Table 2 (Eq. 11-12)"),
+        ),
+        ("estimator", EstimatorParams, section(EstimatorParams, doc="state estimator")),
+    ]
+    cls = dataclasses.make_dataclass(
+        "ControlConfig",
+        fields,
+        frozen=True,
+        namespace={"__post_init__": _control_post_init},
+    )
+    cls.__module__ = __name__
+    cls.__doc__ = (
+        "What decides: the law and its parameters, the fail-safe, the model behind "
+        "the mapping (the laws' keys come from their own modules: regenctl.runtime.control.laws)."
+    )
+    return cls
+
+
+#: The ``control`` section. Made from the law registry (:func:`_control_config`), so a law's
+#: keys are declared once, in the law's module; its fields are the same as a written dataclass's.
+ControlConfig = _control_config()
 
 
 @dataclass(frozen=True)

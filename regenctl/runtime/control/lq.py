@@ -45,119 +45,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal.params import param
-from regenctl.runtime.control.laws import Law
+from regenctl.runtime.control.laws.base import Law
+from regenctl.runtime.control.laws.lq import LQ, LQParams
 from regenctl.runtime.control.model import SeatModel
-
-#: Defaults of the LQ weights: deflection weight (1/s^4) and control weight (dimensionless,
-#: u / m against a_w). From ``regenctl tune`` on the standard random scenario
-#: (docs/evaluation.md, "Laws beyond the paper").
-DEFAULT_Q_DEFL: float = 1000.0
-DEFAULT_RHO: float = 0.05
-#: Matched load: the generator's internal resistance Ri (Table 1), Ohm.
-DEFAULT_HARVEST_OHM: float = 5.0
-
-
-@dataclass(frozen=True, slots=True)
-class LQParams:
-    """Tunable numbers of the LQ law (``control.lq`` in the config; the spec's keys in
-    brackets). Declared once here, with units and bounds; all live (a new law at a cycle
-    boundary)."""
-
-    q_defl: float = param(
-        DEFAULT_Q_DEFL,
-        unit="1/s^4",
-        lo=0.0,
-        hi=1e7,
-        live=True,
-        doc="[q] weight on the deflection h^2 against a_w^2 (keeps the seat off its stops)",
-    )
-    rho: float = param(
-        DEFAULT_RHO,
-        unit="",
-        lo=1e-9,
-        hi=1e6,
-        live=True,
-        doc="[rho] weight on (u / m)^2 against a_w^2; larger is gentler",
-    )
-    energy: float = param(
-        0.0,
-        unit="",
-        lo=0.0,
-        hi=1.0,
-        live=True,
-        doc="[energy] blend from the comfort force (0) to the harvesting resistance's (1)",
-    )
-    harvest_ohm: float = param(
-        DEFAULT_HARVEST_OHM,
-        unit="Ohm",
-        lo=0.0,
-        hi=1e3,
-        live=True,
-        doc="[harvest] resistance the energy blend pulls towards (Ri = 5 Ohm: matched load)",
-    )
-    lead_s: float = param(
-        0.0,
-        unit="s",
-        lo=0.0,
-        hi=0.2,
-        live=True,
-        doc="[lead] anticipation: the force the closed-loop model wants this far ahead",
-    )
-    horizon: int = param(
-        12,
-        unit="periods",
-        lo=1,
-        hi=50,
-        live=True,
-        doc="[horizon] planning horizon of the plan law, control periods",
-    )
-    friction_n: float = param(
-        0.0,
-        unit="N",
-        lo=0.0,
-        hi=1e4,
-        live=True,
-        doc="[friction] Coulomb friction the plan law predicts with (f_r of Eq. 8, 14)",
-    )
-    floor_tau_s: float = param(
-        0.2,
-        unit="s",
-        lo=0.0,
-        hi=10.0,
-        live=True,
-        doc="[tau] the plan law's floor velocity decays with this time constant; 0 holds it",
-    )
-
-    def __post_init__(self) -> None:
-        for name in (
-            "q_defl",
-            "rho",
-            "energy",
-            "harvest_ohm",
-            "lead_s",
-            "friction_n",
-            "floor_tau_s",
-        ):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-        if self.q_defl < 0.0:
-            raise ValueError(f"q_defl must be >= 0, got {self.q_defl}")
-        if not self.rho > 0.0:
-            raise ValueError(f"rho must be > 0, got {self.rho}")
-        if not 0.0 <= self.energy <= 1.0:
-            raise ValueError(f"energy must be in [0, 1], got {self.energy}")
-        if self.harvest_ohm < 0.0:
-            raise ValueError(f"harvest_ohm must be >= 0, got {self.harvest_ohm}")
-        if not 0.0 <= self.lead_s <= 0.2:
-            raise ValueError(f"lead_s must be in [0, 0.2] s, got {self.lead_s}")
-        if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 50):
-            raise ValueError(f"horizon must be an integer in [1, 50], got {self.horizon!r}")
-        if self.friction_n < 0.0:
-            raise ValueError(f"friction_n must be >= 0, got {self.friction_n}")
-        if self.floor_tau_s < 0.0:
-            raise ValueError(f"floor_tau_s must be >= 0, got {self.floor_tau_s}")
 
 
 def wk_velocity_filter() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -410,51 +300,6 @@ class LQLaw(Law):
         return hash((type(self).__name__, self.spec(), self.period_s))
 
 
-#: Keys of the ``lq:key=value,...`` form and the :class:`LQParams` field each sets.
-SPEC_KEYS: dict[str, str] = {
-    "q": "q_defl",
-    "rho": "rho",
-    "energy": "energy",
-    "harvest": "harvest_ohm",
-    "lead": "lead_s",
-    "horizon": "horizon",
-    "friction": "friction_n",
-    "tau": "floor_tau_s",
-}
-
-
-def parse_lq_params(args: str) -> LQParams:
-    """``q=..,rho=..,energy=..,harvest=..`` (any subset, any order) -> :class:`LQParams`.
-
-    Raises:
-        ValueError: on an unknown key, a repeated key, a missing '=', or a bad number.
-    """
-    values: dict[str, float] = {}
-    for part in args.split(","):
-        part = part.strip()
-        if not part:
-            raise ValueError("empty lq parameter")
-        key, eq, val = part.partition("=")
-        key = key.strip().lower()
-        if not eq or key not in SPEC_KEYS:
-            raise ValueError(
-                f"lq parameter {part!r}: expected key=value, key one of {list(SPEC_KEYS)}"
-            )
-        field = SPEC_KEYS[key]
-        if field in values:
-            raise ValueError(f"lq parameter {key!r} given twice")
-        try:
-            number = float(val)
-            if field == "horizon":
-                if number != int(number):
-                    raise ValueError
-                number = int(number)
-            values[field] = number
-        except (ValueError, OverflowError):
-            raise ValueError(f"lq parameter {key!r}: {val.strip()!r} is not a number") from None
-    return LQParams(**values)
-
-
 class PlannedLQLaw(LQLaw):
     """Plans the rheostat's resistance under its rate limit over a short horizon.
 
@@ -563,3 +408,8 @@ class PlannedLQLaw(LQLaw):
 
     def spec(self) -> str:
         return "plan" + super().spec()[2:]
+
+
+#: The spec keys and the :class:`LQParams` field each sets, from the law's declaration
+#: (:mod:`regenctl.runtime.control.laws.lq`); kept for the tuner until it reads the registry.
+SPEC_KEYS: dict[str, str] = {k.key: k.field for k in LQ.keys}

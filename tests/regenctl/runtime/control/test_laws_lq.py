@@ -7,15 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from regenctl.runtime.control import laws
 from regenctl.runtime.control.laws import parse_controller
-from regenctl.runtime.control.lq import (
-    LQDesign,
-    LQLaw,
-    LQParams,
-    PlannedLQLaw,
-    parse_lq_params,
-    wk_velocity_filter,
-)
+from regenctl.runtime.control.laws.lq import LQParams
+from regenctl.runtime.control.lq import LQDesign, LQLaw, PlannedLQLaw, wk_velocity_filter
 from regenctl.runtime.control.mapping import force_at_resistance
 from regenctl.runtime.control.model import SeatModel
 from regenctl.studies.evaluation.iso2631 import weighting_gain
@@ -93,8 +88,9 @@ def test_model_and_period_reach_the_design() -> None:
     ["q", "x=1", "q=1,q=2", "rho=abc", "rho=0", "energy=1.5", "horizon=2.5", "q=-1", ""],
 )
 def test_bad_lq_parameters_are_rejected(args: str) -> None:
+    lq = laws.kind("lq")
     with pytest.raises(ValueError):
-        parse_lq_params(args)
+        lq.with_values(lq.parse_args(args))
     with pytest.raises(ValueError, match="bad controller"):
         parse_controller(f"lq:{args}")
 
