@@ -41,10 +41,10 @@ def _setting(text: str) -> tuple[str, float]:
 
 
 def add_arguments(t: argparse.ArgumentParser) -> None:
-    from regenctl.studies.tune import SPACES  # the module's top is the standard library only
+    from regenctl.studies import tune  # the module's top is the standard library only
 
     t.add_argument("--config", metavar="FILE", default=None, help="YAML config (plant, model)")
-    t.add_argument("--law", choices=sorted(SPACES), default="lq", help="law to tune (lq)")
+    t.add_argument("--law", choices=sorted(tune.spaces()), default="lq", help="law to tune (lq)")
     t.add_argument(
         "--scenario",
         metavar="S",
@@ -133,10 +133,9 @@ def _say(text: str) -> None:
 
 
 def _tradeoff(args: argparse.Namespace, cfg: Any, scenarios: list[Any], ex: Any) -> int:
-    from regenctl.runtime.control.lq import SPEC_KEYS
     from regenctl.studies import tune
 
-    base = {k: float(getattr(cfg.control.lq, f)) for k, f in SPEC_KEYS.items()}
+    base = tune.config_values(cfg, "lq")
     base.update(dict(args.set or []))
     energies = [i / 10 for i in range(11)]
     pts = tune.tradeoff(cfg, scenarios, base, energies, args.duration, args.settle, ex, _say)
@@ -184,6 +183,8 @@ def _run(args: argparse.Namespace, cfg: Any) -> int:
     print(f"best: {result.best.line(args.metric)}")
     print(f"tried {len(result.candidates)} candidates x {len(scenarios)} scenarios")
     if args.write:
-        tune.write_keys(args.write, tune.config_keys_for(args.law, result.best.values))
+        from regenctl.studies.configfile import write_keys
+
+        write_keys(args.write, tune.config_keys_for(args.law, result.best.values))
         print(f"wrote {args.write}")
     return 0

@@ -16,9 +16,11 @@ cores by default) or a Dask distributed cluster (``--scheduler ADDR``; the ``dis
 package). Results come back in submission order whichever ran them, so the same search gives
 the same best, seed for seed.
 
-``--write FILE`` stores the best law in a config file: ``control.law`` and the law's keys
-(``control.lq.*``, ``control.gains``, ...), each edited in place (:func:`set_yaml_key`) so the
-file's comments and layout stay.
+The laws, their boxes, keys, forms and config keys are the law registry's
+(:mod:`regenctl.runtime.control.laws`: each law declares them in its own module). ``--write
+FILE`` stores the best law in a config file: ``control.law`` and the law's keys
+(:func:`config_keys_for`: ``control.lq.*``, ``control.gains``, ...), through the one config
+writer (:func:`regenctl.studies.configfile.write_keys`: comments and layout kept, atomic).
 
 ``--tradeoff`` sweeps the LQ law's energy knob (lambda in [0, 1]) instead and prints (and with
 ``--plot PNG`` draws) a_w against the mean harvested power.
@@ -30,61 +32,53 @@ from __future__ import annotations
 
 import math
 import os
-import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-#: Laws ``tune`` knows, with their searchable keys and default ranges (lo, hi, log scale).
-SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
-    "lq": {
-        "q": (10.0, 1e5, True),
-        "rho": (1e-3, 10.0, True),
-        "lead": (0.0, 0.04, False),
-    },
-    "plan": {
-        "q": (100.0, 1e4, True),
-        "rho": (1e-2, 10.0, True),
-        "horizon": (6.0, 20.0, False),
-        "tau": (0.0, 0.3, False),
-    },
-    "hinf": {"k1": (-2000.0, 8000.0, False), "k2": (-3000.0, 0.0, False)},
-    "skyhook": {"c": (0.0, 5000.0, False)},
-    "fixed": {"ohm": (0.0, 50.0, False)},
-}
-#: Every key each law's spec takes (searchable or fixed with ``--set``).
-LAW_KEYS: dict[str, tuple[str, ...]] = {
-    "lq": ("q", "rho", "energy", "harvest", "lead"),
-    "plan": ("q", "rho", "horizon", "friction", "tau"),
-    "hinf": ("k1", "k2"),
-    "skyhook": ("c",),
-    "fixed": ("ohm",),
-}
-
-#: Keys that take whole numbers (rounded when searched).
-INT_KEYS = frozenset({"horizon"})
-
 Progress = Callable[[int, int, Any], None] | None
 
 
-def _int_or_float(key: str, value: float) -> float | int:
-    return round(value) if key in INT_KEYS else float(value)
+def _kind(law: str) -> Any:
+    """The registry's declaration of ``law`` (:mod:`regenctl.runtime.control.laws`): its
+    tuning box, its keys, its command-line form and config keys."""
+    from regenctl.runtime.control import laws
+
+    k = laws.kinds().get(law)
+    if k is None or not k.space:
+        raise ValueError(f"unknown law {law!r}; expected one of {sorted(spaces())}")
+    return k
+
+
+def spaces() -> dict[str, dict[str, tuple[float, float, bool]]]:
+    """The laws ``tune`` knows, with their default boxes: spec key -> (lo, hi, log scale), as
+    each law declares them."""
+    from regenctl.runtime.control import laws
+
+    return {name: dict(k.space) for name, k in laws.kinds().items() if k.space}
+
+
+def law_keys(law: str) -> tuple[str, ...]:
+    """Every key ``tune`` may search or hold (``--set``) for ``law``."""
+    return _kind(law).tunable
 
 
 def law_spec(law: str, values: dict[str, float]) -> str:
     """The :func:`regenctl.runtime.control.laws.parse_controller` form of ``law`` with
-    ``values``."""
-    if law in ("lq", "plan"):
-        return f"{law}:" + ",".join(
-            f"{k}={_int_or_float(k, values[k])!r}" for k in LAW_KEYS[law] if k in values
-        )
-    if law == "hinf":
-        return f"hinf:{values['k1']!r},{values['k2']!r}"
-    if law == "skyhook":
-        return f"skyhook:{values['c']!r}"
-    if law == "fixed":
-        return f"fixed:{values['ohm']!r}"
-    raise ValueError(f"unknown law {law!r}; expected one of {sorted(SPACES)}")
+    ``values`` (whole-number keys rounded)."""
+    return _kind(law).spec(values)
+
+
+def config_keys_for(law: str, values: dict[str, float]) -> dict[str, Any]:
+    """The config keys that select ``law`` with ``values`` (for ``--write``): ``control.law``
+    and the keys the values stand for, as the law declares them."""
+    return _kind(law).config_keys(values)
+
+
+def config_values(cfg: Any, law: str) -> dict[str, float]:
+    """``law``'s spec values as ``cfg`` sets them (the ``--tradeoff`` base)."""
+    k = _kind(law)
+    return dict(k.values(k.params_of(cfg.control)))
 
 
 @dataclass(frozen=True)
@@ -282,15 +276,14 @@ def tune(
     Raises:
         ValueError: an unknown law, metric or key, or an empty box.
     """
-    if law not in SPACES:
-        raise ValueError(f"unknown law {law!r}; expected one of {sorted(SPACES)}")
+    kind = _kind(law)
     if metric not in ("fw_rms", "vdv"):
         raise ValueError(f"metric must be fw_rms or vdv, got {metric!r}")
     fixed = dict(fixed or {})
-    box = dict(SPACES[law] if space is None else space)
+    box = dict(kind.space if space is None else space)
     for k in list(box) + list(fixed):
-        if k not in LAW_KEYS[law]:
-            raise ValueError(f"{law} has no parameter {k!r}; it has {list(LAW_KEYS[law])}")
+        if k not in kind.tunable:
+            raise ValueError(f"{law} has no parameter {k!r}; it has {list(kind.tunable)}")
     for k in fixed:
         box.pop(k, None)
     for k, (lo, hi, log) in box.items():
@@ -343,7 +336,8 @@ def tune(
             for j, k in enumerate(keys):
                 lo, hi, log = box[k]
                 u = min(max(centre[j] + (row[j] - 0.5) * width, 0.0), 1.0)
-                p[k] = _int_or_float(k, float(f"{_scale(u, lo, hi, log):.4g}"))
+                x = float(f"{_scale(u, lo, hi, log):.4g}")
+                p[k] = round(x) if kind.is_integer(k) else x
             points.append(p)
         evaluate(points, f"round {r}")
         b = best()
@@ -408,120 +402,3 @@ def plot_tradeoff(points: Sequence[tuple[float, float, float]], path: str, title
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-# --- editing one key of a YAML file in place -------------------------------------------------
-
-_KEY_RE = re.compile(r"^(?P<indent>\s*)(?P<key>[A-Za-z_][\w-]*):(?P<rest>.*)$")
-
-
-def _format_value(value: Any) -> str:
-    if isinstance(value, str):
-        return value
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_format_value(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
-
-
-def set_yaml_key(text: str, dotted: str, value: Any) -> str:
-    """``text`` (a block-style YAML mapping) with ``dotted`` (``control.lq.rho``) set to
-    ``value``. An existing key keeps its line's trailing comment and indentation; a missing
-    key (and missing parent sections) is added at the end of its parent section, indented
-    like its siblings (2 spaces when it has none). Other lines are left as they are.
-    """
-    parts = dotted.split(".")
-    lines = text.splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        lines[-1] += "\n"
-    start, end, indent = 0, len(lines), -1  # the parent section's body lines [start, end)
-    for depth, key in enumerate(parts):
-        found = None
-        child_indent = None
-        for i in range(start, end):
-            m = _KEY_RE.match(lines[i])
-            if not m or lines[i].lstrip().startswith("#"):
-                continue
-            ind = len(m.group("indent"))
-            if ind <= indent:
-                break
-            if child_indent is None:
-                child_indent = ind
-            if ind == child_indent and m.group("key") == key:
-                found = i
-                break
-        last = depth == len(parts) - 1
-        if found is None:
-            ci = child_indent if child_indent is not None else indent + 2 if indent >= 0 else 0
-            # insert after the last line of the parent's body (before trailing blank lines)
-            pos = end
-            while pos > start and not lines[pos - 1].strip():
-                pos -= 1
-            new = []
-            for d, k in enumerate(parts[depth:]):
-                pad = " " * (ci + 2 * d)
-                if depth + d == len(parts) - 1:
-                    new.append(f"{pad}{k}: {_format_value(value)}\n")
-                else:
-                    new.append(f"{pad}{k}:\n")
-            lines[pos:pos] = new
-            return "".join(lines)
-        m = _KEY_RE.match(lines[found])
-        assert m is not None
-        ind = len(m.group("indent"))
-        if last:
-            rest = m.group("rest")
-            comment = ""
-            cm = re.search(r"(\s+#.*)$", rest)
-            if cm:
-                comment = cm.group(1)
-            nl = "\n" if lines[found].endswith("\n") else ""
-            lines[found] = f"{m.group('indent')}{key}: {_format_value(value)}{comment}{nl}"
-            return "".join(lines)
-        # the section's body: following lines indented deeper than the key
-        body_end = found + 1
-        while body_end < end:
-            s = lines[body_end]
-            if s.strip() and not s.lstrip().startswith("#") and len(s) - len(s.lstrip()) <= ind:
-                break
-            body_end += 1
-        start, end, indent = found + 1, body_end, ind
-    return "".join(lines)
-
-
-def config_keys_for(law: str, values: dict[str, float]) -> dict[str, Any]:
-    """The config keys that select ``law`` with ``values`` (for ``--write``)."""
-    if law in ("lq", "plan"):
-        from regenctl.runtime.control.lq import SPEC_KEYS
-
-        out: dict[str, Any] = {"control.law": law}
-        for k, v in values.items():
-            out[f"control.lq.{SPEC_KEYS[k]}"] = _int_or_float(k, v)
-        return out
-    if law == "hinf":
-        return {"control.law": "hinf", "control.gains": [values["k1"], values["k2"]]}
-    if law == "skyhook":
-        return {"control.law": "skyhook", "control.skyhook_c_ns_m": values["c"]}
-    return {"control.law": "fixed", "control.fixed_ohm": values["ohm"]}
-
-
-def write_keys(path: str, keys: dict[str, Any]) -> None:
-    """Set ``keys`` in the YAML file ``path`` in place (comments kept), then check that the
-    file still loads as a config; on failure the file is left as it was."""
-    from regenctl.runtime.config import load_config
-
-    with open(path, encoding="utf-8") as f:
-        old = f.read()
-    text = old
-    for k, v in keys.items():
-        text = set_yaml_key(text, k, v)
-    tmp = f"{path}.tune-tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    try:
-        load_config(tmp)
-    except Exception:
-        os.unlink(tmp)
-        raise
-    os.replace(tmp, path)

@@ -1,5 +1,9 @@
 """Clipped-optimal LQ with an ISO 2631-1 Wk-shaped cost, and its energy-aware variant.
 
+The laws ``lq`` and ``plan`` are declared (parameters, config section ``control.lq``, forms,
+tuning boxes) in :mod:`regenctl.runtime.control.laws.lq`; this module is their implementation,
+imported when one is built (numpy, scipy).
+
 What the paper's H-infinity design (Eq. 15-20) leaves out and this law takes in:
 
 - **the seat is judged through Wk.** The cost is the Wk-weighted seat acceleration a_w, not the
@@ -46,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from regenctl.runtime.control.laws.base import Law
-from regenctl.runtime.control.laws.lq import LQ, LQParams
+from regenctl.runtime.control.laws.lq import LQParams
 from regenctl.runtime.control.model import SeatModel
 
 
@@ -409,7 +413,3 @@ class PlannedLQLaw(LQLaw):
     def spec(self) -> str:
         return "plan" + super().spec()[2:]
 
-
-#: The spec keys and the :class:`LQParams` field each sets, from the law's declaration
-#: (:mod:`regenctl.runtime.control.laws.lq`); kept for the tuner until it reads the registry.
-SPEC_KEYS: dict[str, str] = {k.key: k.field for k in LQ.keys}

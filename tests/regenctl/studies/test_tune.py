@@ -8,7 +8,6 @@ import shutil
 from pathlib import Path
 
 import pytest
-import yaml
 
 from hal.sim.excitation import parse_scenario
 from regenctl.runtime.config import Config
@@ -115,66 +114,40 @@ def test_law_specs_parse_back() -> None:
     assert tune.law_spec("hinf", {"k1": 1.0, "k2": -2.0}) == "hinf:1.0,-2.0"
 
 
-_TEXT = """\
-# a comment at the top
-control:
-  law: hinf                 # hinf | skyhook | fixed
-  gains: [4600.0, -600.0]   # K
-  rheostat:
-    deg_per_ohm: 2.0
-hal:
-  backend: sim
-"""
-
-
-def test_set_yaml_key_replaces_a_value_and_keeps_its_comment() -> None:
-    out = tune.set_yaml_key(_TEXT, "control.law", "lq")
-    assert "  law: lq                 # hinf | skyhook | fixed\n" in out
-    assert len(out.splitlines()) == len(_TEXT.splitlines())
-    changed = [(a, b) for a, b in zip(_TEXT.splitlines(), out.splitlines(), strict=True) if a != b]
-    assert len(changed) == 1
-    out = tune.set_yaml_key(_TEXT, "control.gains", [1.0, -2.0])
-    assert yaml.safe_load(out)["control"]["gains"] == [1.0, -2.0]
-    assert "# K" in out
-
-
-def test_set_yaml_key_adds_missing_keys_and_sections_in_place() -> None:
-    out = tune.set_yaml_key(_TEXT, "control.lq.rho", 0.25)
-    out = tune.set_yaml_key(out, "control.lq.q_defl", 300.0)
-    out = tune.set_yaml_key(out, "control.rheostat.rate_limit_deg_s", 1500.0)
-    data = yaml.safe_load(out)
-    assert data["control"]["lq"] == {"rho": 0.25, "q_defl": 300.0}
-    assert data["control"]["rheostat"] == {"deg_per_ohm": 2.0, "rate_limit_deg_s": 1500.0}
-    assert data["hal"] == {"backend": "sim"}
-    assert out.startswith("# a comment at the top\n")
-    assert "law: hinf                 # hinf | skyhook | fixed" in out
-
-
-def test_write_keys_on_the_shipped_config_keeps_it_loadable_and_commented(tmp_path) -> None:
+def test_the_best_law_written_to_the_shipped_config_loads_as_that_law(tmp_path) -> None:
+    from regenctl.runtime import app
     from regenctl.runtime.config import load_config
+    from regenctl.studies.configfile import write_keys
 
     path = tmp_path / "sim.yaml"
     shutil.copy(os.path.join(ROOT, "config", "sim.yaml"), path)
     before = path.read_text()
-    keys = tune.config_keys_for("plan", {"q": 700.0, "rho": 0.045, "horizon": 16, "tau": 0.2})
-    tune.write_keys(str(path), keys)
+    values = {"q": 700.0, "rho": 0.045, "horizon": 16, "tau": 0.2}
+    write_keys(path, tune.config_keys_for("plan", values))
     cfg = load_config(path)
     assert cfg.control.law == "plan"
-    assert cfg.control.lq.q_defl == 700.0
-    assert cfg.control.lq.horizon == 16
-    assert cfg.control.lq.floor_tau_s == 0.2
+    assert (cfg.control.lq.q_defl, cfg.control.lq.horizon, cfg.control.lq.floor_tau_s) == (
+        700.0,
+        16,
+        0.2,
+    )
+    assert app.build_law(cfg) == app.build_law(load_config(path), tune.law_spec("plan", values))
     after = path.read_text()
     comments = [ln for ln in before.splitlines() if ln.lstrip().startswith("#")]
     assert all(c in after for c in comments)
 
 
-def test_write_keys_leaves_the_file_alone_when_the_result_would_not_load(tmp_path) -> None:
-    path = tmp_path / "c.yaml"
-    path.write_text(_TEXT)
-    with pytest.raises(Exception, match="law"):
-        tune.write_keys(str(path), {"control.law": "no-such-law"})
-    assert path.read_text() == _TEXT
-    assert not (tmp_path / "c.yaml.tune-tmp").exists()
+def test_the_spaces_keys_and_forms_are_the_registrys() -> None:
+    from regenctl.runtime.control import laws
+
+    assert set(tune.spaces()) == {"fixed", "hinf", "lq", "plan", "skyhook"}
+    assert tune.spaces()["hinf"] == dict(laws.kind("hinf").space)
+    assert tune.law_keys("lq") == ("q", "rho", "energy", "harvest", "lead")
+    assert tune.config_keys_for("skyhook", {"c": 700.0}) == {
+        "control.law": "skyhook",
+        "control.skyhook_c_ns_m": 700.0,
+    }
+    assert tune.config_values(_cfg(), "lq")["q"] == _cfg().control.lq.q_defl
 
 
 def test_tradeoff_ends_at_the_fixed_harvesting_resistance() -> None:

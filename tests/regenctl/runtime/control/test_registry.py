@@ -183,6 +183,15 @@ out["spec_of_values"] = k.spec({"c": 700.0})
 out["config_keys"] = k.config_keys({"c": 700.0})
 sim = app.simulate(cfg, duration_s=0.3)
 out["simulated"] = [sim.law, sim.loop.cycles]
+from regenctl.studies import tune
+
+out["tune"] = [tune.spaces()["damper"], tune.law_spec("damper", {"c": 700.0})]
+out["tune_keys"] = tune.config_keys_for("damper", {"c": 700.0})
+from regenctl.cli import build_parser
+
+sub = build_parser(["simulate"])._subparsers._group_actions[0].choices["simulate"]
+out["simulate_help"] = sub.format_help()
+out["tune_law"] = build_parser(["tune"]).parse_args(["tune", "--law", "damper"]).law
 print(json.dumps(out))
 """
 
@@ -218,3 +227,21 @@ def test_a_law_added_in_one_module_reaches_config_forms_app_and_simulation(tmp_p
     assert out["spec_of_values"] == "damper:700.0"
     assert out["config_keys"] == {"control.law": "damper", "control.damper_c_ns_m": 700.0}
     assert out["simulated"] == ["damper:900.0", 30]
+    assert out["tune"] == [{"c": [0.0, 3000.0, False]}, "damper:700.0"]
+    assert out["tune_keys"] == {"control.law": "damper", "control.damper_c_ns_m": 700.0}
+    assert "damper:<c N s/m>" in " ".join(out["simulate_help"].split())
+    assert out["tune_law"] == "damper"
+    # and the command line end to end: the form on --controller, the config's law
+    cli = [sys.executable, "-m", "regenctl.cli", "simulate", "--config", str(good)]
+    for extra in ([], ["--controller", "damper:500"]):
+        res = subprocess.run(
+            [*cli, *extra, "--duration", "0.2", "--json"],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=tmp_path,
+            timeout=300,
+        )
+        assert res.returncode == 0, res.stderr
+        doc = json.loads(res.stdout)
+        assert doc["controller"] == ("damper:500.0" if extra else "damper:900.0")
