@@ -17,11 +17,6 @@ from typing import Any
 
 DEFAULT_CONFIG = "config/sim.yaml"
 CONFIG_HELP = f"YAML config (default: {DEFAULT_CONFIG} if present, else built-in)"
-#: The ``--controller`` help (the laws a spec can name).
-CONTROLLER_HELP = (
-    "hinf | hinf:K1,K2 | fixed:<ohm> | skyhook | skyhook:<c> | lq[:key=v,...] | "
-    "plan[:key=v,...] (default: control.law of the config)"
-)
 PLANTS = ("integrated", "simplified")
 
 #: Longest --duration / --settle accepted, s (30 days): beyond it a typo, not a run.
@@ -136,8 +131,12 @@ def add_config(p: argparse.ArgumentParser, text: str = CONFIG_HELP) -> None:
 
 
 def add_controller(p: argparse.ArgumentParser) -> None:
-    """``--controller SPEC``: the law, as :func:`regenctl.runtime.control.laws` parses it."""
-    p.add_argument("--controller", metavar="SPEC", default=None, help=CONTROLLER_HELP)
+    """``--controller SPEC``: the law, as :func:`regenctl.runtime.control.laws` parses it; the
+    forms in the help are the law registry's (no numpy: the law modules are light)."""
+    from regenctl.runtime.control import laws
+
+    help_text = f"{laws.help_text()} (default: control.law of the config)"
+    p.add_argument("--controller", metavar="SPEC", default=None, help=help_text)
 
 
 # --- config -----------------------------------------------------------------------------------
