@@ -155,8 +155,12 @@ def build_loop(
     log: Any,
     realtime: bool,
     progress: Any = None,
+    detection: FaultDetection | None = None,
 ) -> ControlLoop:
-    """The cycle around the HAL; in virtual time without grid phase and stats line."""
+    """The cycle around the HAL; in virtual time without grid phase and stats line.
+
+    ``detection`` replaces the config's (:func:`build_detection`): the fault campaign counts
+    overrun storms in virtual time too."""
     return ControlLoop(
         sensors,
         drive,
@@ -169,7 +173,7 @@ def build_loop(
         fault_log_interval_s=cfg.loop.fault_log_interval_s,
         stats_interval_s=cfg.loop.stats_interval_s if realtime else 0.0,
         progress=progress,
-        detection=build_detection(cfg, realtime),
+        detection=detection if detection is not None else build_detection(cfg, realtime),
     )
 
 
@@ -178,15 +182,20 @@ def execute(
     telemetry: TelemetryWriter | None,
     duration_s: float | None,
     open_device: Callable[[Any], None] | None = None,
+    devices: tuple[Any, ...] | None = None,
 ) -> LoopResult:
     """Open the HAL and telemetry, run the loop, close both (also on error); count rows.
 
     However the run ends (its duration, a stop request, an exception, a stop signal while the
     telemetry opens), the rheostat is left at the fail-safe resistance before the devices close
     (:meth:`ControlLoop.park`), once it was opened. ``open_device`` opens each device (the
-    daemon's waits for a missing one).
+    daemon's waits for a missing one). ``devices`` are what is opened and closed, each once
+    (default: the loop's sensors and drive; a caller that wrapped them passes the devices
+    :func:`build_hal` gave).
     """
-    with _opened(loop.sensors, loop.rheostat, open_device=open_device):
+    if devices is None:
+        devices = (loop.sensors, loop.rheostat)
+    with _opened(*devices, open_device=open_device):
         try:
             if telemetry is not None:
                 telemetry.open()

@@ -38,7 +38,6 @@ from hal.base import (
     VirtualClock,
 )
 from regenctl.runtime.control.mapping import Branch
-from regenctl.runtime.loop import ControlLoop
 from regenctl.runtime.telemetry.schema import FAULT_NAMES
 
 _FAIL_SAFE = int(Branch.FAIL_SAFE)
@@ -228,7 +227,8 @@ def run_kind(
 
     cfg = _sim_faults(cfg, kind, onset_s, duration_s)
     clock = VirtualClock()
-    sensors, drive = app.build_hal(cfg, clock)
+    devices = app.build_hal(cfg, clock)
+    sensors, drive = devices
     window = _Window(clock, onset_s, onset_s + duration_s)
     controller: Any = app.build_controller(cfg, app.build_law(cfg))
     if kind.wrap.startswith("sensors:"):
@@ -239,26 +239,11 @@ def run_kind(
         controller = FaultyController(controller, window)
     path = workdir / f"{kind.name}.csv"
     telemetry = TelemetryWriter(replace_path(cfg.telemetry, str(path)))
-    loop = ControlLoop(
-        sensors,
-        drive,
-        controller,
-        clock,
-        cfg.period_s,
-        telemetry=telemetry,
-        log=None,
-        fault_log_interval_s=cfg.loop.fault_log_interval_s,
-        stats_interval_s=0.0,
-        detection=app.build_detection(cfg, realtime=True),  # storms too: misses are virtual
+    detection = app.build_detection(cfg, realtime=True)  # storms too: misses are virtual
+    loop = app.build_loop(
+        cfg, sensors, drive, controller, clock, telemetry, None, False, detection=detection
     )
-    opened = [sensors] if sensors is drive or isinstance(drive, FaultyDrive) else [sensors, drive]
-    with app._opened(*opened):
-        telemetry.open()
-        try:
-            result = loop.run(total_s)
-        finally:
-            loop.park()
-            telemetry.close()
+    result = app.execute(loop, telemetry, total_s, devices=devices)  # the devices, not wrappers
     return _measure(kind, path, result.cycles, onset_s, duration_s)
 
 
