@@ -242,11 +242,57 @@ def analyze_telemetry(
     Raises:
         ValueError: too few rows, or no healthy segment long enough.
     """
-    from regenctl.runtime.telemetry.schema import CONTROL_MASK, FAULT_AUX, FAULT_NAMES
+    p = params or TelemetryParams()
+    g = _on_grid(path, settle_s)
+    seg = healthy_segments(g.ok, g.fs, p)
+    if not seg.used:
+        raise ValueError(
+            f"{path}: no healthy segment of at least {p.min_segment_s:g} s to evaluate"
+        )
+    good = np.flatnonzero(g.ok)
+    for arr in (g.seat, g.base):  # short gaps bridged by linear interpolation
+        arr[seg.bridged] = np.interp(np.flatnonzero(seg.bridged), good, arr[good])
+    ride = combine_ride_metrics([ride_metrics(g.seat[a:b], g.base[a:b], g.fs) for a, b in seg.used])
+    excluded = seg.excluded(g.n)
+    spans = [(float(g.tgrid[a]), float(g.tgrid[b - 1] + g.dt)) for a, b in excluded]
+    report = _figures(path, g, seg, ride, excluded, spans, deg_per_ohm, p)
+    h1 = _transmissibility(g, seg, p)
+    if h1 is not None:
+        report["transmissibility"] = h1
+    report = json_floats(report)
+    report["ride"] = json_floats(ride)
+    if plots_dir is not None:
+        report["plots"] = _plots(path, Path(plots_dir), g, seg, spans, report, deg_per_ohm, title)
+    return report
+
+
+@dataclass
+class _Grid:
+    """A record on its time grid (rows placed by their ``cycle``; NaN where a row is missing).
+
+    ``d``: the rows' columns after ``settle_s``; ``t``, ``dt`` (s), ``fs`` (Hz): their times,
+    median step and rate; ``n``: grid points, ``missing``: grid points without a row,
+    ``tgrid``: their times; ``seat``, ``base`` (m/s^2) and ``ok`` (the row is healthy) on it.
+    """
+
+    d: dict[str, np.ndarray]
+    t: np.ndarray
+    dt: float
+    fs: float
+    n: int
+    missing: int
+    tgrid: np.ndarray
+    seat: np.ndarray
+    base: np.ndarray
+    ok: np.ndarray
+
+
+def _on_grid(path: str | Path, settle_s: float) -> _Grid:
+    """Read a record (CSV, MDF4 or MCAP, checked alike), skip ``settle_s``, place its rows on
+    the time grid and mark the healthy ones (:func:`_healthy_rows`)."""
     from regenctl.studies.export import read_record
 
-    p = params or TelemetryParams()
-    data = read_record(path)  # CSV, MDF4 or MCAP, checked alike
+    data = read_record(path)
     t_all = data["t_s"]
     keep = t_all >= t_all[0] + settle_s if t_all.size else t_all.astype(bool)
     d = {k: v[keep] for k, v in data.items()}
@@ -254,43 +300,56 @@ def analyze_telemetry(
     if t.size < 16:
         raise ValueError(f"{path}: {t.size} rows, too few to evaluate")
     dt = float(np.median(np.diff(t)))
-    fs = 1.0 / dt
     cycles = d.get("cycle")
     if cycles is not None and np.all(np.isfinite(cycles)):
         pos = (cycles - cycles[0]).astype(np.int64)
-        n_grid = int(pos.max()) + 1
-        missing = int(n_grid - np.unique(pos).size)
+        n = int(pos.max()) + 1
+        missing = int(n - np.unique(pos).size)
     else:
-        pos, n_grid, missing = np.arange(t.size), t.size, 0
-    tgrid = t[0] + np.arange(n_grid) * dt
+        pos, n, missing = np.arange(t.size), t.size, 0
+    seat = np.full(n, math.nan)
+    base = np.full(n, math.nan)
+    ok = np.zeros(n, dtype=bool)
+    seat[pos], base[pos], ok[pos] = d["seat_acc_mps2"], d["base_acc_mps2"], _healthy_rows(d)
+    tgrid = t[0] + np.arange(n) * dt
+    return _Grid(d, t, dt, 1.0 / dt, n, missing, tgrid, seat, base, ok)
 
-    fault = d["fault"] if "fault" in d else np.zeros_like(t)
-    health = d["health"] if "health" in d else np.zeros_like(t)
-    control_mask = CONTROL_MASK
-    health_bits = np.where(np.isfinite(health), health, -1).astype(np.int64)
-    row_ok = (
+
+def _health_bits(d: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The ``health`` column as integer bits (-1 where not finite: every bit set)."""
+    health = d["health"] if "health" in d else np.zeros_like(d["t_s"])
+    return np.where(np.isfinite(health), health, -1).astype(np.int64)
+
+
+def _healthy_rows(d: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Rows whose ride figures count: no fault but ``aux_channel``, no control channel flagged
+    (:data:`~regenctl.runtime.telemetry.schema.CONTROL_MASK`), finite seat and floor values."""
+    from regenctl.runtime.telemetry.schema import CONTROL_MASK, FAULT_AUX
+
+    fault = d["fault"] if "fault" in d else np.zeros_like(d["t_s"])
+    return (
         ((fault == 0) | (fault == FAULT_AUX))
-        & ((health_bits & control_mask) == 0)
+        & ((_health_bits(d) & CONTROL_MASK) == 0)
         & np.isfinite(d["seat_acc_mps2"])
         & np.isfinite(d["base_acc_mps2"])
     )
-    seat = np.full(n_grid, math.nan)
-    base = np.full(n_grid, math.nan)
-    ok = np.zeros(n_grid, dtype=bool)
-    seat[pos], base[pos], ok[pos] = d["seat_acc_mps2"], d["base_acc_mps2"], row_ok
-    seg = healthy_segments(ok, fs, p)
-    if not seg.used:
-        raise ValueError(
-            f"{path}: no healthy segment of at least {p.min_segment_s:g} s to evaluate"
-        )
-    good = np.flatnonzero(ok)
-    for arr in (seat, base):
-        arr[seg.bridged] = np.interp(np.flatnonzero(seg.bridged), good, arr[good])
-    parts = [ride_metrics(seat[a:b], base[a:b], fs) for a, b in seg.used]
-    ride = combine_ride_metrics(parts)
-    excluded = seg.excluded(n_grid)
-    spans = [(float(tgrid[a]), float(tgrid[b - 1] + dt)) for a, b in excluded]
 
+
+def _figures(
+    path: str | Path,
+    g: _Grid,
+    seg: Segments,
+    ride: Mapping[str, Any],
+    excluded: list[tuple[int, int]],
+    spans: list[tuple[float, float]],
+    deg_per_ohm: float,
+    p: TelemetryParams,
+) -> dict[str, Any]:
+    """Every figure of the report but the transmissibility and the plots."""
+    from regenctl.runtime.telemetry.schema import FAULT_NAMES
+
+    d, t, dt, fs = g.d, g.t, g.dt, g.fs
+    fault = d["fault"] if "fault" in d else np.zeros_like(t)
     power = d["power_w"]
     finite_power = power[np.isfinite(power)]
     report: dict[str, Any] = {
@@ -319,9 +378,9 @@ def analyze_telemetry(
         "re_meas_ohm": _stats(d["angle_meas_deg"] / deg_per_ohm),
         "faults": {name: int(np.sum(fault == code)) for code, name in FAULT_NAMES.items()},
         "missed_periods": int(np.nansum(d["missed"])) if "missed" in d else 0,
-        "missing_cycles": missing,
+        "missing_cycles": g.missing,
         "filled_samples": int(np.count_nonzero(seg.bridged)),
-        "unhealthy_rows": int(np.count_nonzero(health_bits != 0)),
+        "unhealthy_rows": int(np.count_nonzero(_health_bits(d) != 0)),
         "note": (
             f"Sampled at {fs:.4g} Hz: ISO 2631-1 Wk is applied up to the Nyquist frequency "
             f"{fs / 2:.4g} Hz only; content above it is not in the record (Wk reaches to "
@@ -338,70 +397,82 @@ def analyze_telemetry(
                 "p99": float(np.percentile(cu, 99)),
                 "max": float(np.max(cu)),
             }
-    a, b = max(seg.used, key=lambda s: s[1] - s[0])
-    h1 = None
-    if (b - a) * dt >= p.h1_min_s:
-        h1 = h1_transmissibility(base[a:b], seat[a:b], fs, resolution_hz=p.h1_resolution_hz)
-        lo, hi = p.h1_band_hz
-        band = (h1.freq_hz >= lo) & (h1.freq_hz <= min(hi, fs / 2))
-        report["transmissibility"] = {
-            "method": f"H1 = S_xy / S_xx, {p.h1_resolution_hz:g} Hz bins, longest healthy "
-            f"segment ({tgrid[a]:.2f} to {tgrid[b - 1] + dt:.2f} s)",
-            "f_hz": h1.freq_hz[band].tolist(),
-            "T": h1.magnitude[band].tolist(),
-            "coherence": None if h1.coherence is None else h1.coherence[band].tolist(),
-        }
-    report = json_floats(report)
-    report["ride"] = json_floats(ride)
-    if plots_dir is not None:
-        from regenctl.studies.evaluation import plots
-
-        name = title or f"telemetry {Path(path).name}"
-        if spans:
-            name += f"\n{report['segments']['excluded_s']:.2f} s excluded (unhealthy)"
-        out = Path(plots_dir)
-        shown = np.zeros(n_grid, dtype=bool)
-        for s0, s1 in seg.used:
-            shown[s0:s1] = True
-        masked_seat, masked_base = np.where(shown, seat, math.nan), np.where(shown, base, math.nan)
-        files = [
-            plots.plot_acceleration(
-                {
-                    "floor": _finite_series(tgrid, masked_base),
-                    "seat": _finite_series(tgrid, masked_seat),
-                },
-                out / "telemetry_acceleration.png",
-                f"{name}: seat and floor acceleration",
-                shade=spans,
-            ),
-            plots.plot_resistance(
-                {
-                    "wanted": _finite_series(t, d["re_cmd_ohm"]),
-                    "commanded": _finite_series(t, d["angle_cmd_deg"] / deg_per_ohm),
-                    "measured": _finite_series(t, d["angle_meas_deg"] / deg_per_ohm),
-                },
-                out / "telemetry_resistance.png",
-                f"{name}: load resistance",
-                shade=spans,
-            ),
-            plots.plot_power(
-                {"harvested": _finite_series(t, np.abs(d["current_a"]), power)},
-                out / "telemetry_power.png",
-                f"{name}: current and power",
-                shade=spans,
-            ),
-        ]
-        if h1 is not None:
-            tr = report["transmissibility"]
-            files.append(
-                plots.plot_transmissibility(
-                    {"seat/floor (H1)": (np.array(tr["f_hz"]), np.array(tr["T"]))},
-                    out / "telemetry_transmissibility.png",
-                    f"{name}: transmissibility",
-                )
-            )
-        report["plots"] = [str(f) for f in files]
     return report
+
+
+def _transmissibility(g: _Grid, seg: Segments, p: TelemetryParams) -> dict[str, Any] | None:
+    """H1 seat/floor transmissibility from the longest healthy segment, when it is long enough."""
+    a, b = max(seg.used, key=lambda s: s[1] - s[0])
+    if (b - a) * g.dt < p.h1_min_s:
+        return None
+    h1 = h1_transmissibility(g.base[a:b], g.seat[a:b], g.fs, resolution_hz=p.h1_resolution_hz)
+    lo, hi = p.h1_band_hz
+    band = (h1.freq_hz >= lo) & (h1.freq_hz <= min(hi, g.fs / 2))
+    return {
+        "method": f"H1 = S_xy / S_xx, {p.h1_resolution_hz:g} Hz bins, longest healthy "
+        f"segment ({g.tgrid[a]:.2f} to {g.tgrid[b - 1] + g.dt:.2f} s)",
+        "f_hz": h1.freq_hz[band].tolist(),
+        "T": h1.magnitude[band].tolist(),
+        "coherence": None if h1.coherence is None else h1.coherence[band].tolist(),
+    }
+
+
+def _plots(
+    path: str | Path,
+    out: Path,
+    g: _Grid,
+    seg: Segments,
+    spans: list[tuple[float, float]],
+    report: Mapping[str, Any],
+    deg_per_ohm: float,
+    title: str | None,
+) -> list[str]:
+    """The plot set (acceleration, resistance, power, and transmissibility when there is one)
+    with the excluded spans shaded; the paths written."""
+    from regenctl.studies.evaluation import plots
+
+    d, t = g.d, g.t
+    name = title or f"telemetry {Path(path).name}"
+    if spans:
+        name += f"\n{report['segments']['excluded_s']:.2f} s excluded (unhealthy)"
+    shown = np.zeros(g.n, dtype=bool)
+    for s0, s1 in seg.used:
+        shown[s0:s1] = True
+    seat, base = np.where(shown, g.seat, math.nan), np.where(shown, g.base, math.nan)
+    files = [
+        plots.plot_acceleration(
+            {"floor": _finite_series(g.tgrid, base), "seat": _finite_series(g.tgrid, seat)},
+            out / "telemetry_acceleration.png",
+            f"{name}: seat and floor acceleration",
+            shade=spans,
+        ),
+        plots.plot_resistance(
+            {
+                "wanted": _finite_series(t, d["re_cmd_ohm"]),
+                "commanded": _finite_series(t, d["angle_cmd_deg"] / deg_per_ohm),
+                "measured": _finite_series(t, d["angle_meas_deg"] / deg_per_ohm),
+            },
+            out / "telemetry_resistance.png",
+            f"{name}: load resistance",
+            shade=spans,
+        ),
+        plots.plot_power(
+            {"harvested": _finite_series(t, np.abs(d["current_a"]), d["power_w"])},
+            out / "telemetry_power.png",
+            f"{name}: current and power",
+            shade=spans,
+        ),
+    ]
+    tr = report.get("transmissibility")
+    if tr is not None:
+        files.append(
+            plots.plot_transmissibility(
+                {"seat/floor (H1)": (np.array(tr["f_hz"]), np.array(tr["T"]))},
+                out / "telemetry_transmissibility.png",
+                f"{name}: transmissibility",
+            )
+        )
+    return [str(f) for f in files]
 
 
 def _counts(counts: Mapping[str, int]) -> str:
