@@ -590,15 +590,8 @@ def evaluate(
     Raises:
         ValueError: an unknown controller form, a repeated controller, or none.
     """
-    from regenctl.runtime.control.laws import parse_controller
-
     p = params or CompareParams()
-    names = list(controllers)
-    if not names:
-        raise ValueError("no controllers to compare")
-    if len(set(names)) != len(names):
-        raise ValueError(f"controllers repeat: {names}")
-    specs = {c: (None if c == BEST_FIXED else parse_controller(c).spec()) for c in names}
+    names, specs = _checked_controllers(controllers)
     settle = default_settle_s(excitation, p) if settle_s is None else float(settle_s)
     if settle < 0:
         raise ValueError(f"settle_s must be >= 0, got {settle}")
@@ -606,61 +599,11 @@ def evaluate(
     if not duration > 0:
         raise ValueError(f"duration must be positive, got {duration}")
     want_h1 = excitation.kind == "random" and dwells_hz is None
-    total = [0]
-
-    def run(controller: str, spec: str, keep: bool) -> Run:
-        r = simulate_run(
-            cfg,
-            excitation,
-            controller,
-            spec,
-            duration,
-            settle,
-            p,
-            keep_traces=keep,
-            h1=want_h1 and keep,
-        )
-        total[0] += 1
-        m = r.metrics
-        _say(
-            progress,
-            f"[{total[0]}] {controller} ({spec}): FW-RMS {m['fw_rms']:.4f} m/s^2, "
-            f"VDV {m['vdv']:.3f}, power RMS {m['power_rms_w']:.2f} W "
-            f"({m['wall_s']:.1f} s)",
-        )
-        return r
-
-    runs: dict[str, Run] = {}
-    for c in names:
-        if c != BEST_FIXED:
-            runs[c] = run(c, specs[c], keep=True)  # type: ignore[arg-type]
-    best: BestFixed | None = None
+    runner = _Runner(cfg, excitation, duration, settle, p, want_h1, progress)
+    runs = {c: runner.run(c, specs[c], keep=True) for c in names if c != BEST_FIXED}
+    best = None
     if BEST_FIXED in names:
-        known = {
-            parse_controller(r.law).fixed_re_ohm: (c, r.metrics["fw_rms"])
-            for c, r in runs.items()
-            if parse_controller(r.law).fixed_re_ohm is not None
-        }
-        reused: list[str] = []
-
-        def objective(re: float) -> float:
-            if re in known:  # find_best_fixed evaluates each resistance once
-                reused.append(known[re][0])
-                return known[re][1]
-            r = run(BEST_FIXED, f"fixed:{re!r}", keep=False)
-            return r.metrics["fw_rms"]
-
-        lo, hi = _rheostat_range(cfg)
-        before = total[0]
-        best = find_best_fixed(objective, lo, hi, p)
-        best.search_simulations = best.simulations = total[0] - before
-        best.reused_from = reused
-        same = [r for r in runs.values() if parse_controller(r.law).fixed_re_ohm == best.re_ohm]
-        if same:
-            runs[BEST_FIXED] = dataclasses.replace(same[0], controller=BEST_FIXED)
-        else:
-            runs[BEST_FIXED] = run(BEST_FIXED, f"fixed:{best.re_ohm!r}", keep=True)
-            best.simulations += 1
+        best, runs[BEST_FIXED] = _best_fixed_run(cfg, runs, runner, p)
     runs = {c: runs[c] for c in names}
     floors = {round(r.metrics["floor_fw_rms"], 9) for r in runs.values()}
     if len(floors) != 1:
@@ -689,6 +632,93 @@ def evaluate(
             f"H1 = S_xy / S_xx from the random runs, {p.h1_resolution_hz:g} Hz bins"
         )
     return result
+
+
+def _checked_controllers(controllers: Sequence[str]) -> tuple[list[str], dict[str, str | None]]:
+    """The names in order and each one's law in canonical form (None for best-fixed)."""
+    from regenctl.runtime.control.laws import parse_controller
+
+    names = list(controllers)
+    if not names:
+        raise ValueError("no controllers to compare")
+    if len(set(names)) != len(names):
+        raise ValueError(f"controllers repeat: {names}")
+    return names, {c: (None if c == BEST_FIXED else parse_controller(c).spec()) for c in names}
+
+
+class _Runner:
+    """One comparison's simulations (:func:`simulate_run`), counted and reported one line
+    each."""
+
+    def __init__(
+        self,
+        cfg: Any,
+        excitation: ExcitationParams,
+        duration_s: float,
+        settle_s: float,
+        params: CompareParams,
+        want_h1: bool,
+        progress: Progress,
+    ) -> None:
+        self.cfg, self.excitation, self.params = cfg, excitation, params
+        self.duration_s, self.settle_s = duration_s, settle_s
+        self.want_h1, self.progress = want_h1, progress
+        self.count = 0
+
+    def run(self, controller: str, spec: str | None, keep: bool) -> Run:
+        r = simulate_run(
+            self.cfg,
+            self.excitation,
+            controller,
+            spec,  # type: ignore[arg-type]
+            self.duration_s,
+            self.settle_s,
+            self.params,
+            keep_traces=keep,
+            h1=self.want_h1 and keep,
+        )
+        self.count += 1
+        m = r.metrics
+        _say(
+            self.progress,
+            f"[{self.count}] {controller} ({spec}): FW-RMS {m['fw_rms']:.4f} m/s^2, "
+            f"VDV {m['vdv']:.3f}, power RMS {m['power_rms_w']:.2f} W "
+            f"({m['wall_s']:.1f} s)",
+        )
+        return r
+
+
+def _best_fixed_run(
+    cfg: Any, runs: Mapping[str, Run], runner: _Runner, p: CompareParams
+) -> tuple[BestFixed, Run]:
+    """The best fixed resistance (:func:`find_best_fixed`) and its run; a fixed law already
+    among ``runs`` is reused, not simulated again."""
+    from regenctl.runtime.control.laws import parse_controller
+
+    known = {
+        parse_controller(r.law).fixed_re_ohm: (c, r.metrics["fw_rms"])
+        for c, r in runs.items()
+        if parse_controller(r.law).fixed_re_ohm is not None
+    }
+    reused: list[str] = []
+
+    def objective(re: float) -> float:
+        if re in known:  # find_best_fixed evaluates each resistance once
+            reused.append(known[re][0])
+            return known[re][1]
+        return runner.run(BEST_FIXED, f"fixed:{re!r}", keep=False).metrics["fw_rms"]
+
+    lo, hi = _rheostat_range(cfg)
+    before = runner.count
+    best = find_best_fixed(objective, lo, hi, p)
+    best.search_simulations = best.simulations = runner.count - before
+    best.reused_from = reused
+    same = [r for r in runs.values() if parse_controller(r.law).fixed_re_ohm == best.re_ohm]
+    if same:
+        return best, dataclasses.replace(same[0], controller=BEST_FIXED)
+    run = runner.run(BEST_FIXED, f"fixed:{best.re_ohm!r}", keep=True)
+    best.simulations += 1
+    return best, run
 
 
 def dwell_curves(
