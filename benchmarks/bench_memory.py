@@ -10,11 +10,17 @@ resident set (``ru_maxrss``) after the run, with the wall time. Modes:
              ``evaluate`` still does per run): the growth streaming removes, ~150 kB per s.
   evaluate   one controller's run as ``regenctl evaluate`` does it (``compare.simulate_run``
              with H1): the evaluated window streams into a WindowAccumulator.
+  comparison the whole ``regenctl evaluate`` (``compare.evaluate`` of ``--controllers``, default
+             the command's own list, best-fixed search included) without ``--plots``: no
+             plot traces kept.
+  plots      the same with ``--plots``: each controller's decimated traces kept (600 s at
+             250 Hz, about 10 MB each).
   daemon     the daemon's loop (stats line and fault log on, telemetry CSV written, event log
              to a file) on a virtual clock, so a day of operation takes minutes.
 
 Usage: .venv/bin/python benchmarks/bench_memory.py [--durations 60,600,1800]
        [--modes simulate,kept,daemon] [--day]     (--day adds a 86400 s daemon point)
+       [--controllers hinf,fixed:0,...]           (the comparison and plots modes)
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 CHILD = r"""
 import json, os, resource, sys, time
-mode, duration, tmp = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+mode, duration, tmp, controllers = sys.argv[1], float(sys.argv[2]), sys.argv[3], sys.argv[5]
 from regenctl.runtime import app
 from regenctl.runtime.config import load_config
 cfg = load_config(os.path.join(sys.argv[4], "config", "sim.yaml"))
@@ -45,6 +51,11 @@ elif mode == "evaluate":
     from regenctl.studies.evaluation import compare
     run = compare.simulate_run(cfg, cfg.hal.sim.excitation, "hinf", "hinf", duration, 5.0, h1=True)
     extra = {"fw_rms": round(run.metrics["fw_rms"], 6)}
+elif mode in ("comparison", "plots"):
+    from regenctl.studies.evaluation import compare, report
+    names = report.parse_controllers(controllers or None)
+    c = compare.evaluate(cfg, cfg.hal.sim.excitation, names, duration, traces=mode == "plots")
+    extra = {"runs": len(c.runs), "best_fixed": c.best_fixed.simulations if c.best_fixed else 0}
 else:
     from hal.base import VirtualClock
     from regenctl.runtime.log import configure, shutdown
@@ -64,10 +75,10 @@ print(json.dumps({"peak_rss_mb": round(peak, 1), "wall_s": round(wall, 1), **ext
 """
 
 
-def point(mode: str, duration: float) -> dict:
+def point(mode: str, duration: float, controllers: str = "") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = subprocess.run(
-            [sys.executable, "-c", CHILD, mode, str(duration), tmp, ROOT],
+            [sys.executable, "-c", CHILD, mode, str(duration), tmp, ROOT, controllers],
             capture_output=True,
             text=True,
             check=True,
@@ -81,6 +92,9 @@ def main() -> None:
     ap.add_argument("--durations", default="60,600,1800", help="simulated seconds, comma list")
     ap.add_argument("--modes", default="simulate,kept,evaluate,daemon")
     ap.add_argument("--day", action="store_true", help="add a 86400 s point for the daemon")
+    ap.add_argument(
+        "--controllers", default="", help="comparison/plots modes (default: evaluate's own)"
+    )
     args = ap.parse_args()
     durations = [float(x) for x in args.durations.split(",")]
     print("| mode | simulated s | peak RSS MB | wall s | notes |")
@@ -88,7 +102,7 @@ def main() -> None:
     for mode in args.modes.split(","):
         ds = durations + ([86400.0] if args.day and mode == "daemon" else [])
         for d in ds:
-            r = point(mode, d)
+            r = point(mode, d, args.controllers)
             notes = ", ".join(
                 f"{k}={v}" for k, v in r.items() if k not in ("peak_rss_mb", "wall_s")
             )

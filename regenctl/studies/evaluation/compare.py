@@ -564,6 +564,7 @@ def evaluate(
     dwells_hz: Sequence[float] | None = None,
     params: CompareParams | None = None,
     title: str | None = None,
+    traces: bool = True,
 ) -> Comparison:
     """Run every controller on the same seeded excitation and compare them (Tables 3 and 4).
 
@@ -583,6 +584,9 @@ def evaluate(
             the H1 estimate from each run itself.
         params: comparison settings.
         title: scenario title; default :func:`describe_excitation`.
+        traces: keep each run's decimated traces for the plots
+            (:func:`~regenctl.studies.evaluation.plots.write_comparison_plots`): about 10 MB per
+            controller (600 s at 250 Hz); leave them out when nothing is plotted.
 
     The comfort bound as one more run: :func:`regenctl.studies.bound.optimum.evaluate_with_bound`
     (the bound builds on this module, not the other way round).
@@ -600,10 +604,10 @@ def evaluate(
         raise ValueError(f"duration must be positive, got {duration}")
     want_h1 = excitation.kind == "random" and dwells_hz is None
     runner = _Runner(cfg, excitation, duration, settle, p, want_h1, progress)
-    runs = {c: runner.run(c, specs[c], keep=True) for c in names if c != BEST_FIXED}
+    runs = {c: runner.run(c, specs[c], True, traces) for c in names if c != BEST_FIXED}
     best = None
     if BEST_FIXED in names:
-        best, runs[BEST_FIXED] = _best_fixed_run(cfg, runs, runner, p)
+        best, runs[BEST_FIXED] = _best_fixed_run(cfg, runs, runner, p, traces)
     runs = {c: runs[c] for c in names}
     floors = {round(r.metrics["floor_fw_rms"], 9) for r in runs.values()}
     if len(floors) != 1:
@@ -665,7 +669,9 @@ class _Runner:
         self.want_h1, self.progress = want_h1, progress
         self.count = 0
 
-    def run(self, controller: str, spec: str | None, keep: bool) -> Run:
+    def run(self, controller: str, spec: str | None, keep: bool, traces: bool = True) -> Run:
+        """One simulation; ``keep``: a run of the table (its H1 when wanted, its traces when
+        ``traces``), else a search step (figures only)."""
         r = simulate_run(
             self.cfg,
             self.excitation,
@@ -674,7 +680,7 @@ class _Runner:
             self.duration_s,
             self.settle_s,
             self.params,
-            keep_traces=keep,
+            keep_traces=keep and traces,
             h1=self.want_h1 and keep,
         )
         self.count += 1
@@ -689,7 +695,7 @@ class _Runner:
 
 
 def _best_fixed_run(
-    cfg: Any, runs: Mapping[str, Run], runner: _Runner, p: CompareParams
+    cfg: Any, runs: Mapping[str, Run], runner: _Runner, p: CompareParams, traces: bool
 ) -> tuple[BestFixed, Run]:
     """The best fixed resistance (:func:`find_best_fixed`) and its run; a fixed law already
     among ``runs`` is reused, not simulated again."""
@@ -716,7 +722,7 @@ def _best_fixed_run(
     same = [r for r in runs.values() if parse_controller(r.law).fixed_re_ohm == best.re_ohm]
     if same:
         return best, dataclasses.replace(same[0], controller=BEST_FIXED)
-    run = runner.run(BEST_FIXED, f"fixed:{best.re_ohm!r}", keep=True)
+    run = runner.run(BEST_FIXED, f"fixed:{best.re_ohm!r}", True, traces)
     best.simulations += 1
     return best, run
 

@@ -73,14 +73,18 @@ def test_best_fixed_is_no_worse_than_any_resistance_it_tried(
 def test_same_seed_gives_the_same_numbers_and_another_seed_does_not(
     comparison: compare.Comparison,
 ) -> None:
-    again = compare.evaluate(
-        _cfg(), SHORT_RANDOM, ["hinf", "fixed:0"], duration_s=12.0, settle_s=2.0
+    again = compare.evaluate(  # without the plot traces (regenctl evaluate without --plots)
+        _cfg(), SHORT_RANDOM, ["hinf", "fixed:0"], duration_s=12.0, settle_s=2.0, traces=False
     )
     for c in ("hinf", "fixed:0"):
         a, b = comparison.runs[c].metrics, again.runs[c].metrics
         assert {k: v for k, v in a.items() if k != "wall_s"} == {
             k: v for k, v in b.items() if k != "wall_s"
         }
+        assert again.runs[c].traces is None and comparison.runs[c].traces is not None
+        assert again.transmissibility[c].magnitude.tolist() == (
+            comparison.transmissibility[c].magnitude.tolist()
+        )
     other = compare.evaluate(
         _cfg(seed=compare.STANDARD_SEED + 1), SHORT_RANDOM, ["fixed:0"], 12.0, settle_s=2.0
     )
