@@ -89,7 +89,13 @@ def run(args: argparse.Namespace) -> int:
     result = common.parsed(
         "--controllers",
         lambda c: evaluate(
-            cfg, exc, c, args.duration, progress=common.progress(), dwells_hz=dwells
+            cfg,
+            exc,
+            c,
+            args.duration,
+            progress=common.progress(),
+            dwells_hz=dwells,
+            traces=bool(args.plots),  # ~10 MB a controller, for the plots only
         ),
         controllers,
     )
