@@ -324,6 +324,8 @@ class Controller:
         est.update_sample(sample)
         seed = self._seed(sample)
         law = self._law
+        if law.observes_sample:
+            law.observe(sample)
         fixed = law.fixed_re_ohm
         m = self.model
         if fixed is not None:
@@ -378,4 +380,6 @@ class Controller:
             self.estimator.coast()
         else:
             self.estimator.update_sample(sample)
+            if self._law.observes_sample:
+                self._law.observe(sample)
         return self._finish(self.fail_safe_ohm, _FAIL_SAFE, _NAN, self._seed(sample))

@@ -47,6 +47,13 @@ class Law(abc.ABC):
     #: (``resistance(x1, x2, h_dot, re_now_ohm, step_ohm)``, :class:`~regenctl.runtime.control.lq.
     #: PlannedLQLaw`); the controller then skips the force mapping.
     plans_resistance: bool = False
+    #: True for a law that reads more of the sample than the estimate (a preview channel, say):
+    #: the controller hands it every sample with :meth:`observe` before asking it for the
+    #: cycle's force or resistance (also on a fail-safe cycle, so its state stays current).
+    observes_sample: bool = False
+
+    def observe(self, sample: Any) -> None:  # noqa: B027 (a hook, for observes_sample laws)
+        """Take this cycle's :class:`hal.base.Sample` (only when :attr:`observes_sample`)."""
 
     def reset(self) -> None:  # noqa: B027 (a hook: stateless laws have nothing to forget)
         """Forget any internal state (a law with a filter, e.g. LQ, clears it). The controller

@@ -323,3 +323,33 @@ def test_hinf_controller_beats_the_soft_seat_at_resonance_on_the_simulated_seat(
     assert hinf < 0.8 * soft  # about 0.87 against 1.32 m/s^2
     assert int(Branch.FAIL_SAFE) not in branches
     assert {int(Branch.SOFT_LIMIT), int(Branch.HARD_LIMIT), int(Branch.SOLVED)} <= branches
+
+
+def test_a_law_that_observes_the_sample_sees_every_one_before_its_force() -> None:
+    """The seam for a law that reads more than the estimate (a preview channel, issue 16)."""
+
+    class Observer(HInfinityLaw):
+        __slots__ = ("seen",)
+        observes_sample = True
+
+        def __init__(self) -> None:
+            super().__init__()
+            object.__setattr__(self, "seen", [])
+
+        def observe(self, sample) -> None:
+            self.seen.append(("observe", sample.t_s))
+
+        def force(self, x1_m, x2_mps, h_dot_mps):
+            self.seen.append(("force", None))
+            return super().force(x1_m, x2_mps, h_dot_mps)
+
+    law = Observer()
+    c = make(law)
+    samples = list(sine_samples(20))
+    for k, s in enumerate(samples):
+        c.fail_safe(s) if k == 10 else c.step(s)
+    observed = [t for what, t in law.seen if what == "observe"]
+    assert observed == [s.t_s for s in samples]  # every sample, the fail-safe cycle's too
+    first_force = next(i for i, (what, _t) in enumerate(law.seen) if what == "force")
+    assert law.seen[first_force - 1][0] == "observe"
+    assert not HInfinityLaw().observes_sample
