@@ -258,6 +258,6 @@ def write_keys(path: str | os.PathLike[str], keys: Mapping[str, Any]) -> str:
                     d.unlink(tmp)
     except files.FileRefused as exc:  # refused on disk: a link, a FIFO, an unsafe directory
         raise ConfigWriteError(str(exc)) from None
-    except PermissionError as exc:
-        raise ConfigWriteError(f"{source}: {exc.strerror}") from None
+    except OSError as exc:  # what the OS refused: permissions, a full disk, ...
+        raise ConfigWriteError(f"{source}: {exc.strerror or exc}") from None
     return new

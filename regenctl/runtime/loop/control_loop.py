@@ -194,11 +194,13 @@ class ControlLoop:
     def apply(self, change: LiveChange) -> None:
         """Hand ``change`` to the loop: the one path for a live change (see :class:`LiveChange`).
 
-        Safe from any thread. The loop thread takes it at the next cycle boundary and applies it
-        there, whole, before that cycle starts; then calls ``change.done(loop)``. A second change
-        handed in before the boundary replaces the first (a caller passes the whole new live
-        state, not a delta of a delta), whose ``failed(loop, "superseded")`` is called here, in
-        the caller's thread. A change handed in while no run is going on waits for the next
+        Safe from any thread, but not from a signal handler (it takes a lock the loop thread may
+        hold: a handler sets a flag for a thread that calls this). The loop thread takes the
+        change at the next cycle boundary and applies it there, whole, before that cycle starts;
+        then calls ``change.done(loop)``. A second change handed in before the boundary replaces
+        the first (a caller passes the whole new live state, not a delta of a delta), whose
+        ``failed(loop, "superseded")`` is called here, in the caller's thread. A change handed
+        in while no run is going on waits for the next
         :meth:`run`.
         """
         with self._mailbox:
