@@ -4,10 +4,10 @@ A law lives in one module of this package (``hinf``, ``skyhook``, ``fixed``, ``l
 :class:`~regenctl.runtime.control.laws.base.Law` itself and its
 :class:`~regenctl.runtime.control.laws.base.LawKind` (``LAW``, or ``LAWS`` for several): name,
 command-line forms, parameters with their units, bounds and config keys, how it is built, and
-``regenctl tune``'s box. Every module here is found by itself (:func:`kinds`), so adding a law
-is adding a module (and its tests); a law outside the project registers through the
-``regenctl.laws`` entry-point group (``name = "module:LAW"``) or :func:`register`, before the
-config is first loaded.
+``regenctl tune``'s box. Every module here is found by itself (:func:`kinds`: a listing of
+this package, no scan of the installed distributions), so adding a law is adding a module (and
+its tests); a law kept outside the project is handed to :func:`register` before the config is
+first loaded.
 
 What reads the registry:
 
@@ -62,7 +62,6 @@ __all__ = [
     "register",
 ]
 
-ENTRY_POINT_GROUP = "regenctl.laws"
 #: Modules of this package that declare no law.
 _NOT_LAWS = frozenset({"base"})
 
@@ -71,7 +70,7 @@ _sealed = False
 
 
 def _found() -> dict[str, LawKind]:
-    """The laws of this package's modules, then those of the entry-point group."""
+    """The laws of this package's modules."""
     found: dict[str, LawKind] = {}
 
     def add(kind: Any, where: str) -> None:
@@ -89,12 +88,6 @@ def _found() -> dict[str, LawKind]:
         for k in declared:
             if k is not None:
                 add(k, module.__name__)
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        loaded = ep.load()
-        for k in loaded if isinstance(loaded, (tuple, list)) else (loaded,):
-            add(k, f"entry point {ep.name} ({ep.value})")
     return found
 
 
@@ -130,7 +123,7 @@ def register(new: LawKind) -> None:
     if _sealed:
         raise RuntimeError(
             f"law {new.name!r} registered after the config schema was made: register laws "
-            "before regenctl.runtime.config is imported (or use the regenctl.laws entry points)"
+            "before regenctl.runtime.config is imported"
         )
     if new.name in kinds():
         raise ValueError(f"a law named {new.name!r} exists")

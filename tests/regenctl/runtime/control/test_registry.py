@@ -115,7 +115,7 @@ def test_a_declaration_that_names_a_missing_field_is_refused():
         )
 
 
-# --- a law added in one module: a plug-in, through the regenctl.laws entry points -------------
+# --- a law added in one module, handed to the registry before the config loads ---------------
 EXAMPLE = '''
 """An example law in one module: a damper u = -c h' (what a passive damper of c N s/m gives)."""
 
@@ -157,11 +157,14 @@ LAW = LawKind(
 '''
 
 CHECKS = """
-import json, sys
+import contextlib, io, json, sys
+import example_law  # one module: the law and its declaration
+from regenctl.runtime.control import laws
+
+laws.register(example_law.LAW)  # before the config is loaded, as a plug-in does
 from hal.params import ConfigError, live_keys, render
 from regenctl.runtime import app
 from regenctl.runtime.config import load_config
-from regenctl.runtime.control import laws
 
 out = {"names": list(laws.names()), "help": laws.help_text()}
 cfg = load_config(sys.argv[1])
@@ -187,21 +190,23 @@ from regenctl.studies import tune
 
 out["tune"] = [tune.spaces()["damper"], tune.law_spec("damper", {"c": 700.0})]
 out["tune_keys"] = tune.config_keys_for("damper", {"c": 700.0})
-from regenctl.cli import build_parser
+from regenctl.cli import build_parser, main
 
 sub = build_parser(["simulate"])._subparsers._group_actions[0].choices["simulate"]
 out["simulate_help"] = sub.format_help()
 out["tune_law"] = build_parser(["tune"]).parse_args(["tune", "--law", "damper"]).law
+out["cli"] = []
+for extra in ([], ["--controller", "damper:500"]):  # the command line, end to end
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["simulate", "--config", sys.argv[1], *extra, "--duration", "0.2", "--json"])
+    out["cli"].append([code, json.loads(printed.getvalue())["controller"]])
 print(json.dumps(out))
 """
 
 
 def test_a_law_added_in_one_module_reaches_config_forms_app_and_simulation(tmp_path):
     (tmp_path / "example_law.py").write_text(textwrap.dedent(EXAMPLE))
-    dist = tmp_path / "example_law-0.0.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: example-law\nVersion: 0.0\n")
-    (dist / "entry_points.txt").write_text("[regenctl.laws]\ndamper = example_law:LAW\n")
     good = tmp_path / "good.yaml"
     good.write_text("control:\n  law: damper\n  damper_c_ns_m: 900\n")
     bad = tmp_path / "bad.yaml"
@@ -231,17 +236,4 @@ def test_a_law_added_in_one_module_reaches_config_forms_app_and_simulation(tmp_p
     assert out["tune_keys"] == {"control.law": "damper", "control.damper_c_ns_m": 700.0}
     assert "damper:<c N s/m>" in " ".join(out["simulate_help"].split())
     assert out["tune_law"] == "damper"
-    # and the command line end to end: the form on --controller, the config's law
-    cli = [sys.executable, "-m", "regenctl.cli", "simulate", "--config", str(good)]
-    for extra in ([], ["--controller", "damper:500"]):
-        res = subprocess.run(
-            [*cli, *extra, "--duration", "0.2", "--json"],
-            capture_output=True,
-            text=True,
-            env=env,
-            cwd=tmp_path,
-            timeout=300,
-        )
-        assert res.returncode == 0, res.stderr
-        doc = json.loads(res.stdout)
-        assert doc["controller"] == ("damper:500.0" if extra else "damper:900.0")
+    assert out["cli"] == [[0, "damper:900.0"], [0, "damper:500.0"]]
