@@ -6,8 +6,6 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
-
 from .conftest import ROOT
 
 #: What no light command needs: numerics, the JIT, the daemon's logger, the drivers, plots.
@@ -50,12 +48,6 @@ def test_check_config_of_a_vehicle_config_loads_no_driver_no_plant_no_plugin_sca
     assert _loaded(modules, *banned) == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="regenctl.runtime.control.lq (LQParams, part of the config schema) imports numpy at "
-    "its top; the law registry (issue 15, 'one place per law') moves the schema to a light "
-    "module: remove this mark then",
-)
 def test_check_config_does_not_import_numpy() -> None:
     assert _loaded(_imported_by(["check-config", "config/regenctl.yaml"]), "numpy") == []
 
