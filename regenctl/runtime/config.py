@@ -157,13 +157,8 @@ def _control_config() -> type:
     the mapping, each law's own parameters as the law declares them (flat, like
     ``control.gains``, or a section, like ``control.lq``; :mod:`regenctl.runtime.control.laws`),
     the fail-safe, and the model behind the mapping."""
-    flat, sections = laws.config_fields()
-    fields = [
-        (
-            "law",
-            str,
-            param("hinf", choices=laws.names(), live=True, doc=laws.law_doc()),
-        ),
+    head = [
+        ("law", str, param("hinf", choices=laws.names(), live=True, doc=laws.law_doc())),
         (
             "mapping",
             str,
@@ -174,21 +169,20 @@ def _control_config() -> type:
                 "or paper (Eq. 23 as written)",
             ),
         ),
-        *flat,
-        (
-            "fail_safe_ohm",
-            float,
-            param(
-                5.0,
-                unit="Ohm",
-                lo=0.0,
-                hi=50.0,
-                live=True,
-                doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio "
-                "~0.35)",
-            ),
+    ]
+    fail_safe = (
+        "fail_safe_ohm",
+        float,
+        param(
+            5.0,
+            unit="Ohm",
+            lo=0.0,
+            hi=50.0,
+            live=True,
+            doc="resistance commanded on any fault (5 Ohm: about 450 N s/m, damping ratio ~0.35)",
         ),
-        *sections,
+    )
+    tail = [
         ("rheostat", RheostatConfig, section(RheostatConfig, doc="rheostat limits")),
         ("end_stop", EndStopParams, section(EndStopParams, doc="end-stop protection")),
         (
@@ -198,6 +192,9 @@ def _control_config() -> type:
         ),
         ("estimator", EstimatorParams, section(EstimatorParams, doc="state estimator")),
     ]
+    own = frozenset(name for name, _type, _field in (*head, fail_safe, *tail))
+    flat, sections = laws.config_fields(reserved=own)  # in the order check-config prints them
+    fields = [*head, *flat, fail_safe, *sections, *tail]
     cls = dataclasses.make_dataclass(
         "ControlConfig",
         fields,

@@ -120,6 +120,8 @@ def register(new: LawKind) -> None:
         RuntimeError: the config's schema was already made (its keys would lack the law's).
         ValueError: a law of that name exists.
     """
+    if not isinstance(new, LawKind):
+        raise TypeError(f"expected a LawKind, got {type(new).__name__}")
     if _sealed:
         raise RuntimeError(
             f"law {new.name!r} registered after the config schema was made: register laws "
@@ -132,12 +134,15 @@ def register(new: LawKind) -> None:
 
 
 # -- the config ------------------------------------------------------------------------------
-def config_fields() -> tuple[list[tuple[str, Any, Any]], list[tuple[str, Any, Any]]]:
+def config_fields(
+    reserved: frozenset[str] = frozenset(),
+) -> tuple[list[tuple[str, Any, Any]], list[tuple[str, Any, Any]]]:
     """The laws' parameters as ``control`` keys, for ``dataclasses.make_dataclass``: (flat keys,
     sections), each a list of ``(name, type, field)``. Seals the registry (:func:`register`).
 
     Raises:
-        ValueError: two laws declare the same key, or one section with different classes.
+        ValueError: two laws declare the same key, one section with different classes, or a
+            key in ``reserved`` (the controller's own keys: ``law``, ``fail_safe_ohm``, ...).
     """
     global _sealed
     _sealed = True
@@ -145,6 +150,12 @@ def config_fields() -> tuple[list[tuple[str, Any, Any]], list[tuple[str, Any, An
     sections: dict[str, tuple[str, Any, Any]] = {}
     owner: dict[str, str] = {}
     for k in kinds().values():
+        names = [k.section] if k.section else [f.name for f in dataclasses.fields(k.params)]
+        taken = [n for n in names if n in reserved]
+        if taken:
+            raise ValueError(
+                f"law {k.name!r} declares control.{taken[0]}, a key of the controller itself"
+            )
         if k.section:
             have = sections.get(k.section)
             if have is not None and have[1] is not k.params:

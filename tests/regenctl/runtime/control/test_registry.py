@@ -237,3 +237,26 @@ def test_a_law_added_in_one_module_reaches_config_forms_app_and_simulation(tmp_p
     assert "damper:<c N s/m>" in " ".join(out["simulate_help"].split())
     assert out["tune_law"] == "damper"
     assert out["cli"] == [[0, "damper:900.0"], [0, "damper:500.0"]]
+
+
+def test_a_law_cannot_take_a_key_of_the_controller_itself_or_another_laws():
+    from regenctl.runtime.control.laws.base import LawKind as Kind
+
+    @dataclasses.dataclass(frozen=True)
+    class P:
+        fail_safe_ohm: float = 1.0
+
+    sneaky = Kind(
+        "sneaky", "", ("sneaky",), P, lambda p, m, t: None, (SpecKey("c", "fail_safe_ohm"),)
+    )
+    saved = dict(laws.kinds())
+    try:
+        laws._kinds = {**saved, "sneaky": sneaky}
+        with pytest.raises(ValueError, match=r"control\.fail_safe_ohm, a key of the controller"):
+            laws.config_fields(reserved=frozenset({"fail_safe_ohm"}))
+        twin = dataclasses.replace(laws.kind("hinf"), name="twin")
+        laws._kinds = {**saved, "twin": twin}
+        with pytest.raises(ValueError, match=r"both declare control\.gains"):
+            laws.config_fields()
+    finally:
+        laws._kinds = saved
