@@ -594,8 +594,9 @@ def test_a_removed_lock_file_is_taken_again(tmp_path):
     try:
         (tmp_path / "run.csv.lock").unlink()
         w.record(_row(0))
-        _wait(lambda: (tmp_path / "run.csv.lock").exists())
-        assert (tmp_path / "run.csv.lock").read_text().strip() == str(os.getpid())
+        lock = tmp_path / "run.csv.lock"
+        # the writer creates the lock, then writes its PID into it: wait for the PID, not the name
+        _wait(lambda: lock.exists() and lock.read_text().strip() == str(os.getpid()))
         with pytest.raises(TelemetryBusy):
             TelemetryWriter(TelemetryConfig(), path).open()
     finally:
