@@ -475,21 +475,36 @@ def split(path: str | os.PathLike[str]) -> tuple[str, str]:
 
 # --- bounded reading -------------------------------------------------------------------------
 class _Bounded(io.RawIOBase):
-    """A descriptor read at most ``limit`` bytes far (a file growing while read is refused)."""
+    """A descriptor read at most ``limit`` bytes far (a file growing while read is refused).
+
+    Seekable, for the readers of indexed formats (MDF4, MCAP) that jump to a summary at the end:
+    the bound is on the offset read up to, so a sequential read sees exactly ``limit`` bytes and
+    a seek changes nothing of it."""
 
     def __init__(self, fd: int, limit: int, path: str) -> None:
         self._fd = fd
-        self._left = limit
         self._limit = limit
         self._path = path
 
     def readable(self) -> bool:
         return True
 
+    def seekable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return os.lseek(self._fd, offset, whence)
+
+    def tell(self) -> int:
+        return os.lseek(self._fd, 0, os.SEEK_CUR)
+
     def readinto(self, b) -> int:  # type: ignore[override]
-        n = os.readv(self._fd, [memoryview(b)[: max(1, min(len(b), self._left + 1))]])
-        self._left -= n
-        if self._left < 0:
+        left = self._limit - self.tell()
+        n = os.readv(self._fd, [memoryview(b)[: max(1, min(len(b), left + 1))]])
+        if n > left:
             raise FileRefused(
                 errno.EFBIG, f"more than the {self._limit} bytes read at once", self._path
             )

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from typing import BinaryIO
 
 import numpy as np
 
@@ -42,6 +44,24 @@ def _warn_on_stderr(text: str) -> None:
     import sys
 
     print(f"warning: {text}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def open_record(path: str | os.PathLike[str], what: str = "record") -> Iterator[BinaryIO]:
+    """``path`` open for reading (binary, seekable) through :func:`hal.open_regular`, the
+    project's one bounded reader: a regular file of at most
+    :data:`MAX_READ_BYTES`, checked on the descriptor it is
+    read from. :class:`TelemetryFileError` (``<path>: <what>``) otherwise."""
+    from hal.files import FileRefused, open_regular
+
+    try:
+        with open_regular(path, MAX_READ_BYTES, what) as f:
+            yield f
+    except FileRefused as exc:
+        reason = exc.strerror
+        if reason.startswith("not a regular file"):
+            reason = f"{what} is {reason}"
+        raise TelemetryFileError(f"{exc.filename}: {reason}") from None
 
 
 def read_telemetry(

@@ -27,12 +27,15 @@ such a file is written or read.
 from __future__ import annotations
 
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
 
-from regenctl.runtime.telemetry.reader import MAX_READ_BYTES, TelemetryFileError, check_telemetry
+from regenctl.runtime.telemetry.reader import (
+    TelemetryFileError,
+    check_telemetry,
+    open_record,
+)
 from regenctl.runtime.telemetry.schema import COLUMNS
 
 #: The formats ``regenctl export --to`` writes, with their file suffix.
@@ -55,24 +58,11 @@ def _need(module: str, what: str) -> None:
 
 
 def regular_file(path: str | os.PathLike[str], what: str = "file") -> int:
-    """Size of ``path`` after checking that it is a regular file of at most
-    :data:`~regenctl.runtime.telemetry.reader.MAX_READ_BYTES`; :class:`TelemetryFileError`
-    (``<path>: <what>``) otherwise."""
-    name = os.fspath(path)
-    try:
-        st = os.stat(name)
-    except FileNotFoundError:
-        raise TelemetryFileError(f"{name}: no such file") from None
-    except OSError as exc:
-        raise TelemetryFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO, socket or device"
-        raise TelemetryFileError(f"{name}: {what} is not a regular file ({kind})")
-    if st.st_size > MAX_READ_BYTES:
-        raise TelemetryFileError(
-            f"{name}: {st.st_size} bytes, more than the {MAX_READ_BYTES} read at once"
-        )
-    return st.st_size
+    """Size of ``path`` (bytes) after checking that it is a regular file of at most
+    :data:`~regenctl.runtime.telemetry.reader.MAX_READ_BYTES` (:func:`open_record`);
+    :class:`TelemetryFileError` (``<path>: <what>``) otherwise."""
+    with open_record(path, what) as f:
+        return os.fstat(f.fileno()).st_size
 
 
 def record_kind(path: str | os.PathLike[str]) -> str:
@@ -82,12 +72,8 @@ def record_kind(path: str | os.PathLike[str]) -> str:
     ``.mf4`` is an error, not a CSV); any other name is taken for what its content is.
     """
     name = os.fspath(path)
-    regular_file(name, "the record")
-    try:
-        with open(name, "rb") as f:
-            head = f.read(8)
-    except OSError as exc:
-        raise TelemetryFileError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    with open_record(name, "the record") as f:
+        head = f.read(8)
     found = next((k for k, magic in MAGIC.items() if head == magic), "csv")
     named = SUFFIXES.get(Path(name).suffix.lower())
     if named is not None and named != found:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from regenctl.runtime.records import messages as m
-from regenctl.runtime.telemetry.reader import TelemetryFileError
+from regenctl.runtime.telemetry.reader import TelemetryFileError, open_record
 from regenctl.runtime.telemetry.schema import COLUMNS
 
 #: Name of the MCAP metadata record that describes the source.
@@ -82,7 +82,7 @@ def read_mcap(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     table = np.empty((0, len(COLUMNS)))
     n = 0
     try:
-        with open(name, "rb") as f:
+        with open_record(name, "MCAP record") as f:
             reader = make_reader(f)
             summary = reader.get_summary()
             if summary is None:
@@ -143,7 +143,7 @@ def read_attachment(path: str | os.PathLike[str]) -> tuple[str, bytes] | None:
     """The first attachment of an MCAP file (its name and bytes), None when it has none."""
     from mcap.reader import make_reader
 
-    with open(path, "rb") as f:
+    with open_record(path, "MCAP record") as f:
         for att in make_reader(f).iter_attachments():
             return att.name, bytes(att.data)
     return None

@@ -27,7 +27,7 @@ import numpy as np
 
 from hal.base import CHANNELS
 from regenctl.runtime.records.messages import branch_name
-from regenctl.runtime.telemetry.reader import TelemetryFileError
+from regenctl.runtime.telemetry.reader import TelemetryFileError, open_record
 from regenctl.runtime.telemetry.schema import COLUMNS, DESCRIPTIONS, FAULT_NAMES, UNITS
 
 #: Name of the channel group that holds the telemetry.
@@ -133,37 +133,47 @@ def read_mf4(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     from asammdf import MDF
 
     name = os.fspath(path)
-    try:
-        mdf = MDF(name)
-    except Exception as exc:  # asammdf raises many kinds for a damaged file
-        raise TelemetryFileError(f"{name}: not a readable MDF file: {_why(exc)}") from None
-    try:
-        missing = [c for c in COLUMNS if c not in mdf.channels_db]
-        if missing:
-            raise TelemetryFileError(
-                f"{name}: not a regenctl telemetry record (missing channels: "
-                f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
-            )
-        out: dict[str, np.ndarray] = {}
-        for c in COLUMNS:
-            try:
-                sig = mdf.get(c, raw=True)
-            except Exception as exc:
-                raise TelemetryFileError(f"{name}: channel {c}: cannot read: {_why(exc)}") from None
-            samples = np.asarray(sig.samples)
-            if samples.ndim != 1 or samples.dtype.kind not in "iuf":
-                raise TelemetryFileError(f"{name}: channel {c}: not a numeric channel")
-            out[c] = samples.astype(np.float64)
-        return out
-    finally:
-        mdf.close()
+    with open_record(name, "MDF record") as f:
+        try:
+            mdf = MDF(f)
+        except Exception as exc:  # asammdf raises many kinds for a damaged file
+            raise TelemetryFileError(f"{name}: not a readable MDF file: {_why(exc)}") from None
+        try:
+            return _columns(mdf, name)
+        finally:
+            mdf.close()
+
+
+def _columns(mdf: Any, name: str) -> dict[str, np.ndarray]:
+    """Every column of :data:`COLUMNS` from the open MDF ``mdf`` (raw values, float64)."""
+    missing = [c for c in COLUMNS if c not in mdf.channels_db]
+    if missing:
+        raise TelemetryFileError(
+            f"{name}: not a regenctl telemetry record (missing channels: "
+            f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})"
+        )
+    out: dict[str, np.ndarray] = {}
+    for c in COLUMNS:
+        try:
+            sig = mdf.get(c, raw=True)
+        except Exception as exc:
+            raise TelemetryFileError(f"{name}: channel {c}: cannot read: {_why(exc)}") from None
+        samples = np.asarray(sig.samples)
+        if samples.ndim != 1 or samples.dtype.kind not in "iuf":
+            raise TelemetryFileError(f"{name}: channel {c}: not a numeric channel")
+        out[c] = samples.astype(np.float64)
+    return out
 
 
 def read_attachment(path: str | os.PathLike[str]) -> tuple[str, bytes] | None:
     """The first embedded attachment of an MDF4 file (its name and bytes), None when it has none."""
     from asammdf import MDF
 
-    mdf = MDF(os.fspath(path))
+    with open_record(path, "MDF record") as f:
+        return _first_attachment(MDF(f))
+
+
+def _first_attachment(mdf: Any) -> tuple[str, bytes] | None:
     try:
         if not mdf.attachments:
             return None
