@@ -183,6 +183,7 @@ def execute(
     duration_s: float | None,
     open_device: Callable[[Any], None] | None = None,
     devices: tuple[Any, ...] | None = None,
+    log: Any = None,
 ) -> LoopResult:
     """Open the HAL and telemetry, run the loop, close both (also on error); count rows.
 
@@ -191,7 +192,9 @@ def execute(
     (:meth:`ControlLoop.park`), once it was opened. ``open_device`` opens each device (the
     daemon's waits for a missing one). ``devices`` are what is opened and closed, each once
     (default: the loop's sensors and drive; a caller that wrapped them passes the devices
-    :func:`build_hal` gave).
+    :func:`build_hal` gave). With ``log``, the opened telemetry is logged (``telemetry_opened``:
+    its path, and ``previous_run``: where the run found at the path was rotated to, or None), so
+    the journal says where the run before a restart is.
     """
     if devices is None:
         devices = (loop.sensors, loop.rheostat)
@@ -199,6 +202,13 @@ def execute(
         try:
             if telemetry is not None:
                 telemetry.open()
+                if log is not None:
+                    prev = telemetry.previous_run
+                    log.info(
+                        "telemetry_opened",
+                        path=str(telemetry.path),
+                        previous_run=str(prev) if prev is not None else None,
+                    )
             result = loop.run(duration_s)
         finally:
             loop.park()
@@ -268,7 +278,7 @@ def run_realtime(
     for text in cfg.warnings():
         log.warning("config_warning", detail=text)
     with daemon.attached():
-        result = execute(loop, telemetry, duration_s, open_device=daemon.open_device)
+        result = execute(loop, telemetry, duration_s, open_device=daemon.open_device, log=log)
     if telemetry is not None and telemetry.error is not None:
         log.error("telemetry_error", error=str(telemetry.error))
     return result

@@ -93,6 +93,10 @@ def test_a_restart_keeps_the_run_before(tmp_path):
     rows_second = json.loads(second.stdout)["telemetry_rows"]
     assert len(read_telemetry(tmp_path / "run.1.csv")["cycle"]) == rows_first > 0
     assert len(read_telemetry(tel)["cycle"]) == rows_second > 0
+    opened = [json.loads(line) for line in second.stderr.splitlines() if "telemetry_opened" in line]
+    assert [(e["path"], e["previous_run"]) for e in opened] == [
+        (str(tel), str(tmp_path / "run.1.csv"))
+    ]  # the journal says where the run before went
 
 
 def test_a_run_killed_mid_write_leaves_whole_rows_that_the_restart_keeps(tmp_path):
