@@ -1,7 +1,11 @@
 """End to end on the hardware-in-the-loop bench: ``regenctl plant`` and ``regenctl run`` as two
-processes, both on a copy of config/bench.yaml (its own pty path and multicast port), for 10 s.
+processes, both on a copy of config/bench.yaml (its own pty path, multicast group and port, and
+status socket), for 10 s of control.
 
-Checked, with the bounds stated here:
+The run is started and ended by handshake, not by the clock: the daemon starts once the plant
+logged ``plant_loop_start`` (its numba kernels loaded or compiled, the pty served, CAN
+publishing: seconds on a fresh clone's first run), and gets SIGTERM once its status shows 1000
+cycles after READY. Checked, with the bounds stated here:
 
 * the daemon ran at its rate: missed deadlines at most 5 % of the periods (the VM here pauses
   for 60-130 ms now and then, each pause costing 6-13 periods);
@@ -12,9 +16,9 @@ Checked, with the bounds stated here:
   the angle the daemon's telemetry commanded in that cycle, and the plant's rheostat ended
   within 0.5 Ohm (median) of its commanded resistance;
 * ``regenctl analyze`` of the bench telemetry and of ``regenctl simulate`` (same config with the
-  simulated seat in-process, same seed 2 road, same controller, same 10 s, both with the first
-  2 s skipped): the seat's frequency-weighted RMS acceleration (ISO 2631-1 Wk, ``ride.fw_rms``)
-  within 15 %.
+  simulated seat in-process, same seed 2 road, same controller, as many periods as the bench
+  ran, both with the first 2 s skipped): the seat's frequency-weighted RMS acceleration
+  (ISO 2631-1 Wk, ``ride.fw_rms``) within 15 %.
 
 Costs about 20 s (10 s of real time plus start-up, the simulation and two analyses).
 """
@@ -29,47 +33,37 @@ import os
 import random
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-import pytest
+import yaml
+
+from .conftest import HANG_S, Daemon, Proc, regenctl
 
 ROOT = Path(__file__).resolve().parents[2]
-DURATION_S = 10.0
+CYCLES = 1000  # 10 s at 100 Hz
 SETTLE_S = 2.0
 #: SCHED_FIFO priority of the daemon's control thread and the plant's threads, as on a real bench
 #: (the shared VM here runs other loads; without CAP_SYS_NICE both log a warning and run normal).
 FIFO_PRIORITY = 10
 
-pytestmark = pytest.mark.timeout(120)
-
-
-def _regenctl(*args: str) -> list[str]:
-    return [sys.executable, "-m", "regenctl.cli", *args]
-
-
-def _plant(*args: str) -> list[str]:
-    return _regenctl("plant", *args)
-
 
 def _configs(tmp: Path) -> tuple[Path, Path]:
-    """The bench config with a private pty path and multicast group/port, and its sim twin."""
+    """The bench config with a private pty path, multicast group/port and status socket, and
+    its twin with the simulated seat in-process."""
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
-    text = (ROOT / "config" / "bench.yaml").read_text()
-    text = text.replace("/tmp/regenctl-bench/rheostat", str(tmp / "rheostat"))
-    text = text.replace("239.74.163.9", f"239.74.163.{rnd.randint(100, 199)}")
-    text = text.replace("port=43179", f"port={rnd.randint(43200, 43999)}")
-    text = text.replace("realtime_priority: 0", f"realtime_priority: {FIFO_PRIORITY}")
-    assert str(tmp / "rheostat") in text
+    doc = yaml.safe_load((ROOT / "config" / "bench.yaml").read_text())
+    doc["loop"]["realtime_priority"] = FIFO_PRIORITY
+    hal = doc["hal"]
+    hal["serial"]["url"] = str(tmp / "rheostat")
+    hal["can"]["channel"] = f"239.74.163.{rnd.randint(100, 199)}"
+    hal["can"]["bus_options"] = [f"port={rnd.randint(43200, 43999)}"]
+    doc.setdefault("daemon", {})["status_socket"] = str(tmp / "status.sock")
     bench = tmp / "bench.yaml"
-    bench.write_text(text)
+    bench.write_text(yaml.safe_dump(doc, sort_keys=False))
+    hal["sensors"] = hal["rheostat"] = "sim"
     sim = tmp / "sim.yaml"
-    sim.write_text(
-        text.replace("  sensors: can", "  sensors: sim").replace(
-            "  rheostat: serial", "  rheostat: sim"
-        )
-    )
+    sim.write_text(yaml.safe_dump(doc, sort_keys=False))
     return bench, sim
 
 
@@ -81,11 +75,11 @@ def _csv(path: Path) -> dict[str, list[float]]:
 
 def _analyze(tel: Path, cfg: Path) -> dict:
     out = subprocess.run(
-        _regenctl("analyze", str(tel), "--config", str(cfg), "--settle", str(SETTLE_S), "--json"),
+        regenctl("analyze", str(tel), "--config", str(cfg), "--settle", str(SETTLE_S), "--json"),
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=HANG_S,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout)
@@ -93,12 +87,11 @@ def _analyze(tel: Path, cfg: Path) -> dict:
 
 def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
     bench_cfg, sim_cfg = _configs(tmp_path)
-    link = tmp_path / "rheostat"
     record = tmp_path / "plant.csv"
-    tel = tmp_path / "bench-telemetry.csv"
-    plant_log = open(tmp_path / "plant.log", "w")  # noqa: SIM115
-    plant = subprocess.Popen(
-        _plant(
+    plant = Proc(
+        "plant",
+        regenctl(
+            "plant",
             "--config",
             str(bench_cfg),
             "--record",
@@ -106,42 +99,24 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
             "--realtime-priority",
             str(FIFO_PRIORITY),
         ),
-        cwd=ROOT,
-        stdout=plant_log,
-        stderr=subprocess.STDOUT,
+        tmp_path,
     )
+    run: Daemon | None = None
     try:
-        end = time.monotonic() + 30
-        while not link.is_symlink() and plant.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
-        assert link.is_symlink(), (tmp_path / "plant.log").read_text()[-2000:]
-        run = subprocess.run(
-            _regenctl(
-                "run",
-                "--config",
-                str(bench_cfg),
-                "--duration",
-                str(DURATION_S),
-                "--telemetry",
-                str(tel),
-                "--json",
-            ),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        plant.wait_event("plant_loop_start")  # serving the pty and publishing on CAN
+        run = Daemon(tmp_path, bench_cfg, telemetry=tmp_path / "bench-telemetry.csv")
+        run.wait_ready()
+        run.wait_cycles(CYCLES)
+        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
     finally:
-        plant.send_signal(signal.SIGINT)
-        try:
-            plant.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            plant.kill()
-            plant.wait()
-        plant_log.close()
-    assert run.returncode == 0, run.stderr[-3000:]
-    assert plant.returncode == 0, (tmp_path / "plant.log").read_text()[-3000:]
-    summary = json.loads(run.stdout)
+        if run is not None:
+            run.kill()
+            run.notify.close()
+        plant.stop(signal.SIGINT)  # the plant finishes its record on SIGINT
+        plant.kill()
+    assert plant.returncode == 0, plant.log_tail()
+    summary = run.summary
+    tel = run.telemetry
 
     # the daemon kept its rate
     periods = summary["periods"]
@@ -173,13 +148,14 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
 
     # the same controller in simulation on the same scenario
     sim_tel = tmp_path / "sim-telemetry.csv"
+    duration_s = f"{summary['periods'] / 100.0:.2f}"  # the span the bench ran, at 100 Hz
     sim = subprocess.run(
-        _regenctl(
+        regenctl(
             "simulate",
             "--config",
             str(sim_cfg),
             "--duration",
-            str(DURATION_S),
+            duration_s,
             "--telemetry",
             str(sim_tel),
             "--json",
@@ -187,13 +163,13 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=HANG_S,
     )
     assert sim.returncode == 0, sim.stderr[-3000:]
     a_bench = _analyze(tel, bench_cfg)
     a_sim = _analyze(sim_tel, sim_cfg)
     # write errors are excluded from the evaluation (short gaps bridged): most of it remains
-    assert a_bench["segments"]["evaluated_s"] >= 0.75 * (DURATION_S - SETTLE_S), a_bench
+    assert a_bench["segments"]["evaluated_s"] >= 0.75 * (CYCLES / 100.0 - SETTLE_S), a_bench
     fw_bench, fw_sim = a_bench["ride"]["fw_rms"], a_sim["ride"]["fw_rms"]
     print(
         f"bench: {summary['cycles']} cycles, {summary['missed_deadlines']} missed, "

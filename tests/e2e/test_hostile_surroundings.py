@@ -1,122 +1,81 @@
 """The daemon survives its surroundings: a dead log pipe, a second instance, a FIFO config.
 
 These run real ``regenctl`` processes (the failure is about file descriptors, pipes and locks
-between processes), each with a generous timeout; the timing figures they check are counts
-(cycles, rows), never durations.
+between processes). A run is waited on through the notify and status sockets and ends on
+SIGTERM (see conftest.py); the figures checked are counts (cycles, rows), never durations.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import pytest
-
 from regenctl.runtime.telemetry.reader import read_telemetry
+
+from .conftest import HANG_S, sim_config
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"
 
 
-def _config(tmp_path: Path, **extra: str) -> Path:
-    """config/sim.yaml with the memory lock off (a test process need not pin its pages)."""
-    text = SIM_YAML.read_text()
-    body = "".join(f"{k}\n" for k in extra.values())
-    path = tmp_path / "c.yaml"
-    path.write_text(text.replace("loop:\n", "loop:\n  lock_memory: false\n", 1) + body)
-    return path
-
-
-def _regenctl(*args: str, **kw) -> list[str]:
+def _regenctl(*args: str) -> list[str]:
     return [sys.executable, "-m", "regenctl.cli", *args]
 
 
-def test_a_dead_log_pipe_does_not_stop_or_slow_the_loop(tmp_path):
+def test_a_dead_log_pipe_does_not_stop_or_slow_the_loop(daemon, tmp_path):
     """stderr is a pipe whose reader closed at once: every log write gets EPIPE."""
-    cfg = _config(tmp_path)
-    tel = tmp_path / "t.csv"
     r, w = os.pipe()
     os.close(r)  # the log reader is gone before the daemon writes its first line
-    proc = subprocess.run(
-        _regenctl(
-            "run", "--config", str(cfg), "--duration", "3", "--telemetry", str(tel), "--json"
-        ),
-        stdout=subprocess.PIPE,
-        stderr=w,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
-    os.close(w)
-    assert proc.returncode == 0, proc.stdout
-    summary = json.loads(proc.stdout)
-    assert summary["cycles"] + summary["missed_deadlines"] == summary["periods"] == 300
+    try:
+        d = daemon(stderr=w, cwd=tmp_path)
+    finally:
+        os.close(w)
+    d.wait_ready()
+    d.wait_cycles(300)
+    assert d.stop(signal.SIGTERM) == 0, d.stdout
+    summary = d.summary
+    assert summary["cycles"] + summary["missed_deadlines"] == summary["periods"] >= 300
     assert summary["telemetry_rows"] == summary["cycles"] and summary["telemetry_rows_lost"] == 0
-    data = read_telemetry(tel)
+    data = read_telemetry(tmp_path / "t.csv")  # the run's file (its start event went nowhere)
     assert len(data["cycle"]) == summary["cycles"]
     # at its rate: deadlines missed stay a small fraction (a stalled loop would miss them all)
-    assert summary["missed_deadlines"] < 30
+    assert summary["missed_deadlines"] < 0.1 * summary["periods"], summary
 
 
-def test_a_full_log_device_does_not_stop_the_loop(tmp_path):
-    cfg = _config(tmp_path)
+def test_a_full_log_device_does_not_stop_the_loop(daemon, tmp_path):
     with open("/dev/full", "w") as full:
-        proc = subprocess.run(
-            _regenctl("run", "--config", str(cfg), "--duration", "1", "--telemetry", "", "--json"),
-            stdout=subprocess.PIPE,
-            stderr=full,
-            text=True,
-            timeout=120,
-            cwd=tmp_path,
-        )
-    assert proc.returncode == 0
-    summary = json.loads(proc.stdout)
-    assert summary["cycles"] + summary["missed_deadlines"] == 100
+        d = daemon(stderr=full, telemetry="", cwd=tmp_path)
+    d.wait_ready()
+    d.wait_cycles(100)
+    assert d.stop(signal.SIGTERM) == 0, d.stdout
+    summary = d.summary
+    assert summary["cycles"] + summary["missed_deadlines"] == summary["periods"] >= 100
 
 
-def test_a_second_daemon_on_the_same_telemetry_file_refuses_to_start(tmp_path):
-    cfg = _config(tmp_path)
-    tel = tmp_path / "t.csv"
-    first = subprocess.Popen(
-        _regenctl(
-            "run", "--config", str(cfg), "--duration", "6", "--telemetry", str(tel), "--json"
-        ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
+def test_a_second_daemon_on_the_same_telemetry_file_refuses_to_start(daemon, tmp_path):
+    first = daemon(cwd=tmp_path)
+    first.wait_ready()  # the telemetry file is open (and locked) before the first cycle
+    tel = first.telemetry
+    # the second has a status socket of its own: what is tested is the telemetry file alone
+    other = sim_config(tmp_path / "second" / "c.yaml")
+    second = subprocess.run(
+        _regenctl("run", "--config", str(other), "--duration", "1", "--telemetry", str(tel)),
+        capture_output=True,
         text=True,
+        timeout=HANG_S,
         cwd=tmp_path,
     )
-    try:
-        lock = tel.with_name(tel.name + ".lock")
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # wait until the first holds the lock
-            if lock.exists() and lock.read_text().strip() == str(first.pid):
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail("the first daemon never took the telemetry lock")
-        second = subprocess.run(
-            _regenctl("run", "--config", str(cfg), "--duration", "1", "--telemetry", str(tel)),
-            capture_output=True,
-            text=True,
-            timeout=120,
-            cwd=tmp_path,
-        )
-        assert second.returncode == 2
-        err = second.stderr.strip().splitlines()
-        assert err[-1].startswith(f"error: {tel}: telemetry file in use")
-        assert f"pid {first.pid}" in err[-1]
-        out, _ = first.communicate(timeout=120)
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
-    assert first.returncode == 0
-    summary = json.loads(out)
+    assert second.returncode == 2, second.stderr[-2000:]
+    err = second.stderr.strip().splitlines()
+    assert err[-1].startswith(f"error: {tel}: telemetry file in use")
+    assert f"pid {first.pid}" in err[-1]
+    first.wait_cycles(first.status()["cycles"] + 20)  # still recording after the refusal
+    assert first.stop(signal.SIGTERM) == 0
+    summary = first.summary
     # the second truncated nothing: every row of the first is in the file, in order
     data = read_telemetry(tel)
     assert len(data["cycle"]) == summary["cycles"] == summary["telemetry_rows"]
