@@ -57,8 +57,9 @@ def wait_until(
     *,
     proc: Proc | None = None,
     timeout_s: float = HANG_S,
+    interval_s: float = POLL_S,
 ) -> T:
-    """Poll ``cond`` until it returns something truthy, and return that.
+    """Poll ``cond`` every ``interval_s`` until it returns something truthy, and return that.
 
     Fails after ``timeout_s`` (a hang), or as soon as ``proc`` has exited without ``cond``
     holding (with the tail of its log), whichever comes first.
@@ -78,7 +79,7 @@ def wait_until(
         if time.monotonic() > end:
             tail = f":\n{proc.log_tail()}" if proc is not None else ""
             pytest.fail(f"no {what} after {timeout_s:g} s (a hang){tail}")
-        time.sleep(POLL_S)
+        time.sleep(interval_s)
 
 
 def sim_config(path: Path, **changes: dict[str, Any]) -> Path:

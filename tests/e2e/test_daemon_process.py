@@ -42,12 +42,27 @@ def test_notify_ready_watchdog_status_and_sigterm_parks_flushes_and_exits_0(daem
     assert not status_path.exists()  # the socket file is removed
 
 
+def _analyzable(path) -> bool:
+    """Whether ``regenctl analyze`` would evaluate the file as it is on disk now (a healthy
+    stretch of 5 s: on a loaded machine, missed periods and overruns can delay that)."""
+    from regenctl.studies.evaluation.analysis import analyze_telemetry
+
+    try:
+        analyze_telemetry(path)
+    except ValueError:
+        return False
+    return True
+
+
 def test_sigkill_keeps_every_row_already_on_disk_and_the_file_stays_readable(daemon):
     """The writer keeps the file within about a second of the loop (flush_interval_s = 1 s
     plus one batch of 10 rows); a SIGKILL then costs only what was not flushed yet."""
     d = daemon()
     d.wait_ready()
-    d.wait_rows(lambda r: len(r) >= 650, ">= 650 rows (analyze needs 5 s)")
+    d.wait_rows(lambda r: len(r) >= 650, ">= 650 rows")
+    wait_until(
+        lambda: _analyzable(d.telemetry), "a record analyze evaluates", proc=d, interval_s=0.5
+    )
     seen: dict[str, int] = {}
 
     def within_a_second() -> bool:
@@ -69,4 +84,4 @@ def test_sigkill_keeps_every_row_already_on_disk_and_the_file_stays_readable(dae
         timeout=HANG_S,
     )
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)
+    assert json.loads(out.stdout)["segments"]["evaluated_s"] >= 5.0

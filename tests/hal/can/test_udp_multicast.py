@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import Counter
 
 import pytest
 
@@ -19,14 +20,48 @@ from .test_backend import VALUES
 pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
 
 
-def _wait(predicate, attempts: int = 2000):
-    """Poll ``predicate`` up to ``attempts`` times, 1 ms apart (delivery, not speed, is tested)."""
-    for _ in range(attempts):
+#: Seconds after which a wait counts as a hang (delivery, not speed, is tested).
+HANG_S = 60.0
+
+
+def _wait(predicate, timeout_s: float = HANG_S):
+    """Poll ``predicate`` every millisecond until it returns something truthy, or the deadline."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
         value = predicate()
         if value:
             return value
         time.sleep(0.001)
     return predicate()
+
+
+def _has_read_everything(pid: int) -> bool:
+    """Whether process ``pid`` is idle with nothing left to read: each of its threads is asleep
+    (state S: blocked, here in the bus's select) and each of its UDP sockets has an empty
+    receive queue (/proc/PID/net/udp). Then every datagram sent to it before has been taken
+    and handled; nothing is still on its way to its log file."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    queued = 0
+    with open(f"/proc/{pid}/net/udp") as f:
+        for line in f.readlines()[1:]:
+            cols = line.split()
+            if cols[9] in inodes:
+                queued += int(cols[4].split(":")[1], 16)  # tx_queue:rx_queue, bytes
+    if queued:
+        return False
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+        if state != "S":
+            return False
+    return True
 
 
 def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
@@ -116,11 +151,27 @@ def test_python_can_logger_records_the_bus_and_cantools_decodes_it(tmp_path) -> 
         params = make_params(
             interface="udp_multicast", channel=group, bus_options=(f"port={port}",)
         )
-        with SeatCanNode(params) as node:
+        import can
+
+        # a listener of the test's own: once it has every frame, so has the logger's socket
+        # (the kernel hands a multicast datagram to all members at once)
+        seen: Counter[int] = Counter()
+
+        def all_in() -> bool:
+            msg = probe.recv(0.05)
+            if msg is not None:
+                seen[msg.arbitration_id] += 1
+            return seen[0x110] >= 5 and seen[0x140] >= 5
+
+        with (
+            can.Bus(interface="udp_multicast", channel=group, port=port) as probe,
+            SeatCanNode(params) as node,
+        ):
             for k in range(5):
                 node.publish(**{**VALUES, "deflection_m": 0.001 * k})
-                time.sleep(0.01)
-        time.sleep(0.2)
+            assert _wait(all_in), f"frames seen: {dict(seen)}"
+        # the logger has taken every frame before it is told to stop (it drops what is queued)
+        assert _wait(lambda: _has_read_everything(logger.pid)), "can.logger kept reading"
     finally:
         logger.send_signal(signal.SIGINT)  # can.logger finishes its file on Ctrl-C
         logger.communicate(timeout=30)

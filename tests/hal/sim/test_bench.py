@@ -1,7 +1,8 @@
 """The bench's plant process (hal.sim.bench), in-process: python-can ``virtual`` for CAN, a pty
 for serial, and the daemon's own HAL backends (CAN sensors, serial or CAN rheostat) as the other
-side. No timed assertions: the plant runs on a thread for a fixed wall time and the checks are on
-what it recorded.
+side. No timed assertions: the plant runs on a thread, for a fixed wall time where the checks
+are on its own plant time, else until the test has seen what it checks (waited for with a
+deadline that only catches a hang) and stops it; the checks are on what it recorded.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from hal.base import HalInitError, Health, WallClock
+from hal.base import HalInitError, HalIOError, Health, WallClock
 from hal.can.params import CanParams
 from hal.params import ConfigError
 from hal.registry import BuildContext, create
@@ -45,7 +46,15 @@ def _can() -> CanParams:
     )
 
 
-def _run_in_thread(plant: BenchPlant, duration_s: float) -> tuple[threading.Thread, dict]:
+#: Seconds after which a wait counts as a hang (not a speed check).
+HANG_S = 60.0
+
+
+def _run_in_thread(
+    plant: BenchPlant, duration_s: float | None = None
+) -> tuple[threading.Thread, dict]:
+    """Run ``plant`` on a thread for ``duration_s`` (None: until :func:`_stop`); its summary
+    lands in the dict."""
     out: dict = {}
 
     def body() -> None:
@@ -56,16 +65,38 @@ def _run_in_thread(plant: BenchPlant, duration_s: float) -> tuple[threading.Thre
     return t, out
 
 
+def _stop(plant: BenchPlant, thread: threading.Thread) -> None:
+    plant.request_stop()
+    thread.join(timeout=HANG_S)
+    assert not thread.is_alive(), "the plant did not stop"
+
+
+def _truth(plant: BenchPlant) -> tuple[float, float]:
+    """The plant's commanded and true rheostat angle now, deg."""
+    with plant._lock:
+        return plant.seat.commanded_angle_deg, plant.seat.truth.angle_deg
+
+
+def _settled_at(plant: BenchPlant, angle_deg: float) -> None:
+    """Wait until the plant's rheostat was commanded to and reached ``angle_deg``, and the
+    plant has recorded two periods more."""
+    assert _wait(lambda: all(abs(a - angle_deg) <= 0.01 for a in _truth(plant))), _truth(plant)
+    n = plant.cycles
+    assert _wait(lambda: plant.cycles >= n + 2)
+
+
 def _read_csv(path: str) -> list[dict[str, float]]:
     with open(path, newline="") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def _wait(cond, timeout_s: float = 10.0) -> bool:
+def _wait(cond, timeout_s: float = HANG_S):
+    """Poll ``cond`` until it returns something truthy (returned), or the deadline (a hang)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if cond():
-            return True
+        value = cond()
+        if value:
+            return value
         time.sleep(0.005)
     return cond()
 
@@ -82,7 +113,7 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
         PlantParams(record_path=record),
     )
     plant.open()
-    thread, summary = _run_in_thread(plant, 1.5)
+    thread, summary = _run_in_thread(plant)
     # generous timeouts: this test checks what the plant does, not how fast a loaded VM answers
     drive = SerialRheostatDrive(
         SerialParams(
@@ -96,7 +127,15 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
     )
     try:
         drive.open()  # its probe is a READ: it must not start the plant
-        assert drive.feedback() == (pytest.approx(100.0), Health.OK)  # initial 50 Ohm
+
+        def read() -> object:
+            try:
+                return drive.read_status(timeout_s=1.0)  # READs again until one is answered
+            except HalIOError:
+                return None
+
+        reply = _wait(read)
+        assert reply and reply.angle_deg == pytest.approx(100.0)  # initial 50 Ohm
         time.sleep(0.1)
         assert plant.seat.plant_time_s == 0.0  # held while no command came
         sent = []
@@ -109,9 +148,11 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
             time.sleep(0.01)
         assert sent, drive.diagnostics()
         assert plant.seat.plant_time_s > 0.0
+        _settled_at(plant, 20.0)  # 600 deg/s: 80 deg in well under a second of plant time
+        assert _wait(lambda: plant.cycles > 50)
     finally:
         drive.close()
-        thread.join(timeout=10)
+        _stop(plant, thread)
         plant.close()
     rows = _read_csv(record)
     assert list(rows[0]) == list(RECORD_COLUMNS)
@@ -127,7 +168,7 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
     assert {40.0, 20.0} <= cmds
     for r in started:
         assert r["re_cmd_ohm"] == pytest.approx(r["angle_cmd_deg"] / 2.0)
-    # ... and the rheostat got there (600 deg/s: 80 deg in well under the 0.2 s given)
+    # ... and the rheostat got there, as the record shows
     assert rows[-1]["angle_deg"] == pytest.approx(20.0, abs=0.01)
     assert rows[-1]["re_ohm"] == pytest.approx(10.0, abs=0.01)
     req = _read_csv(requests_path(record))
@@ -142,7 +183,7 @@ def test_sensor_frames_reach_the_daemons_can_backend(tmp_path):
         SimSeatParams(seed=4), can, SerialParams(url=os.fspath(tmp_path / "r")), PlantParams()
     )
     plant.open()
-    thread, summary = _run_in_thread(plant, 0.6)
+    thread, summary = _run_in_thread(plant)
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     sensors = create("sensors", "can", can, ctx)
     sensors.open()
@@ -157,7 +198,7 @@ def test_sensor_frames_reach_the_daemons_can_backend(tmp_path):
         assert s.rheostat_angle_deg == pytest.approx(100.0, abs=0.5)
     finally:
         sensors.close()
-        thread.join(timeout=10)
+        _stop(plant, thread)
         plant.close()
     assert summary["can_published"] > 0 and summary["commands"] == 0
 
@@ -167,7 +208,7 @@ def test_rheostat_on_can_takes_commands_from_the_bus(tmp_path):
     record = os.fspath(tmp_path / "plant.csv")
     plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams(record_path=record))
     plant.open()
-    thread, _summary = _run_in_thread(plant, 1.0)
+    thread, _summary = _run_in_thread(plant)
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     drive = create("rheostat", "can", can, ctx)
     drive.open()
@@ -175,9 +216,10 @@ def test_rheostat_on_can_takes_commands_from_the_bus(tmp_path):
         for _ in range(30):
             drive.command_angle(30.0)
             time.sleep(0.01)
+        _settled_at(plant, 30.0)
     finally:
         drive.close()
-        thread.join(timeout=10)
+        _stop(plant, thread)
         plant.close()
     rows = _read_csv(record)
     assert rows[-1]["angle_cmd_deg"] == pytest.approx(30.0, abs=0.01)
@@ -281,7 +323,7 @@ def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path)
     record = os.fspath(tmp_path / "plant.csv")
     plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams(record_path=record))
     plant.open()
-    thread, _summary = _run_in_thread(plant, 0.6)
+    thread, _summary = _run_in_thread(plant)
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     drive = create("rheostat", "can", can, ctx)
     drive.open()
@@ -293,7 +335,7 @@ def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path)
         assert _wait(lambda: plant.seat.commanded_angle_deg == pytest.approx(32.5))
     finally:
         drive.close()
-        thread.join(timeout=10)
+        _stop(plant, thread)
         plant.close()
     from hal.sim.bench import can_commands_path
 
@@ -305,13 +347,12 @@ def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path)
 
 
 def test_the_rheostat_on_can_takes_no_command_from_two_commanders():
-    from hal.base import HalIOError
     from hal.can.e2e import INVALID
 
     can = _can()
     plant = BenchPlant(SimSeatParams(seed=5), can, None, PlantParams())
     plant.open()
-    thread, _summary = _run_in_thread(plant, 1.0)
+    thread, _summary = _run_in_thread(plant)
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     a = create("rheostat", "can", can, ctx)
     b = create("rheostat", "can", can, BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01))
@@ -337,5 +378,5 @@ def test_the_rheostat_on_can_takes_no_command_from_two_commanders():
     finally:
         a.close()
         b.close()
-        thread.join(timeout=10)
+        _stop(plant, thread)
         plant.close()
