@@ -201,6 +201,8 @@ class Proc:
         """``stderr``: where standard error goes instead of the log file (a dead pipe, a full
         device...); the process's events then cannot be read."""
         self.name = name
+        env = dict(os.environ if env is None else env)
+        env.pop("JOURNAL_STREAM", None)  # its events go to the file here, not to a journal
         self.log_path = tmp / f"{name}.stderr"
         self.out_path = tmp / f"{name}.stdout"
         with open(self.log_path, "w") as err, open(self.out_path, "w") as out:
@@ -233,6 +235,33 @@ class Proc:
             if isinstance(e, dict) and (name is None or e.get("event") == name):
                 out.append(e)
         return out
+
+    def non_json_lines(self) -> list[str]:
+        """Lines on standard error that are not one JSON object each."""
+        bad = []
+        for line in self.log_path.read_text(errors="replace").splitlines():
+            try:
+                ok = isinstance(json.loads(line), dict)
+            except ValueError:
+                ok = False
+            if not ok:
+                bad.append(line)
+        return bad
+
+    def wait_handlers_installed(self) -> None:
+        """Until the process catches SIGTERM (SigCgt in /proc/PID/status): for ``regenctl``,
+        the first statement of ``main`` has run."""
+        bit = 1 << (signal.SIGTERM - 1)
+
+        def caught() -> bool:
+            try:
+                text = Path(f"/proc/{self.pid}/status").read_text()
+            except OSError:
+                return False
+            cgt = next(x for x in text.splitlines() if x.startswith("SigCgt:"))
+            return bool(int(cgt.split()[1], 16) & bit)
+
+        wait_until(caught, "a SIGTERM handler", proc=self)
 
     def wait_event(
         self, name: str, pred: Callable[[dict[str, Any]], bool] = lambda _e: True
