@@ -9,7 +9,8 @@ from hal.base import VirtualClock
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.loop import FaultDetection, LiveChange
 from regenctl.runtime.telemetry.schema import FAULT_FROZEN, FAULT_OVERRUN, FAULT_RHEOSTAT
-from tests.regenctl.runtime.test_loop import Cmd, EventLog, StallingClock, make_loop
+
+from .conftest import Cmd, EventLog, StallingClock, make_loop
 
 FS = Branch.FAIL_SAFE
 
