@@ -1,12 +1,19 @@
-"""Fixtures shared across the test tree."""
+"""Fixtures shared across the test tree, and the suite's hooks for pytest-xdist (``make test``
+runs ``pytest -n 2``).
+
+Fixtures of one part live beside its tests (tests/e2e/conftest.py: real processes waited on by
+handshake; tests/regenctl/runtime/conftest.py: the loop's fakes; tests/hal/*/conftest.py).
+"""
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 import textwrap
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -80,3 +87,37 @@ def hal_plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Call
     yield make
     for module in written:
         sys.modules.pop(module, None)
+
+
+# --- pytest-xdist: the fuzz suite's counts from every worker in one table ----------------------
+_FUZZ_CONFTEST = Path(__file__).parent / "fuzz" / "conftest.py"
+_fuzz_from_workers: ModuleType | None = None
+
+
+def _fuzz_module() -> ModuleType:
+    """The fuzz suite's conftest as a plain module in the xdist controller (which collects no
+    tests, so pytest never loaded it there): its TALLY is where the workers' counts add up."""
+    global _fuzz_from_workers
+    if _fuzz_from_workers is None:
+        spec = importlib.util.spec_from_file_location("_regenctl_fuzz_tally", _FUZZ_CONFTEST)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
+        _fuzz_from_workers = module
+    return _fuzz_from_workers
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """An xdist worker finished: take the fuzz counts it handed over."""
+    tally = getattr(node, "workeroutput", {}).get("regenctl_fuzz_tally")
+    if tally:
+        _fuzz_module().merge_tally(tally)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """In the xdist controller, the fuzz table of all workers together (without xdist the fuzz
+    conftest prints its own)."""
+    if _fuzz_from_workers is not None:
+        _fuzz_from_workers.pytest_terminal_summary(terminalreporter, exitstatus, config)

@@ -1,8 +1,9 @@
 """Shared harness of the hostile-input fuzz suite (hypothesis).
 
 Every case calls the command line in-process (``regenctl.cli.main([...])``) or the reader
-directly, under a watchdog (``signal.setitimer``: a case still running after ``HANG_S`` is a
-hang and fails the test), and classifies the outcome:
+directly, under a watchdog (``signal.setitimer``: a case that has used ``HANG_S`` of CPU time,
+or is still running after ``HANG_WALL_S`` of wall time, is a hang and fails the test), and
+classifies the outcome:
 
 * ``accepted``: exit 0 (or the reader returned data, which the test then checks);
 * ``clean_error``: exit 2 (a bad command-line value or input file) or 78 (a bad config file)
@@ -31,8 +32,13 @@ from hypothesis import HealthCheck, settings
 
 DEFAULT_EXAMPLES = 200
 EXAMPLES = int(os.environ.get("REGENCTL_FUZZ_EXAMPLES", DEFAULT_EXAMPLES))
-#: Seconds a single case may take before it counts as a hang.
+#: CPU seconds a single case may use before it counts as a hang (a spinning parser). CPU time,
+#: not wall time: a loaded machine (other processes, the other pytest-xdist worker) stretches
+#: the wall time of a case, not the CPU it needs.
 HANG_S = float(os.environ.get("REGENCTL_FUZZ_HANG_S", "20"))
+#: Wall seconds a single case may take before it counts as a hang (one blocked for good, e.g. on
+#: a FIFO, uses no CPU): far beyond a healthy case on a loaded machine.
+HANG_WALL_S = float(os.environ.get("REGENCTL_FUZZ_HANG_WALL_S", "120"))
 
 FUZZ = settings(
     max_examples=EXAMPLES,
@@ -47,21 +53,29 @@ TALLY: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
 
 
 class Hang(Exception):
-    """A case ran longer than HANG_S."""
+    """A case used HANG_S of CPU time or ran HANG_WALL_S of wall time."""
 
 
 @contextlib.contextmanager
-def watchdog(seconds: float = HANG_S) -> Iterator[None]:
-    def fire(_signum, _frame):
-        raise Hang(f"still running after {seconds:g} s")
+def watchdog(cpu_s: float = HANG_S, wall_s: float = HANG_WALL_S) -> Iterator[None]:
+    """Raise :class:`Hang` in the body after ``cpu_s`` of this process's CPU time
+    (``ITIMER_PROF``: a spin) or ``wall_s`` of wall time (``ITIMER_REAL``: blocked), whichever
+    comes first."""
 
-    old = signal.signal(signal.SIGALRM, fire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    def fire(signum, _frame):
+        what = f"{cpu_s:g} s of CPU" if signum == signal.SIGPROF else f"{wall_s:g} s"
+        raise Hang(f"still running after {what}")
+
+    old = {s: signal.signal(s, fire) for s in (signal.SIGALRM, signal.SIGPROF)}
+    signal.setitimer(signal.ITIMER_PROF, cpu_s)
+    signal.setitimer(signal.ITIMER_REAL, wall_s)
     try:
         yield
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+        signal.setitimer(signal.ITIMER_PROF, 0)
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 @dataclass
@@ -127,6 +141,21 @@ def count(prop: str, outcome: str) -> None:
 def fuzz_dir(tmp_path_factory) -> str:
     """A directory for the files a property writes (one per test, reused across examples)."""
     return str(tmp_path_factory.mktemp("fuzz"))
+
+
+def merge_tally(other: dict[str, dict[str, int]]) -> None:
+    """Add another process's counts (a pytest-xdist worker's) to :data:`TALLY`."""
+    for prop, counts in other.items():
+        for k, v in counts.items():
+            TALLY[prop][k] += v
+
+
+def pytest_sessionfinish(session):
+    """Under pytest-xdist a worker hands its counts to the controller, which prints the table
+    (see tests/conftest.py)."""
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None and TALLY:
+        workeroutput["regenctl_fuzz_tally"] = {p: dict(t) for p, t in TALLY.items()}
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
