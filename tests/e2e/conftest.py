@@ -82,12 +82,19 @@ def wait_until(
         time.sleep(interval_s)
 
 
+#: SCHED_FIFO priority of the test daemons' control thread: as a vehicle's daemon runs, its
+#: rate then holds beside CPU-bound neighbours (other tests, busy loops); without CAP_SYS_NICE
+#: it logs ``realtime_degraded`` and runs at normal priority.
+FIFO_PRIORITY = 10
+
+
 def sim_config(path: Path, **changes: dict[str, Any]) -> Path:
     """Write config/sim.yaml to ``path`` with the status socket beside it, the memory lock off
-    (a test process need not pin its pages; tested in tests/regenctl/runtime/test_daemon.py)
-    and ``changes`` merged section by section (``control={"gains": [...]}``)."""
+    (a test process need not pin its pages; tested in tests/regenctl/runtime/test_daemon.py),
+    the control thread at :data:`FIFO_PRIORITY`, and ``changes`` merged section by section
+    (``control={"gains": [...]}``)."""
     data = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
-    data.setdefault("loop", {})["lock_memory"] = False
+    data.setdefault("loop", {}).update(lock_memory=False, realtime_priority=FIFO_PRIORITY)
     data["daemon"] = {"status_socket": str(path.parent / "status.sock")}
     for section, values in changes.items():
         data.setdefault(section, {}).update(values)

@@ -18,9 +18,11 @@ cycles after READY. Checked, with the bounds stated here:
 * ``regenctl analyze`` of the bench telemetry and of ``regenctl simulate`` (same config with the
   simulated seat in-process, same seed 2 road, same controller, as many periods as the bench
   ran, both with the first 2 s skipped): the seat's frequency-weighted RMS acceleration
-  (ISO 2631-1 Wk, ``ride.fw_rms``) within 15 %.
+  (ISO 2631-1 Wk, ``ride.fw_rms``) within 15 %. These two commands run in the test's own
+  process: only the bench's two processes are under test here.
 
-Costs about 20 s (10 s of real time plus start-up, the simulation and two analyses).
+Costs about 20 s on a quiet machine (10 s of real time plus start-up, the simulation and two
+analyses).
 """
 
 from __future__ import annotations
@@ -32,20 +34,20 @@ import math
 import os
 import random
 import signal
-import subprocess
 import time
 from pathlib import Path
 
 import yaml
 
-from .conftest import HANG_S, Daemon, Proc, regenctl
+from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl
 
 ROOT = Path(__file__).resolve().parents[2]
 CYCLES = 1000  # 10 s at 100 Hz
 SETTLE_S = 2.0
-#: SCHED_FIFO priority of the daemon's control thread and the plant's threads, as on a real bench
-#: (the shared VM here runs other loads; without CAP_SYS_NICE both log a warning and run normal).
-FIFO_PRIORITY = 10
+
+
+# The daemon's control thread and the plant's threads run at FIFO_PRIORITY, as on a real bench
+# (the shared VM here runs other loads; without CAP_SYS_NICE both log a warning and run normal).
 
 
 def _configs(tmp: Path) -> tuple[Path, Path]:
@@ -73,19 +75,23 @@ def _csv(path: Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in rows[0]}
 
 
-def _analyze(tel: Path, cfg: Path) -> dict:
-    out = subprocess.run(
-        regenctl("analyze", str(tel), "--config", str(cfg), "--settle", str(SETTLE_S), "--json"),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=HANG_S,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    return json.loads(out.stdout)
+def _cli_json(capsys, *argv: str) -> dict:
+    """``regenctl ARGV --json`` in this process (the two bench processes are the ones under
+    test; the simulation and the analyses need no process of their own), its JSON answer."""
+    from regenctl.cli import main
+
+    capsys.readouterr()
+    code = main([*argv, "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err[-3000:]
+    return json.loads(out)
 
 
-def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
+def _analyze(capsys, tel: Path, cfg: Path) -> dict:
+    return _cli_json(capsys, "analyze", str(tel), "--config", str(cfg), "--settle", str(SETTLE_S))
+
+
+def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path, capsys):
     bench_cfg, sim_cfg = _configs(tmp_path)
     record = tmp_path / "plant.csv"
     plant = Proc(
@@ -149,25 +155,18 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path):
     # the same controller in simulation on the same scenario
     sim_tel = tmp_path / "sim-telemetry.csv"
     duration_s = f"{summary['periods'] / 100.0:.2f}"  # the span the bench ran, at 100 Hz
-    sim = subprocess.run(
-        regenctl(
-            "simulate",
-            "--config",
-            str(sim_cfg),
-            "--duration",
-            duration_s,
-            "--telemetry",
-            str(sim_tel),
-            "--json",
-        ),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=HANG_S,
+    _cli_json(
+        capsys,
+        "simulate",
+        "--config",
+        str(sim_cfg),
+        "--duration",
+        duration_s,
+        "--telemetry",
+        str(sim_tel),
     )
-    assert sim.returncode == 0, sim.stderr[-3000:]
-    a_bench = _analyze(tel, bench_cfg)
-    a_sim = _analyze(sim_tel, sim_cfg)
+    a_bench = _analyze(capsys, tel, bench_cfg)
+    a_sim = _analyze(capsys, sim_tel, sim_cfg)
     # write errors are excluded from the evaluation (short gaps bridged): most of it remains
     assert a_bench["segments"]["evaluated_s"] >= 0.75 * (CYCLES / 100.0 - SETTLE_S), a_bench
     fw_bench, fw_sim = a_bench["ride"]["fw_rms"], a_sim["ride"]["fw_rms"]

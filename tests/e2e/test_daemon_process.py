@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 
 import pytest
 
-from .conftest import HANG_S, csv_rows, regenctl, wait_until
+from .conftest import csv_rows, wait_until
 
 
 def test_notify_ready_watchdog_status_and_sigterm_parks_flushes_and_exits_0(daemon):
@@ -54,7 +53,7 @@ def _analyzable(path) -> bool:
     return True
 
 
-def test_sigkill_keeps_every_row_already_on_disk_and_the_file_stays_readable(daemon):
+def test_sigkill_keeps_every_row_already_on_disk_and_the_file_stays_readable(daemon, capsys):
     """The writer keeps the file within about a second of the loop (flush_interval_s = 1 s
     plus one batch of 10 rows); a SIGKILL then costs only what was not flushed yet."""
     d = daemon()
@@ -77,11 +76,9 @@ def test_sigkill_keeps_every_row_already_on_disk_and_the_file_stays_readable(dae
     assert len(got) >= seen["on_disk"] >= seen["cycles"] - 135  # the kill took nothing back
     cycles = [int(r["cycle"]) for r in got]
     assert cycles == sorted(set(cycles))  # in order, none twice
-    out = subprocess.run(
-        regenctl("analyze", str(d.telemetry), "--settle", "0", "--json"),
-        capture_output=True,
-        text=True,
-        timeout=HANG_S,
-    )
-    assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["segments"]["evaluated_s"] >= 5.0
+    from regenctl.cli import main
+
+    code = main(["analyze", str(d.telemetry), "--settle", "0", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert json.loads(out)["segments"]["evaluated_s"] >= 5.0

@@ -70,9 +70,10 @@ def test_a_second_daemon_on_the_same_telemetry_file_refuses_to_start(daemon, tmp
         cwd=tmp_path,
     )
     assert second.returncode == 2, second.stderr[-2000:]
-    err = second.stderr.strip().splitlines()
-    assert err[-1].startswith(f"error: {tel}: telemetry file in use")
-    assert f"pid {first.pid}" in err[-1]
+    errors = [x for x in second.stderr.splitlines() if x.startswith("error: ")]
+    assert len(errors) == 1, second.stderr[-2000:]  # (its log lines may come before or after)
+    assert errors[0].startswith(f"error: {tel}: telemetry file in use")
+    assert f"pid {first.pid}" in errors[0]
     first.wait_cycles(first.status()["cycles"] + 20)  # still recording after the refusal
     assert first.stop(signal.SIGTERM) == 0
     summary = first.summary
@@ -106,7 +107,7 @@ def test_analyze_of_a_fifo_or_device_does_not_hang(tmp_path):
         assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ")
 
 
-def test_a_dead_current_sensor_gets_a_fault_code_and_a_count(tmp_path):
+def test_a_dead_current_sensor_gets_a_fault_code_and_a_count(tmp_path, capsys):
     """A channel the law does not need going bad is not invisible (loop fault aux_channel)."""
     import yaml
 
@@ -119,17 +120,13 @@ def test_a_dead_current_sensor_gets_a_fault_code_and_a_count(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text(yaml.safe_dump(doc))
     tel = tmp_path / "t.csv"
-    proc = subprocess.run(
-        _regenctl(
-            "simulate", "--config", str(cfg), "--duration", "5", "--telemetry", str(tel), "--json"
-        ),
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
+    from regenctl.cli import main
+
+    argv = ["simulate", "--config", str(cfg), "--duration", "5", "--telemetry", str(tel), "--json"]
+    code = main(argv)  # virtual time: no process of its own needed
+    out, err = capsys.readouterr()
+    assert code == 0, err[-2000:]
+    summary = json.loads(out)
     assert summary["faults"].get("aux_channel", 0) > 0  # counted
     data = read_telemetry(tel)
     bad = data["fault"] == FAULT_AUX

@@ -3,7 +3,9 @@ comes back: the loop keeps cycling, each episode is logged (start and clear), th
 and the device gets commands again. (An integration test of hal.serial with regenctl.runtime.loop.)
 
 Real time (a pty and a wall clock) for about 1.6 s; the fault phases are switched by the loop's
-own cycle count, so a VM stall shifts them but cannot skip them. No timed assertions.
+own cycle count, so a VM stall shifts them but cannot skip them, and the run ends once the drive
+has reconnected and the law moves the rheostat again (a loaded machine makes it longer, never
+shorter: no fixed run time). No timed assertions.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from regenctl.runtime.loop import ControlLoop
 from .conftest import Motor, params, start_device
 
 ROOT = Path(__file__).resolve().parents[3]
+#: Cycles after which the run ends anyway (a minute at 100 Hz: a hang guard, the asserts fail).
+HANG_CYCLES = 6000
 
 
 class ListLog:
@@ -101,14 +105,21 @@ def test_loop_rides_out_a_silent_then_vanished_serial_rheostat(tmp_path):
                 seen["targets_before_loss"] = len(motor.targets)
             elif n == 110:
                 devices.append(start_device(link, motor))
+            elif n >= 160 and (resumed() or n >= HANG_CYCLES):
+                loop.request_stop()
             return sensors.read()
+
+    def resumed() -> bool:
+        """The drive reconnected and the law moved the rheostat to 3 angles since the loss."""
+        after = motor.targets[seen["targets_before_loss"] :]
+        return drive.reconnects >= 1 and len({round(a, 2) for a in after}) >= 3
 
     loop = ControlLoop(
         Phased(), drive, controller, clock, cfg.period_s, log=log, fault_log_interval_s=0.05
     )
     drive.open()
     try:
-        result = loop.run(1.6)
+        result = loop.run(None)
     finally:
         drive.close()
         devices[-1].stop()
