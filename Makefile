@@ -16,9 +16,13 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/regenctl run --config config/sim.yaml $(ARGS)
 
+# pytest-xdist: the suite's real-time tests mostly sleep, its CPU-bound ones do not; two workers
+# keep both cores busy (docs/performance.md, "Tests under load"). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
