@@ -12,7 +12,8 @@ from regenctl.runtime.control.laws import FixedResistanceLaw, HInfinityLaw
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.loop import ControlLoop, FaultDetection, LiveChange
 from regenctl.runtime.telemetry.schema import FAULT_OVERRUN
-from tests.regenctl.runtime.test_loop import (
+
+from .conftest import (
     EventLog,
     FakeRheostat,
     FakeSensors,
