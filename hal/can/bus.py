@@ -47,10 +47,9 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-import can
-
 from hal.base import HalInitError
 from hal.can.params import CanParams
+from hal.can.pycan import can
 
 #: Error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
 CAN_ERR_BUSOFF = 0x40

@@ -34,11 +34,10 @@ from array import array
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import can
-
 from hal.base import Clock, HalInitError, HalIOError, Health, RheostatDrive, Sample, SensorSource
 from hal.can.codec import OK, FrameCodec, is_classic_standard
 from hal.can.params import CanParams
+from hal.can.pycan import can
 from hal.can.receiver import ChannelReceiver
 
 #: A frame may be this much earlier than the one before it (loggers that merge channels reorder
