@@ -152,17 +152,19 @@ def prior_covariance(params: EstimatorParams, period_s: float) -> np.ndarray:
 
         P = F (P - P H^T (H P H^T + r)^-1 H P) F^T + Q,  H = [1, 0, 0],
 
-    with F, Q and r as in the module docstring, by ``scipy.linalg.solve_discrete_are``
-    (imported here: this runs at construction only, about a millisecond), then checks the
-    solution against the equation (:func:`riccati_residual` at most 1e-9; at the corners of
-    the parameter ranges it is below 1e-11).
+    with F, Q and r as in the module docstring, by the structured doubling algorithm
+    (:func:`solve_dare`: numpy only, so the daemon does not import scipy.linalg, 0.3-0.5 s of
+    its start-up, for one 3x3 equation; its gains equal ``scipy.linalg.solve_discrete_are``'s
+    to 1e-6 relative at the corners of the parameter ranges, where both solve the equation to
+    rounding and the bias gain is determined only to that, a test), then checks the solution
+    against the equation (:func:`riccati_residual` at most 1e-9; at the corners of the parameter
+    ranges it is below 1e-11).
 
     Raises:
         ValueError: when ``period_s`` or a noise parameter is not finite and > 0, or the
             equation has no accurate positive-definite solution for these parameters.
     """
     import numpy as np
-    from scipy.linalg import solve_discrete_are
 
     if not (math.isfinite(period_s) and period_s > 0.0):
         raise ValueError(f"period_s must be finite and > 0, got {period_s}")
@@ -180,7 +182,7 @@ def prior_covariance(params: EstimatorParams, period_s: float) -> np.ndarray:
     sigma = params.deflection_noise_m
     s = np.array([sigma, sigma / period_s, sigma / period_s**2])
     try:
-        ps = solve_discrete_are(
+        ps = solve_dare(
             (f * s[None, :] / s[:, None]).T,
             np.array([[1.0], [0.0], [0.0]]),
             q / np.outer(s, s),
@@ -206,6 +208,50 @@ def _filter_matrices(params: EstimatorParams, dt: float) -> tuple[np.ndarray, np
     q = 2.0 * params.acc_noise_mps2**2 * (g @ g.T)
     q[2, 2] += params.bias_walk_mps2**2 * dt
     return f, q, params.deflection_noise_m**2
+
+
+def solve_dare(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, max_steps: int = 60
+) -> np.ndarray:
+    """The stabilising solution X of the discrete algebraic Riccati equation
+
+        A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0
+
+    (``scipy.linalg.solve_discrete_are``'s form), by the structured doubling algorithm (Chu,
+    Fan and Lin, "A structure-preserving doubling algorithm for discrete-time algebraic Riccati
+    equations", 2005): A_0 = A, G_0 = B R^-1 B^T, H_0 = Q, then with W = I + G_k H_k
+
+        A_k+1 = A_k W^-1 A_k,  G_k+1 = G_k + A_k W^-1 G_k A_k^T,  H_k+1 = H_k + A_k^T H_k W^-1 A_k,
+
+    H_k -> X quadratically (stabilisable, detectable problems; the filter's is both). Stops when
+    no entry H_ij changes by more than 1e-15 sqrt(H_ii H_jj) (the states' sizes span 20 decades:
+    a test on the largest entry stops before the small ones have converged). Raises ValueError when
+    it does not converge in ``max_steps`` or a step is singular (the caller checks the residual
+    anyway).
+    """
+    import numpy as np
+
+    n = a.shape[0]
+    eye = np.eye(n)
+    ak = np.array(a, dtype=float)
+    gk = b @ np.linalg.solve(np.atleast_2d(r), b.T)
+    hk = np.array(q, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging problem: checked below
+        for _ in range(max_steps):
+            w = eye + gk @ hk
+            w_a = np.linalg.solve(w, ak)
+            w_g = np.linalg.solve(w, gk)
+            h_next = hk + ak.T @ hk @ w_a
+            gk = gk + ak @ w_g @ ak.T
+            ak = ak @ w_a
+            hk, prev = 0.5 * (h_next + h_next.T), hk
+            if not np.all(np.isfinite(hk)):
+                break
+            d = np.sqrt(np.abs(np.diag(hk)))
+            scale = np.outer(d, d)
+            if np.all(np.abs(hk - prev) <= 1e-15 * scale):  # every entry to its own size
+                return hk
+    raise ValueError(f"the doubling algorithm did not converge in {max_steps} steps")
 
 
 def riccati_residual(p: np.ndarray, params: EstimatorParams, period_s: float) -> float:

@@ -1,5 +1,8 @@
 """A daemon configured for CAN and serial never imports numba or the simulated plant, so the
-vehicle's unit can set MemoryDenyWriteExecute=yes (numba's JIT needs W+X memory)."""
+vehicle's unit can set MemoryDenyWriteExecute=yes (numba's JIT needs W+X memory), nor the desk's
+libraries (asammdf and pandas, which python-can would pull in when the records extra is
+installed: 2.5 s of start-up; matplotlib), nor scipy (the paper's law needs none: its
+estimator's Riccati equation is solved with numpy)."""
 
 from __future__ import annotations
 
@@ -28,14 +31,15 @@ sensors, drive = app.build_hal(cfg, clock)
 ctl = app.build_controller(cfg, app.build_law(cfg))
 loop = app.build_loop(cfg, sensors, drive, ctl, clock, None, None, realtime=True)
 res = app.execute(loop, None, 0.05)
-bad = sorted(m for m in sys.modules if m == "numba" or m.startswith(("numba.", "llvmlite",
-             "hal.sim")))
+desk = ("numba", "asammdf", "pandas", "matplotlib", "scipy")
+bad = sorted(m for m in sys.modules if sys.modules[m] is not None and (m in desk or m.startswith(
+             ("numba.", "llvmlite", "hal.sim", "asammdf.", "pandas.", "matplotlib.", "scipy."))))
 print("cycles", res.cycles)
 print("imported", " ".join(bad) or "-")
 """
 
 
-def test_a_can_and_serial_daemon_imports_neither_numba_nor_the_plant() -> None:
+def test_a_can_and_serial_daemon_imports_neither_numba_nor_the_plant_nor_desk_libraries() -> None:
     out = subprocess.run(
         [sys.executable, "-c", _SCRIPT], cwd=ROOT, capture_output=True, text=True, timeout=120
     )

@@ -305,6 +305,42 @@ def test_kalman_gains_solve_the_riccati_equation_at_every_corner_of_the_ranges(
     assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0
 
 
+@pytest.mark.parametrize(("dn", "an", "bw", "dt"), NOISE_CORNERS)
+def test_the_doubling_algorithm_gives_scipys_riccati_solution(
+    dn: float, an: float, bw: float, dt: float
+) -> None:
+    """solve_dare (numpy, for the daemon's start-up) against scipy.linalg.solve_discrete_are."""
+    from scipy.linalg import solve_discrete_are
+
+    from regenctl.runtime.control.estimator import solve_dare
+
+    f = np.array([[1.0, dt, -dt * dt / 2], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+    g = np.array([dt * dt / 2, dt, 0.0])
+    s = np.array([dn, dn / dt, dn / dt**2])  # the module's scaling
+    q = (2 * an**2 * np.outer(g, g) + np.diag([0.0, 0.0, bw**2 * dt])) / np.outer(s, s)
+    a = (f * s[None, :] / s[:, None]).T
+    b, r = np.array([[1.0], [0.0], [0.0]]), np.array([[1.0]])
+    ours, theirs = solve_dare(a, b, q, r), solve_discrete_are(a, b, q, r)
+    p = ours * np.outer(s, s)
+    assert own_riccati_residual(p, dn, an, bw, dt) < 1e-10
+    # Both solve the equation to rounding (1e-12 to 1e-15); at the noisiest corner (10 m/s^2
+    # against a 1e-7 bias walk) the tiny bias gain is determined only to ~4e-7 by either.
+    d = np.sqrt(np.diag(theirs))
+    assert np.max(np.abs(ours - theirs) / np.outer(d, d)) < 1e-6
+    np.testing.assert_allclose(
+        ours[:, 0] / (ours[0, 0] + 1.0), theirs[:, 0] / (theirs[0, 0] + 1.0), rtol=1e-6
+    )
+
+
+def test_the_doubling_algorithm_reports_a_problem_it_cannot_solve() -> None:
+    from regenctl.runtime.control.estimator import solve_dare
+
+    a = np.array([[2.0, 0.0], [0.0, 0.5]])  # an unstable mode the input cannot reach
+    b = np.array([[0.0], [1.0]])
+    with pytest.raises(ValueError, match="did not converge"):
+        solve_dare(a, b, np.eye(2), np.eye(1))  # its cost grows without bound
+
+
 def test_kalman_gains_of_a_slow_filter_are_the_converged_ones() -> None:
     # Regression: 1e-2 m, 1e-5 m/s^2 and 1e-7 m/s^2/sqrt(s) at 100 Hz. A fixed-point iteration
     # stopped on a 1e-13 step and returned k0 = 9.604e-4 (0.14 % off), k1 = 4.614e-5 (0.3 %).
