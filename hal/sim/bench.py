@@ -559,8 +559,8 @@ def load_plant(
 ) -> BenchPlant:
     """A :class:`BenchPlant` from the daemon's config file (its ``hal`` sections and grid).
 
-    Raises ConfigError for a bad file, HalInitError when the rheostat backend is not one the
-    bench can serve (``serial`` or ``can``).
+    Raises ConfigError for a bad file, and for one whose sensors are not on CAN or whose
+    rheostat backend is not one the bench can serve (``serial`` or ``can``).
     """
     from hal.can.params import CanParams
     from hal.serial.params import SerialParams
@@ -571,14 +571,15 @@ def load_plant(
     hal = data.get("hal") if isinstance(data, Mapping) else None
     hal = hal if isinstance(hal, Mapping) else {}
     sensors, rheostat = hal.get("sensors", "sim"), hal.get("rheostat", "sim")
-    if sensors != "can":
-        raise HalInitError(
-            f"{source}: the bench publishes the sensors on CAN; hal.sensors is {sensors!r}"
+    if sensors != "can":  # a config the bench cannot serve: a config error (exit 78)
+        raise ConfigError(
+            "hal.sensors", f"the bench publishes the sensors on CAN; got {sensors!r}", source
         )
     if rheostat not in ("serial", "can"):
-        raise HalInitError(
-            f"{source}: the bench serves the rheostat on serial or CAN; "
-            f"hal.rheostat is {rheostat!r}"
+        raise ConfigError(
+            "hal.rheostat",
+            f"the bench serves the rheostat on serial or CAN; got {rheostat!r}",
+            source,
         )
     sim = load_section(SimSeatParams, source, "hal.sim")
     can = load_section(CanParams, source, "hal.can")

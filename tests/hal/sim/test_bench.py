@@ -241,7 +241,10 @@ def test_bench_config_loads_for_the_plant(tmp_path):
 def test_plant_refuses_configs_it_cannot_serve(tmp_path):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("hal:\n  sensors: sim\n  rheostat: sim\n")
-    with pytest.raises(HalInitError, match="sensors"):
+    with pytest.raises(ConfigError, match=r"c\.yaml: hal\.sensors: .*on CAN; got 'sim'"):
+        load_plant(cfg)  # a config error: exit 78, which systemd does not restart
+    cfg.write_text("hal:\n  sensors: can\n  rheostat: sim\n")
+    with pytest.raises(ConfigError, match=r"c\.yaml: hal\.rheostat: .*serial or CAN; got 'sim'"):
         load_plant(cfg)
     cfg.write_text("hal:\n  sensors: can\n  rheostat: serial\n  serial:\n    url: 'loop://'\n")
     plant = load_plant(cfg)
