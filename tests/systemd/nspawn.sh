@@ -86,7 +86,7 @@ for _ in $(seq 600); do  # until PID 1 answers on its bus, then until boot is ov
 done
 ok "systemd $(ct systemctl --version | head -1 | cut -d' ' -f2) is PID 1: $state"
 prop() { ct systemctl show -p "$2" --value "$1"; }
-rows() { ct sh -c "cat /var/lib/regenctl/telemetry/* 2>/dev/null | grep -c '^[0-9]'"; }
+rows() { ct sh -c "cat /var/lib/regenctl/telemetry/*.csv 2>/dev/null | grep -c '^[0-9]'"; }
 
 step "1. start: active via READY=1"
 t0=$(date +%s.%N)
@@ -154,6 +154,12 @@ else
 fi
 after=$(rows)
 ct sh -c 'wc -l /var/lib/regenctl/telemetry/*' | sed 's/^/      /'
+kept=$(ct sh -c "grep -c '^[0-9]' /var/lib/regenctl/telemetry/bench.1.csv 2>/dev/null" || true)
+if [ "${kept:-0}" = "$stopped_rows" ]; then
+    ok "the failed run's $stopped_rows rows are all in bench.1.csv, rotated aside at the restart"
+else
+    bad "the failed run had $stopped_rows rows when stopped; bench.1.csv holds ${kept:-none}"
+fi
 if [ "$after" -ge "$stopped_rows" ]; then
     ok "rows on disk: $stopped_rows when stopped, $after after the restart (none lost)"
 else
