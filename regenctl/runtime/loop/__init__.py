@@ -41,12 +41,13 @@ Each kind is logged when it starts, while it lasts and when it clears, at most o
 :data:`~regenctl.runtime.telemetry.schema.FAULT_NAMES` that applied.
 
 Seams for the daemon (:mod:`regenctl.runtime.service.daemon`), none of which costs the cycle more
-than a function call: ``after_cycle(snapshot)`` after every cycle, ``after_stats(stats)`` after
-every stats line, :attr:`ControlLoop.snapshot` / :attr:`ControlLoop.stats` (immutable
-:class:`LoopSnapshot` / :class:`StatsSnapshot`, replaced by one assignment, readable from any
-thread), :meth:`ControlLoop.apply`, the one path for a live change (one mailbox: the change is
-applied whole, in the loop thread, between two cycles, and its ``done`` called once it is in
-effect; see :class:`LiveChange`), and :attr:`ControlLoop.wait_until`, the wait stage's waker.
+than a function call: ``after_cycle(snapshot)`` after every cycle, ``after_row(row)`` with every
+telemetry row (the live view's hand-off), ``after_stats(stats)`` after every stats line,
+:attr:`ControlLoop.snapshot` / :attr:`ControlLoop.stats` (immutable :class:`LoopSnapshot` /
+:class:`StatsSnapshot`, replaced by one assignment, readable from any thread),
+:meth:`ControlLoop.apply`, the one path for a live change (one mailbox: the change is applied
+whole, in the loop thread, between two cycles, and its ``done`` called once it is in effect; see
+:class:`LiveChange`), and :attr:`ControlLoop.wait_until`, the wait stage's waker.
 
 The package: :mod:`~regenctl.runtime.loop.control_loop` (the stages), :mod:`~regenctl.runtime.
 loop.detectors`, :mod:`~regenctl.runtime.loop.faults` (health masks, the throttled fault log),

@@ -13,7 +13,8 @@ reads as that list), each stage a method of a few dozen lines:
    (:mod:`regenctl.runtime.loop.detectors`), the controller's command (its fail-safe where a
    detected fault threatens control), and the cycle's faults reported.
 4. **command** (:meth:`ControlLoop._command`): the angle to the rheostat drive.
-5. **record** (:meth:`ControlLoop._record`): the telemetry row, the harvested energy.
+5. **record** (:meth:`ControlLoop._record`): the telemetry row (to the telemetry writer, and to
+   ``after_row``, the live view's hand-off, when one is set), the harvested energy.
 6. **publish** (:meth:`ControlLoop._publish`): overruns and the storm detector, the timing
    statistics, the :class:`LoopSnapshot` and ``after_cycle``, progress and the stats line.
 
@@ -83,7 +84,9 @@ class _Run:
     endless). The cycle in progress: ``deadline`` (s), ``late`` (s), ``missed`` (grid points
     skipped before it), ``fault`` (row code), ``mask`` (unhealthy channel bits), ``p0``..``p4``
     (``perf_counter`` at the start of read and the end of read, decide, command and record),
-    ``power`` (W) and ``angle_meas`` (deg) for the snapshot.
+    ``power`` (W) and ``angle_meas`` (deg) for the snapshot. ``telemetry``: where the record
+    stage sends the row (the telemetry writer, a :class:`_RowTee` when ``after_row`` is set, or
+    None), chosen once at the start of the run.
     """
 
     __slots__ = (
@@ -112,10 +115,52 @@ class _Run:
         "stats_cycles",
         "stats_missed",
         "t0",
+        "telemetry",
         "telemetry_errors",
         "total_s",
         "wall0",
     )
+
+
+class _RowTee:
+    """The record stage's sink when :attr:`ControlLoop.after_row` is set: the row to the
+    telemetry writer (if any) first, then to ``after_row``; the writer's error counters seen
+    through it. Chosen once per run, so a loop without ``after_row`` runs the record stage of a
+    loop without the hook, not a test more."""
+
+    __slots__ = ("after_row", "errors", "loop", "writer")
+
+    def __init__(
+        self,
+        writer: TelemetryWriter | None,
+        after_row: Callable[[tuple], None],
+        loop: ControlLoop,
+    ) -> None:
+        self.writer = writer
+        self.after_row = after_row
+        self.loop = loop
+        self.errors = writer.errors if writer is not None else 0
+
+    @property
+    def error(self) -> BaseException | None:
+        return self.writer.error if self.writer is not None else None
+
+    @property
+    def rows_dropped(self) -> int:
+        return self.writer.rows_dropped if self.writer is not None else 0
+
+    def record(self, row: tuple) -> None:
+        writer = self.writer
+        if writer is not None:
+            writer.record(row)
+            self.errors = writer.errors
+        after_row = self.after_row
+        if after_row is not None:
+            try:
+                after_row(row)  # the live view: one append
+            except Exception as exc:  # a broken hook must not stop the loop
+                self.after_row = None
+                self.loop._after_row_failed(exc)
 
 
 class ControlLoop:
@@ -145,6 +190,7 @@ class ControlLoop:
         progress_interval_s: float = 10.0,
         detection: FaultDetection | None = None,
         after_cycle: Callable[[LoopSnapshot], None] | None = None,
+        after_row: Callable[[tuple], None] | None = None,
         after_stats: Callable[[StatsSnapshot], None] | None = None,
         overrun_log_interval_s: float = 1.0,
         wait_until: Callable[[float], float] | None = None,
@@ -171,6 +217,12 @@ class ControlLoop:
         self.record_time = DurationStats(window)
         self.detection = detection or FaultDetection()
         self.after_cycle = after_cycle
+        #: ``after_row(row)`` with each cycle's telemetry row (the tuple the writer gets, in
+        #: :data:`~regenctl.runtime.telemetry.schema.COLUMNS` order), also without a telemetry
+        #: writer: the live view's hand-off (:meth:`regenctl.runtime.view.LiveView.offer`). Read
+        #: when a run starts (set it before :meth:`run`). It must not block; an exception from
+        #: it is logged once (``after_row_failed``) and detaches it for the rest of the run.
+        self.after_row = after_row
         self.after_stats = after_stats
         self.overrun_log_interval_s = overrun_log_interval_s
         #: The wait stage's waker (see the class docstring).
@@ -367,6 +419,10 @@ class ControlLoop:
         r.next_overrun_log = -math.inf
         r.realtime = self.clock.realtime
         r.energy = 0.0
+        after_row = self.after_row
+        r.telemetry = (
+            self.telemetry if after_row is None else _RowTee(self.telemetry, after_row, self)
+        )
         det = self.detection
         self._frozen = FrozenSensor(det.stuck_cycles)
         self._tracking = RheostatTracking(det.tracking_tol_deg, det.tracking_cycles)
@@ -524,7 +580,8 @@ class ControlLoop:
 
     def _record(self, r: _Run, sample: Sample | None, cmd: Any) -> None:
         """Stage 5: the harvested energy and the telemetry row (:data:`~regenctl.runtime.
-        telemetry.schema.COLUMNS` order); a new telemetry write error is a fault."""
+        telemetry.schema.COLUMNS` order) to the run's sink (the writer, or the writer and
+        ``after_row``: :class:`_RowTee`); a new telemetry write error is a fault."""
         if sample is not None:
             cur, volt = sample.current_a, sample.voltage_v
             ang = sample.rheostat_angle_deg
@@ -536,7 +593,7 @@ class ControlLoop:
             r.energy += power * r.period
         r.power = power
         r.angle_meas = ang
-        telemetry = self.telemetry
+        telemetry = r.telemetry
         if telemetry is not None:
             p1, p2 = r.p1, r.p2
             telemetry.record(
@@ -576,6 +633,13 @@ class ControlLoop:
                     rows_dropped=telemetry.rows_dropped,
                 )
         r.p4 = _perf()
+
+    def _after_row_failed(self, exc: Exception) -> None:
+        """``after_row`` raised (the row is in the telemetry already): logged once; the hook is
+        detached for the rest of the run, the loop goes on at its rate."""
+        self.after_row = None
+        if self.log is not None:
+            self.log.error("after_row_failed", error=f"{type(exc).__name__}: {exc}")
 
     def _publish(self, r: _Run, sample: Sample | None, cmd: Any) -> None:
         """Stage 6: overruns (the cycle's work ended after the next deadline, wall clock only)
