@@ -236,12 +236,15 @@ def run_realtime(
     telemetry_path: str | None = None,
     controller_spec: str | None = None,
     config_path: str | None = None,
+    view: bool = False,
 ) -> LoopResult:
     """Run the daemon on the wall clock until ``duration_s`` or SIGINT/SIGTERM.
 
     The loop is built here; :class:`regenctl.runtime.service.daemon.Daemon` adds sd_notify, the
     watchdog, the SIGHUP reload of ``config_path``, the status socket and the real-time setup
-    around it.
+    around it. With ``view.enabled`` (or ``view=True``: ``regenctl run --view``) the live view
+    (:class:`regenctl.runtime.view.LiveView`) takes the loop's rows through its ``after_row``
+    hand-off; a view that cannot start is logged (``view_failed``) and the run goes on without it.
     """
     from regenctl.runtime.config import load_config
     from regenctl.runtime.service.daemon import Daemon
@@ -277,11 +280,34 @@ def run_realtime(
     log.info("config", **to_plain(cfg))
     for text in cfg.warnings():
         log.warning("config_warning", detail=text)
-    with daemon.attached():
-        result = execute(loop, telemetry, duration_s, open_device=daemon.open_device, log=log)
+    live = _start_view(cfg, view, daemon, loop, log)  # before the first cycle's SCHED_FIFO
+    try:
+        with daemon.attached():
+            result = execute(loop, telemetry, duration_s, open_device=daemon.open_device, log=log)
+    finally:
+        if live is not None:
+            loop.after_row = None
+            live.stop()
     if telemetry is not None and telemetry.error is not None:
         log.error("telemetry_error", error=str(telemetry.error))
     return result
+
+
+def _start_view(cfg: Config, view: bool, daemon: Any, loop: ControlLoop, log: Any) -> Any:
+    """The live view of ``cfg.view`` (enabled by it or by ``view``), started and fed by the
+    loop's ``after_row``; None when off or when it cannot start (logged as ``view_failed``)."""
+    if not (view or cfg.view.enabled):
+        return None
+    from regenctl.runtime.view import LiveView, ViewError
+
+    live = LiveView(dataclasses.replace(cfg.view, enabled=True), daemon.status_doc, log)
+    try:
+        live.start()
+    except ViewError as exc:
+        log.error("view_failed", error=str(exc), detail="the run goes on without the live view")
+        return None
+    loop.after_row = live.offer
+    return live
 
 
 @dataclass
