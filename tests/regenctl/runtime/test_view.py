@@ -8,20 +8,15 @@ import asyncio
 import json
 import math
 import socket
-import struct
 import sys
 import time
 
 import pytest
-import websockets
 
 from regenctl.runtime.records.messages import TOPIC_ROW, TOPIC_STATUS, row_values
 from regenctl.runtime.telemetry.schema import COLUMNS
 from regenctl.runtime.view import LiveView, ViewConfig, ViewError
-
-#: The subprotocol of foxglove-sdk's server (foxglove-sdk 0.30; the older foxglove-websocket
-#: package spoke "foxglove.websocket.v1").
-SUBPROTOCOL = "foxglove.sdk.v1"
+from tests.regenctl.runtime.foxglove_client import Client
 
 
 def _row(k: int, t0: float = 1000.0) -> tuple:
@@ -39,48 +34,14 @@ def _same(a: tuple, b: list[float]) -> bool:
     return all((x != x and y != y) or x == y for x, y in zip(a, b, strict=True))
 
 
-class Client:
-    """A minimal client of the Foxglove WebSocket protocol (JSON control, binary message data)."""
-
-    def __init__(self, ws) -> None:
-        self.ws = ws
-        self.channels: dict[str, dict] = {}
-        self.subs: dict[int, str] = {}
-
-    @classmethod
-    async def connect(cls, port: int) -> Client:
-        ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
-        c = cls(ws)
-        while len(c.channels) < 2:
-            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-            if msg["op"] == "advertise":
-                c.channels.update({ch["topic"]: ch for ch in msg["channels"]})
-        return c
-
-    async def subscribe(self, *topics: str) -> None:
-        subs = []
-        for i, topic in enumerate(topics, start=len(self.subs) + 1):
-            self.subs[i] = topic
-            subs.append({"id": i, "channelId": self.channels[topic]["id"]})
-        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-        await asyncio.sleep(0.3)  # the server applies it asynchronously
-
-    async def messages(self, topic: str, n: int, timeout_s: float = 20.0) -> list[tuple[int, dict]]:
-        """The next ``n`` messages on ``topic``: (log time ns, decoded JSON)."""
-        out: list[tuple[int, dict]] = []
-        end = time.monotonic() + timeout_s
-        while len(out) < n:
-            data = await asyncio.wait_for(self.ws.recv(), max(0.1, end - time.monotonic()))
-            if isinstance(data, bytes):
-                op, sub, t_ns = struct.unpack_from("<BIQ", data)
-                assert op == 1
-                if self.subs[sub] == topic:
-                    out.append((t_ns, json.loads(data[13:])))
-        return out
-
-
 def _config(**kw) -> ViewConfig:
+    kw.setdefault("status_interval_s", 0.05)  # the client's subscription handshake: quick
     return ViewConfig(enabled=True, port=0, **kw)
+
+
+def _view(wall_offset_s: float | None = None, **kw) -> LiveView:
+    """A view on a free port with a status document (the clients' subscription handshake)."""
+    return LiveView(_config(**kw), status=lambda: {"mode": "test"}, wall_offset_s=wall_offset_s)
 
 
 def test_a_subscribed_client_receives_every_row_equal_to_the_one_handed_over():
@@ -98,7 +59,7 @@ def test_a_subscribed_client_receives_every_row_equal_to_the_one_handed_over():
         await c.ws.close()
         return got
 
-    with LiveView(_config(), wall_offset_s=1.7e9) as view:
+    with _view(wall_offset_s=1.7e9) as view:
         got = asyncio.run(go(view))
     assert [msg["cycle"] for _, msg in got] == list(range(300))
     for r, (t_ns, msg) in zip(rows, got, strict=True):
@@ -118,7 +79,7 @@ def test_decimation_publishes_every_nth_row():
         await c.ws.close()
         return [msg["cycle"] for _, msg in got]
 
-    with LiveView(_config(decimation=3)) as view:
+    with _view(decimation=3) as view:
         assert asyncio.run(go(view)) == list(range(0, 30, 3))
     assert view.rows_offered == 30 and view.rows_published == 10
 
@@ -147,8 +108,8 @@ def test_a_client_that_never_reads_stalls_nothing_and_a_reading_one_still_gets_t
 
     async def go(view: LiveView) -> int:
         stalled = await Client.connect(view.port)
-        stalled.ws.transport.pause_reading()  # never reads again: the kernel buffers fill
         await stalled.subscribe(TOPIC_ROW)
+        stalled.ws.transport.pause_reading()  # never reads again: the kernel buffers fill
         reader = await Client.connect(view.port)
         await reader.subscribe(TOPIC_ROW)
         for k in range(n):
@@ -163,7 +124,7 @@ def test_a_client_that_never_reads_stalls_nothing_and_a_reading_one_still_gets_t
         stalled.ws.transport.abort()  # and then it crashes
         return last
 
-    with LiveView(_config(queue_rows=n, client_backlog=64)) as view:
+    with _view(queue_rows=n, client_backlog=64) as view:
         assert asyncio.run(go(view)) == n - 1
         view.offer(_row(n))  # the view still works after the crash
         deadline = time.monotonic() + 10
@@ -191,7 +152,7 @@ def test_a_bad_row_is_counted_and_the_next_ones_go_on():
         await c.ws.close()
         return [msg["cycle"] for _, msg in got]
 
-    with LiveView(_config()) as view:
+    with _view() as view:
         assert asyncio.run(go(view)) == [0, 2]
     assert view.errors == 1 and "row: ValueError" in view.last_error
 
