@@ -35,6 +35,12 @@ def check_run_arguments(args: argparse.Namespace, cfg: object) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="serve the live view for this run, as view.enabled does (the view section's "
+        "address, by default a Foxglove WebSocket on 127.0.0.1:8765; docs/records.md)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +51,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = common.load(args.config)
     check_run_arguments(args, cfg)
     check_paths(cfg, args.config or "", args.telemetry)
+    if args.view:  # an override, as --telemetry: the config stays as loaded (SIGHUP compares it)
+        from hal.params import ConfigError
+        from regenctl.runtime.view import SDK_MISSING, sdk_installed
+
+        if not sdk_installed():
+            raise ConfigError("--view", SDK_MISSING)
     log = configure(cfg.logging.level, cfg.logging.format, cfg.logging.path)
     reload_from = common.config_path(args.config)
     result = app.run_realtime(
@@ -54,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         args.telemetry,
         args.controller,
         config_path=os.path.abspath(reload_from) if reload_from else None,  # SIGHUP re-reads it
+        view=args.view,
     )
     common.print_summary(result.as_dict(), args.json)
     return common.telemetry_status(result)

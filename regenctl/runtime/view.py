@@ -79,6 +79,17 @@ class ViewError(RuntimeError):
     """The live view cannot start (the SDK is missing, the port is taken or not allowed)."""
 
 
+#: What a live view says when the Foxglove SDK is not installed.
+SDK_MISSING = "the live view needs the Foxglove SDK: pip install 'regenctl[view]'"
+
+
+def sdk_installed() -> bool:
+    """True when the Foxglove SDK can be imported (found without importing it)."""
+    import importlib.util
+
+    return importlib.util.find_spec("foxglove") is not None
+
+
 class LiveView:
     """The Foxglove WebSocket server and the thread that feeds it from the loop's rows.
 
@@ -151,9 +162,7 @@ class LiveView:
         try:
             import foxglove
         except ImportError:
-            raise ViewError(
-                "the live view needs the Foxglove SDK: pip install 'regenctl[view]'"
-            ) from None
+            raise ViewError(SDK_MISSING) from None
         import json
 
         cfg = self.config
