@@ -1,24 +1,31 @@
 """The live view: the loop's telemetry rows and the status document on a Foxglove WebSocket server.
 
-An engineer at the bench opens the Foxglove app (or Lichtblick, or any client of the
-``foxglove.websocket.v1`` protocol), connects to ``ws://HOST:PORT`` and plots the row's signals
-(deflection, accelerations, u, Re commanded and measured, current, voltage, power, health, fault,
-timing) as they are measured, on the topics of :mod:`regenctl.runtime.records.messages`: the same
-JSON messages and schema as the MCAP records of ``regenctl export``, so one layout serves both.
+An engineer at the bench opens the Foxglove app (or any client of the Foxglove SDK's WebSocket
+protocol, subprotocol ``foxglove.sdk.v1``), connects to ``ws://HOST:PORT`` and plots the row's
+signals (deflection, accelerations, u, Re commanded and measured, current, voltage, power,
+health, fault, timing) as they are measured, on the topics of
+:mod:`regenctl.runtime.records.messages`: the same JSON messages and schema as the MCAP records
+of ``regenctl export``, so one layout serves both.
 
 It never costs the cycle:
 
-* the loop thread hands each row over with :meth:`LiveView.offer`: a counter and, every
-  ``decimation`` rows, one ``deque.append`` (about 0.1 us; no lock, no wake-up, no encoding);
+* the loop thread hands each row over with :meth:`LiveView.offer` (the loop's ``after_row``): a
+  counter and, every ``decimation`` rows, one ``deque.append`` (no lock, no wake-up, no
+  encoding);
 * the hand-off is a ``deque`` bounded at ``queue_rows``: when the view's own thread falls behind,
   the oldest rows are overwritten (counted in ``rows_dropped``), never the loop blocked;
 * the view's thread wakes every ``interval_s``, encodes what arrived (JSON) and hands it to the
-  Foxglove SDK, whose server runs on its own native threads without the GIL; a client that reads
-  slowly or not at all loses the oldest messages of its own backlog (``client_backlog`` per
-  client, the SDK drops them), a crashed or flooding client is the SDK's to drop, and neither
-  reaches the loop or the telemetry;
+  Foxglove SDK, whose server runs on its own native threads without the GIL; while no client is
+  subscribed to the rows, they are taken from the hand-off and counted (``rows_unwatched``), not
+  encoded, so a view nobody watches holds the GIL next to never;
+* a client that reads slowly or not at all loses the oldest messages of its own backlog
+  (``client_backlog`` per client, the SDK drops them), a crashed or flooding client is the SDK's
+  to drop, and neither reaches the loop or the telemetry;
 * the status document (the same as ``regenctl status``) is rendered in the view's thread once
-  per ``status_interval_s``.
+  per ``status_interval_s`` while a client is subscribed to it.
+
+The view's threads are started before the loop's first cycle makes the loop thread SCHED_FIFO
+(``loop.realtime_priority``), so they keep normal scheduling.
 
 The server binds to loopback by default: from a laptop, tunnel the port over SSH
 (``ssh -N -L 8765:127.0.0.1:8765 user@vehicle``, then connect the app to ``ws://localhost:8765``);
@@ -122,6 +129,7 @@ class LiveView:
         self.rows_offered = 0  # rows the loop handed over (before decimation)
         self.rows_queued = 0  # rows put in the hand-off (after decimation)
         self.rows_published = 0  # messages handed to the server
+        self.rows_unwatched = 0  # rows taken while no client was subscribed (not encoded)
         self.status_published = 0
         self.errors = 0  # rows or status documents that could not be published
         self.last_error = ""
@@ -147,7 +155,8 @@ class LiveView:
     @property
     def rows_dropped(self) -> int:
         """Rows the view's thread did not take in time (the hand-off overwrote them)."""
-        return max(0, self.rows_queued - self.rows_published - self.errors - len(self._queue))
+        taken = self.rows_published + self.rows_unwatched + self.errors
+        return max(0, self.rows_queued - taken - len(self._queue))
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -231,6 +240,7 @@ class LiveView:
         return {
             "rows_offered": self.rows_offered,
             "rows_published": self.rows_published,
+            "rows_unwatched": self.rows_unwatched,
             "rows_dropped": self.rows_dropped,
             "status_published": self.status_published,
             "errors": self.errors,
@@ -247,6 +257,12 @@ class LiveView:
     def _publish_rows(self) -> None:
         q, channel, offset = self._queue, self._row_channel, self.wall_offset_s
         encode, row_message = m.encode, m.row_message
+        if not channel.has_sinks():  # nobody subscribed: take the rows, encode nothing
+            n = len(q)
+            for _ in range(n):
+                q.popleft()
+            self.rows_unwatched += n
+            return
         while q:
             try:
                 row = q.popleft()
@@ -260,7 +276,7 @@ class LiveView:
                 self._fail("row", exc)
 
     def _publish_status(self) -> None:
-        if self.status is None:
+        if self.status is None or not self._status_channel.has_sinks():
             return
         try:
             doc = m.json_safe(self.status())

@@ -122,15 +122,45 @@ def test_a_client_that_never_reads_stalls_nothing_and_a_reading_one_still_gets_t
             last = msg["cycle"]
         await reader.ws.close()
         stalled.ws.transport.abort()  # and then it crashes
+        late = await Client.connect(view.port)  # the view still serves after the crash
+        await late.subscribe(TOPIC_ROW)
+        view.offer(_row(n))
+        ((_, msg),) = await late.messages(TOPIC_ROW, 1)
+        await late.ws.close()
+        assert msg["cycle"] == n
         return last
 
     with _view(queue_rows=n, client_backlog=64) as view:
         assert asyncio.run(go(view)) == n - 1
-        view.offer(_row(n))  # the view still works after the crash
-        deadline = time.monotonic() + 10
-        while view.rows_published < n + 1 and time.monotonic() < deadline:
-            time.sleep(0.02)
-    assert view.rows_published == n + 1 and view.errors == 0
+    assert view.rows_published == n + 1 and view.errors == 0 and view.rows_dropped == 0
+
+
+def test_rows_nobody_subscribed_to_are_taken_from_the_hand_off_without_being_encoded(
+    monkeypatch,
+):
+    from regenctl.runtime.records import messages
+
+    encoded: list[int] = []
+    real = messages.row_message
+    monkeypatch.setattr(messages, "row_message", lambda row: encoded.append(row[1]) or real(row))
+
+    async def go(view: LiveView) -> int:
+        for k in range(50):
+            view.offer(_row(k))
+        end = time.monotonic() + 30
+        while view.rows_unwatched < 50 and time.monotonic() < end:
+            await asyncio.sleep(0.01)  # polling the view's thread, which takes them
+        assert view.rows_unwatched == 50 and encoded == [] and view.rows_published == 0
+        c = await Client.connect(view.port)
+        await c.subscribe(TOPIC_ROW)
+        view.offer(_row(50))
+        ((_, msg),) = await c.messages(TOPIC_ROW, 1)
+        await c.ws.close()
+        return msg["cycle"]
+
+    with _view() as view:
+        assert asyncio.run(go(view)) == 50
+    assert encoded == [50] and view.rows_dropped == 0 and view.counters()["rows_unwatched"] == 50
 
 
 def test_the_hand_off_is_bounded_and_counts_what_it_drops():
