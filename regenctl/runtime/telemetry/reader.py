@@ -204,9 +204,10 @@ def check_telemetry(
             back = np.diff(out[col]) <= 0
             if back.any():
                 i = first(back) + 1
+                f = ".6f" if col == "t_s" else ".0f"  # as written: any uptime, any cycle number
                 raise fail(
-                    f"{row} {i}: {col} does not increase ({out[col][i - first_row - 1]:.9g} then "
-                    f"{out[col][i - first_row]:.9g}): time runs backwards or rows repeat"
+                    f"{row} {i}: {col} does not increase ({out[col][i - first_row - 1]:{f}} then "
+                    f"{out[col][i - first_row]:{f}}): time runs backwards or rows repeat"
                 )
         span = out["cycle"][-1] - out["cycle"][0] + 1
         if span > MAX_PERIODS_PER_ROW * n + MAX_EXTRA_PERIODS:

@@ -57,8 +57,16 @@ CONTROL_MASK: int = sum(1 << CHANNEL_INDEX[c] for c in CONTROL_CHANNELS)
 #: Columns that hold whole numbers (written with ``%d``).
 INTEGER_COLUMN_NAMES: frozenset[str] = frozenset({"cycle", "branch", "health", "fault", "missed"})
 
-#: printf-style format of one row (whole numbers as ``%d``, the rest with 9 significant digits).
-ROW_FORMAT = ",".join("%d" if c in INTEGER_COLUMN_NAMES else "%.9g" for c in COLUMNS)
+#: printf-style format of ``t_s``: fixed to the microsecond, whatever the uptime. The loop's clock
+#: is CLOCK_MONOTONIC (seconds since boot); 9 significant digits would leave 1 ms after 28 hours
+#: of uptime and 10 ms after 11.6 days, no longer the 100 Hz grid. A float64 keeps the
+#: microsecond up to 2**33 s (272 years).
+T_FORMAT = "%.6f"
+#: printf-style format of one row (whole numbers as ``%d``, ``t_s`` as :data:`T_FORMAT`, the
+#: rest with 9 significant digits).
+ROW_FORMAT = ",".join(
+    "%d" if c in INTEGER_COLUMN_NAMES else T_FORMAT if c == "t_s" else "%.9g" for c in COLUMNS
+)
 
 #: Largest cycle number accepted (2**53: exact in a float64).
 MAX_CYCLE = 2**53
