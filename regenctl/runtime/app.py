@@ -157,7 +157,9 @@ def build_loop(
     progress: Any = None,
     detection: FaultDetection | None = None,
 ) -> ControlLoop:
-    """The cycle around the HAL; in virtual time without grid phase and stats line.
+    """The cycle around the HAL; in virtual time without grid phase and stats line. In real
+    time a sensor source with a waker of its own (``wait_until``: the CAN backend's
+    frame-driven cycle) is the wait stage's.
 
     ``detection`` replaces the config's (:func:`build_detection`): the fault campaign counts
     overrun storms in virtual time too."""
@@ -174,7 +176,16 @@ def build_loop(
         stats_interval_s=cfg.loop.stats_interval_s if realtime else 0.0,
         progress=progress,
         detection=detection if detection is not None else build_detection(cfg, realtime),
+        wait_until=sensor_waker(sensors) if realtime else None,
     )
+
+
+def sensor_waker(sensors: SensorSource) -> Callable[[float], float] | None:
+    """The sensors' own ``wait_until(deadline_s) -> woke_s``, if they have one (through the
+    drive-feedback wrapper of a split HAL), for a cycle that starts when its input is in."""
+    inner = sensors.sensors if isinstance(sensors, DriveFeedbackSource) else sensors
+    waker = getattr(inner, "wait_until", None)
+    return waker if callable(waker) else None
 
 
 def execute(
