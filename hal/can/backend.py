@@ -27,6 +27,7 @@ commands raise :class:`hal.base.HalIOError` (the loop records it and commands ag
 from __future__ import annotations
 
 import math
+import select
 import time
 from array import array
 from collections import deque
@@ -70,6 +71,9 @@ class CanSession:
         self._guards = tuple(self.codec.guards[fid] for fid in self.receiver.frame_ids)
         self._e2e_seen: dict[int, E2EState] = {}
         self._rx_stamped = bool(clock.realtime) if rx_timestamps is None else rx_timestamps
+        #: True when frames are judged on their receive time stamps (python-can's, on the wall
+        #: clock: ``time.time()``), False when on the session clock's time when drained
+        self.rx_timestamps = self._rx_stamped
         ids = params.receive_ids or self.codec.ids_received_by(params.node)
         if not ids:
             raise HalInitError(
@@ -284,15 +288,81 @@ class _SessionUser:
 
 
 class CanSensorSource(_SessionUser, SensorSource):
-    """Sensor channels from the frames of the DBC (see the module docstring)."""
+    """Sensor channels from the frames of the DBC (see the module docstring).
+
+    :meth:`wait_until` is a waker for the control loop's wait stage
+    (``ControlLoop.wait_until``): a frame-driven cycle. It returns as soon as every expected
+    frame kind has brought a good frame since the last :meth:`read`, woken by the bus's
+    descriptor (each frame is taken, checked and decoded as it comes), and at the grid point
+    when they have not: a period whose frames are late, lost or rejected runs as before. A
+    period's frames are those received (kernel time stamp) within half a frame cycle before
+    its grid point; the cycle never starts earlier than that, so it keeps its place on the
+    grid, the loop its accounting, and a late set of the period before cannot pull the cycles
+    half a period early onto old frames. Off (a plain sleep to the grid point)
+    with ``frame_driven: false``, on a virtual clock, or on an interface without a descriptor
+    (python-can's ``virtual``).
+    """
+
+    def __init__(self, session: CanSession) -> None:
+        super().__init__(session)
+        self._last_read = -math.inf
+        cycles = [
+            session.codec.frames[fid].cycle_time_s or 0.0
+            for fid in session.receiver.expected_frames
+        ]
+        #: how long before its grid point a frame-driven cycle may start, s
+        self.early_s = 0.5 * max(cycles, default=0.0)
+        #: cycles started by their frames / at their grid point (frame-driven waits only)
+        self.frame_wakes = 0
+        self.grid_wakes = 0
 
     def read(self) -> Sample:
         s = self.session
         s.poll()
-        return s.receiver.sample(s.clock.now())
+        now = s.clock.now()
+        self._last_read = now  # frames taken from here on belong to the next cycle
+        return s.receiver.sample(now)
+
+    def wait_until(self, deadline_s: float) -> float:
+        """Wait until this period's sensor frames are all in, or until ``deadline_s``, whichever
+        comes first (see the class docstring); returns the wake-up time on the session's
+        clock."""
+        s = self.session
+        clock = s.clock
+        if not (s.params.frame_driven and clock.realtime and self.early_s > 0.0):
+            return clock.sleep_until(deadline_s)
+        earliest = deadline_s - self.early_s
+        spin = float(getattr(clock, "spin_s", 0.0))
+        fresh = s.receiver.fresh_since
+        since = self._last_read
+        # this period's frames are those received within the window before the grid point:
+        # a set received earlier (a late one of the period before) does not start the cycle,
+        # which would then run half a period early on old frames, and stay there
+        since_rx = earliest + (time.time() - clock.now()) if s.rx_timestamps else -math.inf
+        while True:
+            fd = s.link.fileno()
+            if fd < 0:  # no descriptor, or the bus is down: the grid point
+                break
+            s.poll()
+            now = clock.now()
+            if fresh(since, since_rx):
+                self.frame_wakes += 1
+                return clock.sleep_until(earliest) if now < earliest else now
+            left = deadline_s - spin - now
+            if left <= 0.0:
+                break
+            try:
+                select.select([fd], [], [], left)
+            except (OSError, ValueError):  # closed under us: the grid point
+                break
+        self.grid_wakes += 1
+        return clock.sleep_until(deadline_s)
 
     def diagnostics(self) -> dict[str, int | float | str]:
-        return self.session.diagnostics()
+        d = self.session.diagnostics()
+        d["frame_wakes"] = self.frame_wakes
+        d["grid_wakes"] = self.grid_wakes
+        return d
 
 
 class CanRheostatDrive(_SessionUser, RheostatDrive):

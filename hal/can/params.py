@@ -200,6 +200,13 @@ class CanParams:
         lo=1,
         hi=1000,
     )
+    frame_driven: bool = param(
+        False,
+        doc="start each control cycle when the period's sensor frames have all arrived (woken "
+        "by the bus), up to half a frame cycle before its grid point, not on the grid point "
+        "after them; a period whose frames are late waits for the grid point as before "
+        "(real-time runs on an interface with a descriptor)",
+    )
     commander_probe_s: float = param(
         0.05,
         unit="s",

@@ -71,6 +71,12 @@ class ChannelReceiver:
         #: the E2E guard of the frame carrying each channel
         self._guard: list[FrameGuard] = [codec.guards[fid] for fid in self._frame_of]
         self._frame_t: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
+        # receive time stamp (t_rx) of the last good frame of each kind
+        self._frame_rx: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
+        #: the frames carrying a channel that is not absent (what a period's sample needs)
+        self.expected_frames: tuple[int, ...] = tuple(
+            sorted({self._frame_of[i] for i in range(_N) if i not in self._absent})
+        )
         self._frame_stale: dict[int, bool] = dict.fromkeys(self._by_frame, True)
         self._value = [_NAN] * _N
         self._t = [-math.inf] * _N
@@ -103,6 +109,7 @@ class ChannelReceiver:
             return status
         self.last_rx_s = t_s
         self._frame_t[frame_id] = t_s
+        self._frame_rx[frame_id] = t_s if t_rx is None else t_rx
         self._frame_stale[frame_id] = False
         bad_range = False
         for i, sig in chans:
@@ -128,6 +135,14 @@ class ChannelReceiver:
         if bad_range:
             self.codec.stats[frame_id].out_of_range += 1
         return status
+
+    def fresh_since(self, t_s: float, t_rx: float = -math.inf) -> bool:
+        """True when every expected frame kind brought a good frame (E2E verdict OK) taken
+        after ``t_s`` (the freshness clock's time) and received after ``t_rx`` (its receive
+        time stamp's clock)."""
+        ft = self._frame_t
+        fr = self._frame_rx
+        return all(ft[fid] > t_s and fr[fid] > t_rx for fid in self.expected_frames)
 
     def _update_timeouts(self, now: float) -> None:
         for fid, t in self._frame_t.items():

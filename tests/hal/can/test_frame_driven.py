@@ -1,0 +1,116 @@
+"""A frame-driven cycle (CanSensorSource.wait_until, the loop's wait stage): it starts when the
+period's sensor frames are all in, woken by the bus (udp_multicast here: a descriptor to wait
+on), and at the grid point when they are not. No speed is asserted: a deadline far ahead, and
+which side of it the wake-up falls."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from hal.base import HalInitError, VirtualClock, WallClock
+from hal.can.backend import create
+from hal.can.node import SeatCanNode
+from hal.registry import BuildContext
+from regenctl.runtime.app import sensor_waker
+
+from .conftest import make_params
+
+VALUES = dict(
+    deflection_m=0.01,
+    seat_acc_mps2=0.2,
+    base_acc_mps2=-0.1,
+    current_a=0.3,
+    voltage_v=5.0,
+    rheostat_angle_deg=42.0,
+)
+
+
+@pytest.fixture
+def rig():
+    pid = os.getpid()
+    params = make_params(
+        interface="udp_multicast",
+        channel=f"239.74.163.{50 + pid % 40}",
+        bus_options=(f"port={48000 + pid % 1000}",),
+        frame_driven=True,
+    )
+    clock = WallClock(spin_s=0.0)
+    sensors = create("sensors", params, BuildContext(clock=clock, period_s=0.01))
+    node = SeatCanNode(params)
+    try:
+        node.open()
+        sensors.open()
+    except HalInitError as exc:
+        pytest.skip(f"this machine refuses IPv4 multicast on loopback: {exc}")
+    # two sets a cycle apart: the E2E reference and its confirmation, then a read
+    for _ in range(2):
+        node.publish(**VALUES)
+        time.sleep(0.01)
+    sensors.read()
+    yield clock, sensors, node
+    sensors.close()
+    node.close()
+
+
+def test_the_cycle_starts_when_its_frames_are_in(rig) -> None:
+    clock, sensors, node = rig
+    sensors.early_s = 10.0  # the grid point is 2 s away here (in the loop: within a period)
+    time.sleep(0.01)
+    node.publish(**VALUES)
+    deadline = clock.now() + 2.0  # well beyond when the frames come
+    woke = sensors.wait_until(deadline)
+    assert woke < deadline - 1.0
+    assert sensors.read().healthy
+    d = sensors.diagnostics()
+    assert (d["frame_wakes"], d["grid_wakes"]) == (1, 0)
+
+
+def test_a_period_with_a_frame_missing_waits_for_its_grid_point(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.inject("LASER_DEFLECTION", "skip")
+    node.publish(**VALUES)
+    deadline = clock.now() + 0.05
+    assert sensors.wait_until(deadline) >= deadline
+    assert sensors.diagnostics()["grid_wakes"] == 1
+
+
+def test_the_frames_of_the_cycle_before_do_not_start_the_next(rig) -> None:
+    clock, sensors, _node = rig
+    deadline = clock.now() + 0.03  # nothing new since the last read
+    assert sensors.wait_until(deadline) >= deadline
+
+
+def test_never_earlier_than_half_a_frame_cycle_before_the_grid_point(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.publish(**VALUES)
+    time.sleep(0.01)  # the frames are in long before
+    deadline = clock.now() + 0.2
+    assert sensors.wait_until(deadline) >= deadline - sensors.early_s == deadline - 0.005
+
+
+def test_off_on_a_virtual_clock_and_when_not_frame_driven() -> None:
+    clock = VirtualClock(3.0)
+    sensors = create("sensors", make_params(frame_driven=True), BuildContext(clock=clock))
+    assert sensors.wait_until(3.5) == 3.5  # the virtual clock's own jump
+    off = create(
+        "sensors",
+        make_params(frame_driven=False),
+        BuildContext(clock=WallClock(spin_s=0.0)),
+    )
+    off.open()
+    try:
+        t = time.monotonic() + 0.02
+        assert off.wait_until(t) >= t
+    finally:
+        off.close()
+
+
+def test_the_loop_gets_the_waker_of_the_can_sensors() -> None:
+    sensors = create("sensors", make_params(), BuildContext(clock=VirtualClock()))
+    assert sensor_waker(sensors) == sensors.wait_until
+    assert sensor_waker(object()) is None  # type: ignore[arg-type]
