@@ -13,20 +13,23 @@ one CLOCK_MONOTONIC both processes share:
   lateness) and the sample values it used.
 
 A cycle is matched to the set of frames it used by their values (seat and base acceleration at
-the CAN resolution of 0.001 m/s^2) and classified:
+the CAN resolution of 0.001 m/s^2) and classified against the set the plant published for the
+cycle's grid point (it wakes ``lead`` before it):
 
-* ``newest``: the last set published before the cycle's read;
-* ``in flight``: an older set, the newest one published less than 0.5 ms before the read (its
-  frames were still on their way: the plant published late);
-* ``older``: an older set, the newest one published earlier (E2E rejected it, or it was lost);
+* ``own set``: the cycle used the set of its grid point;
+* ``own set late``: an older set, because its own was sent after the cycle's read (the plant
+  published late: a loaded machine);
+* ``older``: an older set though its own had been sent (E2E discarded it, or it was lost);
 * ``held``: values that several sets carried (the plant at rest before the first command);
 * ``not matched``: values no set carried (a sample mixing two sets, or a stale channel).
 
-The latency of a ``newest`` cycle is ``rx - pub``: frames sent -> command received at the
+The latency of an ``own set`` cycle is ``rx - pub``: frames sent -> command received at the
 plant. This is an upper bound of "arrival -> command leaving" (it also holds the CAN transit,
 ~80 us, and the pty transit, ~50 us, here). Split into the wait for the read (``read - pub``:
 the frames sit in the socket until the time-triggered cycle reads them) and the daemon's work
-after it (``rx - read``: read, estimate, law, map, send). Goal: p99 under 1 ms.
+after it (``rx - read``: read, estimate, law, map, send). Goal: p99 under 1 ms. With
+``--frame-driven`` (``hal.can.frame_driven: true``) the cycle starts when the frames are in,
+before its grid point (negative lateness): the wait is then the wake-up on the bus.
 
 ``--serial-exchange`` measures the serial exchange alone (the pty and the plant's motor
 controller thread with its 8N1 line time, no plant loop, no daemon loop), then with a thread in
@@ -36,7 +39,7 @@ what the bench's own exchange time is made of.
 Prints figures, asserts nothing (a shared 2-vCPU VM: other loads move the tails).
 
 Usage: .venv/bin/python benchmarks/bench_hil_latency.py [--seconds S] [--lead-s S] [--fifo PRIO]
-       [--rheostat serial|can] [--keep DIR]
+       [--rheostat serial|can] [--frame-driven] [--keep DIR]
        .venv/bin/python benchmarks/bench_hil_latency.py --serial-exchange
 """
 
@@ -79,7 +82,7 @@ def _fmt(name: str, xs_s: list[float]) -> str:
     )
 
 
-def _config(tmp: str, fifo: int, rheostat: str = "serial") -> str:
+def _config(tmp: str, fifo: int, rheostat: str = "serial", frame_driven: bool = False) -> str:
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     with open(os.path.join(ROOT, "config", "bench.yaml")) as f:
         text = f.read()
@@ -88,6 +91,9 @@ def _config(tmp: str, fifo: int, rheostat: str = "serial") -> str:
     text = text.replace("port=43179", f"port={rnd.randint(43200, 43999)}")
     text = text.replace("realtime_priority: 0", f"realtime_priority: {fifo}")
     text = text.replace("  rheostat: serial", f"  rheostat: {rheostat}")
+    if frame_driven:
+        dbc = "    dbc: config/seat.dbc\n"
+        text = text.replace(dbc, dbc + "    frame_driven: true\n")
     path = os.path.join(tmp, "bench.yaml")
     with open(path, "w") as f:
         f.write(text)
@@ -95,9 +101,14 @@ def _config(tmp: str, fifo: int, rheostat: str = "serial") -> str:
 
 
 def run_bench(
-    tmp: str, seconds: float, lead_s: float | None, fifo: int, rheostat: str = "serial"
+    tmp: str,
+    seconds: float,
+    lead_s: float | None,
+    fifo: int,
+    rheostat: str = "serial",
+    frame_driven: bool = False,
 ) -> tuple[str, str, str, dict]:
-    cfg = _config(tmp, fifo, rheostat)
+    cfg = _config(tmp, fifo, rheostat, frame_driven)
     record = os.path.join(tmp, "plant.csv")
     tel = os.path.join(tmp, "telemetry.csv")
     plant_cmd = [sys.executable, "-m", "regenctl.cli", "plant", "--config", cfg]
@@ -135,21 +146,33 @@ def run_bench(
     return record, record.replace(".csv", log_name), tel, json.loads(run.stdout)
 
 
-def analyse(record: str, requests: str, tel: str, lead_s: float = 0.0006) -> None:
+def analyse(
+    record: str,
+    requests: str,
+    tel: str,
+    lead_s: float = 0.0006,
+    period_s: float = 0.01,
+    phase_s: float = 0.0007,
+) -> None:
     rec, req, t = _csv(record), _csv(requests), _csv(tel)
     # frames by their values at the CAN resolution (0.001 m/s^2)
     by_value: dict[tuple[int, int], list[int]] = {}
     for j, (sa, ba) in enumerate(zip(rec["seat_acc_mps2"], rec["base_acc_mps2"], strict=True)):
         by_value.setdefault((round(sa * 1000), round(ba * 1000)), []).append(j)
+    # each set's grid point: the plant woke lead_s before it (late by less than half a period)
+    own: dict[int, int] = {}
+    for j, w in enumerate(rec["wake_mono_s"]):
+        own.setdefault(round((w + lead_s - phase_s) / period_s), j)
     rx = req["rx_mono_s"]
     pub = rec["pub_mono_s"]
     total, wait, work = [], [], []
-    kinds = dict.fromkeys(("newest", "in flight", "older", "held", "not matched"), 0)
+    kinds = dict.fromkeys(("own set", "own set late", "older", "held", "not matched"), 0)
     for d, late, sa, ba in zip(
         t["t_s"], t["lateness_us"], t["seat_acc_mps2"], t["base_acc_mps2"], strict=True
     ):
-        read = d + max(0.0, late) * 1e-6
+        read = d + late * 1e-6  # negative lateness: a frame-driven cycle started early
         sets = by_value.get((round(sa * 1000), round(ba * 1000)))
+        mine = own.get(round((d - phase_s) / period_s))
         if not sets:
             kinds["not matched"] += 1
             continue
@@ -157,19 +180,19 @@ def analyse(record: str, requests: str, tel: str, lead_s: float = 0.0006) -> Non
             kinds["held"] += 1
             continue
         j = sets[0]
-        newest = bisect.bisect_right(pub, read) - 1  # the last set published before the read
-        if j > newest:  # published while the read ran (the read began a little after "read")
-            newest = j
-        if j < newest:
-            kinds["in flight" if read - pub[newest] < 0.0005 else "older"] += 1
+        if mine is None or j != mine:
+            # the set for this grid point came after the read (the plant was late), or the
+            # cycle used an older one though its own was in (E2E discarded it, or it was lost)
+            late_set = mine is not None and pub[mine] > read
+            kinds["own set late" if late_set else "older"] += 1
             continue
-        kinds["newest"] += 1
+        kinds["own set"] += 1
         i = bisect.bisect_left(rx, read)
         if i >= len(rx):
             continue
         total.append(rx[i] - pub[j])
         wait.append(max(0.0, read - pub[j]))
-        work.append(rx[i] - read)
+        work.append(rx[i] - max(read, pub[j]))
     n = len(t["t_s"])
     print(f"cycles {n}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()))
     print(_fmt("frames sent -> command at the plant (bound)", total))
@@ -280,6 +303,11 @@ def main() -> None:
         help="the rheostat on the pty (bench.yaml) or on CAN (RHEO_CMD)",
     )
     ap.add_argument(
+        "--frame-driven",
+        action="store_true",
+        help="hal.can.frame_driven: the daemon's cycle starts when the period's frames are in",
+    )
+    ap.add_argument(
         "--serial-exchange",
         action="store_true",
         help="measure the serial exchange alone (no bench run)",
@@ -292,10 +320,11 @@ def main() -> None:
     os.makedirs(tmp, exist_ok=True)
     load0 = os.getloadavg()[0]
     record, requests, tel, summary = run_bench(
-        tmp, args.seconds, args.lead_s, args.fifo, args.rheostat
+        tmp, args.seconds, args.lead_s, args.fifo, args.rheostat, args.frame_driven
     )
     print(
-        f"bench: {args.seconds:g} s, rheostat on {args.rheostat}, SCHED_FIFO "
+        f"bench: {args.seconds:g} s, rheostat on {args.rheostat}, "
+        f"{'frame-driven' if args.frame_driven else 'grid'} cycle, SCHED_FIFO "
         f"{args.fifo or 'off'}, load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after"
         " (2 vCPU shared)"
     )
@@ -305,7 +334,10 @@ def main() -> None:
         f"write errors {faults.get('write_error', 0)}, tracking faults "
         f"{faults.get('rheostat_tracking', 0)}, faults {faults}"
     )
-    analyse(record, requests, tel, 0.0006 if args.lead_s is None else args.lead_s)
+    lead = args.lead_s
+    if lead is None:  # the plant's default (hal.sim.bench.FRAME_DRIVEN_LEAD_S when frame-driven)
+        lead = 0.002 if args.frame_driven else 0.0006
+    analyse(record, requests, tel, lead)
     if not args.keep:
         import shutil
 

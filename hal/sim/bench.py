@@ -85,6 +85,10 @@ RECORD_COLUMNS: tuple[str, ...] = (
 REQUEST_COLUMNS: tuple[str, ...] = ("rx_mono_s", "seq", "angle_deg")
 #: GIL switch interval of the plant process, s (Python's default is 5 ms).
 SWITCH_INTERVAL_S = 0.0005
+#: The plant's publishing lead when the daemon's cycle is frame-driven (hal.can.frame_driven),
+#: s: its frames must be in before the grid point, within the half period a cycle may start
+#: early; publishing takes 0.2-1.3 ms on this VM (p90 at load average 4).
+FRAME_DRIVEN_LEAD_S = 0.002
 #: Rows buffered before they are written.
 _RECORD_BATCH = 100
 #: CAN rheostat status codes (config/seat.dbc, RHEO_STATUS.RheoSt_Status).
@@ -105,7 +109,9 @@ class PlantParams:
         0.0006,
         unit="s",
         doc="start publishing this long before the daemon's deadline (reading the seat and "
-        "sending its frames takes 0.2-0.3 ms here)",
+        "sending its frames takes 0.2-0.3 ms here; with hal.can.frame_driven the default is "
+        "FRAME_DRIVEN_LEAD_S: the daemon's cycle starts when the frames are in, so a longer "
+        "lead costs no latency and keeps a slow publication inside its period)",
     )
     wait_for_command: bool = param(
         True, doc="hold the plant at rest until the first rheostat command (plant time 0)"
@@ -585,7 +591,10 @@ def load_plant(
     can = load_section(CanParams, source, "hal.can")
     ser = load_section(SerialParams, source, "hal.serial") if rheostat == "serial" else None
     period, phase = daemon_grid(source)
-    opts = {"period_s": period, "phase_s": phase, **plant_overrides}
+    opts: dict[str, Any] = {"period_s": period, "phase_s": phase}
+    if can.frame_driven:
+        opts["lead_s"] = FRAME_DRIVEN_LEAD_S
+    opts.update(plant_overrides)
     if record_path is not None:
         opts["record_path"] = record_path
     try:
