@@ -6,11 +6,12 @@ which side of it the wake-up falls."""
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import pytest
 
-from hal.base import HalInitError, VirtualClock, WallClock
+from hal.base import CHANNEL_INDEX, HalInitError, Health, VirtualClock, WallClock
 from hal.can.backend import create
 from hal.can.node import SeatCanNode
 from hal.registry import BuildContext
@@ -55,6 +56,19 @@ def rig():
     node.close()
 
 
+def _waits_for_the_grid_point(clock, sensors, span_s: float = 0.05) -> None:
+    """The wait runs to its grid point, counted as a grid wake-up, not a frame wake-up. The
+    window is opened wide (in the loop: half a frame cycle), so that the frames sent before the
+    wait would start it if they counted."""
+    sensors.early_s = 10.0
+    before = sensors.diagnostics()
+    deadline = clock.now() + span_s
+    assert sensors.wait_until(deadline) >= deadline
+    after = sensors.diagnostics()
+    assert after["grid_wakes"] == before["grid_wakes"] + 1
+    assert after["frame_wakes"] == before["frame_wakes"]
+
+
 def test_the_cycle_starts_when_its_frames_are_in(rig) -> None:
     clock, sensors, node = rig
     sensors.early_s = 10.0  # the grid point is 2 s away here (in the loop: within a period)
@@ -73,13 +87,84 @@ def test_a_period_with_a_frame_missing_waits_for_its_grid_point(rig) -> None:
     time.sleep(0.01)
     node.inject("LASER_DEFLECTION", "skip")
     node.publish(**VALUES)
-    deadline = clock.now() + 0.05
-    assert sensors.wait_until(deadline) >= deadline
-    assert sensors.diagnostics()["grid_wakes"] == 1
+    _waits_for_the_grid_point(clock, sensors)
+
+
+def test_a_frame_with_a_bad_crc_does_not_count_as_arrived(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.inject("IMU_ACCEL", "corrupt")
+    node.publish(**VALUES)  # every kind in, the IMU's CRC inverted
+    _waits_for_the_grid_point(clock, sensors)
+    assert sensors.diagnostics()["IMU_ACCEL.corrupted"] == 1
+
+
+def test_a_frame_with_a_truncated_payload_does_not_count_as_arrived(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.inject("LOAD_POWER", "truncate")
+    node.publish(**VALUES)
+    _waits_for_the_grid_point(clock, sensors)
+    assert sensors.diagnostics()["LOAD_POWER.corrupted"] == 1
+
+
+def test_a_frame_whose_counter_jumps_does_not_count_as_arrived(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.publish(**VALUES, silent=("seat_acc",))  # the IMU frame sent by hand, below
+    jump = (node.codec.next_counter("IMU_ACCEL") + 7) % 16  # beyond max_delta_counter (3)
+    fid, data = node.codec.encode("IMU_ACCEL", {"SeatAcc": 0.5, "BaseAcc": -0.1}, counter=jump)
+    assert node.link.send(fid, data)
+    _waits_for_the_grid_point(clock, sensors)
+    assert sensors.diagnostics()["IMU_ACCEL.wrong_sequence"] == 1
+
+
+def test_a_frame_resent_with_its_old_counter_does_not_count_as_arrived(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.inject("LASER_DEFLECTION", "repeat")  # the counter of the set before, new contents
+    node.publish(**{**VALUES, "deflection_m": 0.02})
+    _waits_for_the_grid_point(clock, sensors)
+    assert sensors.diagnostics()["LASER_DEFLECTION.conflicts"] == 1
+
+
+def test_a_frozen_sensor_resending_its_last_frame_does_not_count_as_arrived(rig) -> None:
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    node.publish(**VALUES, frozen=("current",))  # LOAD_POWER again: same counter and bytes
+    _waits_for_the_grid_point(clock, sensors)
+    assert sensors.diagnostics()["LOAD_POWER.repeated"] == 1
+
+
+def test_a_flood_of_frames_without_the_whole_set_does_not_start_the_cycle(rig) -> None:
+    """Frames pour in during the wait (each one wakes the bus descriptor): every kind but the
+    laser's, over and over, and commands of another node; the cycle still waits for its grid
+    point, and then reads the laser's channel as not fresh."""
+    clock, sensors, node = rig
+    time.sleep(0.01)
+    stop = threading.Event()
+
+    def flood() -> None:
+        while not stop.is_set():
+            node.publish(**VALUES, silent=("deflection",))
+            node.send_frame("RHEO_CMD", {"RheoCmd_Angle": 10.0})
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    flooder.start()
+    try:
+        _waits_for_the_grid_point(clock, sensors, 0.1)
+    finally:
+        stop.set()
+        flooder.join(5.0)
+    d = sensors.diagnostics()
+    assert d["IMU_ACCEL.received"] > 10  # it was a flood
+    assert d["LASER_DEFLECTION.received"] == 2  # the two sets of the fixture
+    assert sensors.read().health[CHANNEL_INDEX["deflection"]] is not Health.OK
 
 
 def test_the_frames_of_the_cycle_before_do_not_start_the_next(rig) -> None:
     clock, sensors, _node = rig
+    sensors.early_s = 10.0  # the fixture's frames are inside the window, but were read
     deadline = clock.now() + 0.03  # nothing new since the last read
     assert sensors.wait_until(deadline) >= deadline
 
