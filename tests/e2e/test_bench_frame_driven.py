@@ -1,30 +1,26 @@
 """The bench with a frame-driven cycle (``hal.can.frame_driven: true``): ``regenctl plant`` and
-``regenctl run`` as two processes for 5 s, the daemon's cycle woken by the CAN descriptor when
-the period's sensor frames are in.
+``regenctl run`` as two processes, the daemon's cycle woken by the CAN descriptor when the
+period's sensor frames are in. Started and ended by handshake (as tests/e2e/test_bench.py): the
+daemon starts once the plant publishes, and gets SIGTERM once its status shows 500 cycles.
 
-Checked: the accounting holds (cycles + missed deadlines = periods, rows = cycles); most cycles
-started before their grid point (negative lateness: woken by their frames, not by the clock);
-the plant followed the commands, each matched to the cycle that sent it by the cycle's wake-up
-time (grid point + lateness), not its grid point. No speed is asserted (benchmarks/
-bench_hil_latency.py --frame-driven measures it).
+Checked: the accounting holds (cycles + missed deadlines = periods, rows = cycles); the CAN
+source's own counters (status ``hal.sensors.frame_wakes`` / ``grid_wakes``) add up to the cycles
+and most cycles were started by their frames, before their grid point (negative lateness in the
+telemetry, as many as the counters say); the plant followed the commands, each matched to the
+cycle that sent it by the cycle's wake-up time (grid point + lateness), not its grid point. No
+speed is asserted (benchmarks/bench_hil_latency.py --frame-driven measures it).
 """
 
 from __future__ import annotations
 
 import bisect
-import json
 import signal
-import subprocess
-import time
 from pathlib import Path
 
-import pytest
+from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl
+from .test_bench import _configs, _csv
 
-from .test_bench import FIFO_PRIORITY, ROOT, _configs, _csv, _plant, _regenctl
-
-DURATION_S = 5.0
-
-pytestmark = pytest.mark.timeout(120)
+CYCLES = 500  # 5 s at 100 Hz
 
 
 def test_a_frame_driven_bench_keeps_its_rate_and_starts_cycles_on_their_frames(tmp_path):
@@ -36,12 +32,11 @@ def test_a_frame_driven_bench_keeps_its_rate_and_starts_cycles_on_their_frames(t
             "    dbc: config/seat.dbc\n", "    dbc: config/seat.dbc\n    frame_driven: true\n"
         )
     )
-    link = tmp_path / "rheostat"
     record = tmp_path / "plant.csv"
-    tel = tmp_path / "telemetry.csv"
-    plant_log = open(tmp_path / "plant.log", "w")  # noqa: SIM115
-    plant = subprocess.Popen(
-        _plant(
+    plant = Proc(
+        "plant",
+        regenctl(
+            "plant",
             "--config",
             str(bench_cfg),
             "--record",
@@ -49,44 +44,33 @@ def test_a_frame_driven_bench_keeps_its_rate_and_starts_cycles_on_their_frames(t
             "--realtime-priority",
             str(FIFO_PRIORITY),
         ),
-        cwd=ROOT,
-        stdout=plant_log,
-        stderr=subprocess.STDOUT,
+        tmp_path,
     )
+    run: Daemon | None = None
     try:
-        end = time.monotonic() + 30
-        while not link.is_symlink() and plant.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
-        assert link.is_symlink(), (tmp_path / "plant.log").read_text()[-2000:]
-        run = subprocess.run(
-            _regenctl(
-                "run",
-                "--config",
-                str(bench_cfg),
-                "--duration",
-                str(DURATION_S),
-                "--telemetry",
-                str(tel),
-                "--json",
-            ),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        plant.wait_event("plant_loop_start")  # serving the pty and publishing on CAN
+        run = Daemon(tmp_path, bench_cfg, telemetry=tmp_path / "telemetry.csv")
+        run.wait_ready()
+        status = run.wait_cycles(CYCLES)
+        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
     finally:
-        plant.send_signal(signal.SIGINT)
-        try:
-            plant.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            plant.kill()
-            plant.wait()
-        plant_log.close()
-    assert run.returncode == 0, run.stderr[-3000:]
-    summary = json.loads(run.stdout)
+        if run is not None:
+            run.kill()
+            run.notify.close()
+        plant.stop(signal.SIGINT)  # the plant finishes its record on SIGINT
+        plant.kill()
+    assert plant.returncode == 0, plant.log_tail()
+    summary = run.summary
     assert summary["cycles"] + summary["missed_deadlines"] == summary["periods"]
     assert summary["telemetry_rows"] == summary["cycles"]
-    t = _csv(tel)
+
+    # the source's own counters, when the status was taken: one wake-up a cycle, mostly frames
+    can = status["hal"]["sensors"]
+    wakes = can["frame_wakes"] + can["grid_wakes"]
+    assert status["cycles"] <= wakes <= status["cycles"] + 1, (status["cycles"], can)
+    assert can["frame_wakes"] >= 0.5 * wakes, can
+
+    t = _csv(run.telemetry)
     early = sum(1 for late in t["lateness_us"] if late < 0.0)
     assert early >= 0.5 * len(t["lateness_us"]), early  # woken by the frames, mostly
     # each SET_ANGLE the plant got carries the angle of the cycle that sent it: the last

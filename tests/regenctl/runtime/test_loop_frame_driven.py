@@ -8,7 +8,8 @@ import pytest
 
 from hal.base import VirtualClock
 from regenctl.runtime.telemetry.schema import COLUMNS
-from tests.regenctl.runtime.test_loop import make_loop
+
+from .conftest import make_loop
 
 T, CYCLE, LATE, SKIPPED = (COLUMNS.index(c) for c in ("t_s", "cycle", "lateness_us", "missed"))
 
