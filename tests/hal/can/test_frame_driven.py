@@ -6,6 +6,7 @@ which side of it the wake-up falls."""
 from __future__ import annotations
 
 import os
+import random
 import threading
 import time
 
@@ -31,11 +32,12 @@ VALUES = dict(
 
 @pytest.fixture
 def rig():
-    pid = os.getpid()
+    # a port of its own (a socket bound to a port gets every group's datagrams sent to it)
+    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     params = make_params(
         interface="udp_multicast",
-        channel=f"239.74.163.{50 + pid % 40}",
-        bus_options=(f"port={48000 + pid % 1000}",),
+        channel=f"239.74.163.{rnd.randint(50, 89)}",
+        bus_options=(f"port={rnd.randint(48000, 48999)}",),
         frame_driven=True,
     )
     clock = WallClock(spin_s=0.0)
@@ -63,7 +65,7 @@ def _waits_for_the_grid_point(clock, sensors, span_s: float = 0.05) -> None:
     sensors.early_s = 10.0
     before = sensors.diagnostics()
     deadline = clock.now() + span_s
-    assert sensors.wait_until(deadline) >= deadline
+    assert sensors.wait_until(deadline) >= deadline, sensors.diagnostics()
     after = sensors.diagnostics()
     assert after["grid_wakes"] == before["grid_wakes"] + 1
     assert after["frame_wakes"] == before["frame_wakes"]
@@ -76,8 +78,9 @@ def test_the_cycle_starts_when_its_frames_are_in(rig) -> None:
     node.publish(**VALUES)
     deadline = clock.now() + 2.0  # well beyond when the frames come
     woke = sensors.wait_until(deadline)
-    assert woke < deadline - 1.0
-    assert sensors.read().healthy
+    assert woke < deadline - 1.0, sensors.diagnostics()
+    sample = sensors.read()  # the frames that started the cycle are the sample's
+    assert (sample.deflection_m, sample.seat_acc_mps2) == pytest.approx((0.01, 0.2))
     d = sensors.diagnostics()
     assert (d["frame_wakes"], d["grid_wakes"]) == (1, 0)
 
