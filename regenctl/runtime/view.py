@@ -27,6 +27,13 @@ It never costs the cycle:
 The view's threads are started before the loop's first cycle makes the loop thread SCHED_FIFO
 (``loop.realtime_priority``), so they keep normal scheduling.
 
+The SDK's own log (its server's threads: a client's invalid message, a failed handshake) is
+kept to warnings and errors in the SDK itself (the ones below never reach Python, so never take
+the GIL) and goes into the daemon's log as ``view_client_error`` events, at most one a
+``CLIENT_ERROR_INTERVAL_S`` with the count of those suppressed meanwhile (``client_errors``
+counts them all): a client that sends garbage cannot flood the journal, nor write lines that are
+not JSON.
+
 The server binds to loopback by default: from a laptop, tunnel the port over SSH
 (``ssh -N -L 8765:127.0.0.1:8765 user@vehicle``, then connect the app to ``ws://localhost:8765``);
 binding to another address opens the view to everyone on that network (no authentication).
@@ -39,6 +46,8 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import ipaddress
+import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -50,6 +59,10 @@ from regenctl.runtime.records import messages as m
 
 #: Topics this view publishes.
 TOPICS = (m.TOPIC_ROW, m.TOPIC_STATUS)
+#: Least time between two ``view_client_error`` events (the rest are counted), s.
+CLIENT_ERROR_INTERVAL_S = 10.0
+#: The Python logger the Foxglove SDK's native code logs to.
+SDK_LOGGER = "foxglove"
 
 
 @dataclass(frozen=True)
@@ -80,6 +93,16 @@ class ViewConfig:
     def __post_init__(self) -> None:
         if not self.host or any(c.isspace() for c in self.host):
             raise ValueError(f"host: expected an address or host name, got {self.host!r}")
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` names only this machine (127.0.0.0/8, ::1, ``localhost``)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: not known to be loopback
+        return False
 
 
 class ViewError(RuntimeError):
@@ -133,6 +156,12 @@ class LiveView:
         self.status_published = 0
         self.errors = 0  # rows or status documents that could not be published
         self.last_error = ""
+        self.client_errors = 0  # what the SDK logged about clients (invalid messages, ...)
+        self._client_error_at = -CLIENT_ERROR_INTERVAL_S
+        self._client_errors_suppressed = 0
+        self._last_client_error = ""
+        self._sdk_handler: logging.Handler | None = None
+        self._sdk_propagate = True
         self._server: Any = None
         self._context: Any = None
         self._row_channel: Any = None
@@ -175,6 +204,7 @@ class LiveView:
         import json
 
         cfg = self.config
+        self._attach_sdk_log(foxglove)
         ctx = foxglove.Context()
         schema = foxglove.Schema(
             name=m.ROW_SCHEMA_NAME,
@@ -200,6 +230,7 @@ class LiveView:
                 message_backlog_size=cfg.client_backlog,
             )
         except Exception as exc:  # the SDK raises RuntimeError for a bind failure
+            self._detach_sdk_log()
             raise ViewError(
                 f"view: cannot listen on {cfg.host}:{cfg.port}: {' '.join(str(exc).split())}"
             ) from None
@@ -214,6 +245,13 @@ class LiveView:
                 decimation=cfg.decimation,
                 topics=list(TOPICS),
             )
+            if not is_loopback(cfg.host):
+                self.log.warning(
+                    "view_exposed",
+                    host=cfg.host,
+                    detail="the live view is open, unauthenticated, to every host that reaches "
+                    "this address; bind 127.0.0.1 and use an SSH tunnel (docs/records.md)",
+                )
 
     def stop(self) -> None:
         """Publish what is left, stop the thread and the server (idempotent)."""
@@ -225,6 +263,7 @@ class LiveView:
         if server is not None:
             with contextlib.suppress(Exception):
                 server.stop()
+            self._detach_sdk_log()
             if self.log is not None:
                 self.log.info("view_stopped", **self.counters())
 
@@ -244,7 +283,57 @@ class LiveView:
             "rows_dropped": self.rows_dropped,
             "status_published": self.status_published,
             "errors": self.errors,
+            "client_errors": self.client_errors,
         }
+
+    # -- the SDK's log (its native threads) ------------------------------------------------
+    def _attach_sdk_log(self, foxglove: Any) -> None:
+        """Keep the SDK's log to warnings and up in the SDK itself (its first call decides, once
+        per process), and take what reaches Python into :meth:`_sdk_record`."""
+        foxglove.set_log_level(logging.WARNING)  # before any server: lower levels stay native
+        sdk = logging.getLogger(SDK_LOGGER)
+        view = self
+
+        class _Handler(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                view._sdk_record(record)
+
+        self._sdk_handler = _Handler(logging.WARNING)
+        self._sdk_propagate = sdk.propagate
+        sdk.addHandler(self._sdk_handler)
+        sdk.propagate = False  # not to Python's last-resort handler: bare lines on stderr
+
+    def _detach_sdk_log(self) -> None:
+        handler, self._sdk_handler = self._sdk_handler, None
+        if handler is not None:
+            sdk = logging.getLogger(SDK_LOGGER)
+            sdk.removeHandler(handler)
+            sdk.propagate = self._sdk_propagate
+            self._flush_client_errors(final=True)
+
+    def _sdk_record(self, record: logging.LogRecord) -> None:
+        """One record of the SDK (in one of its threads): counted; logged at most once a
+        :data:`CLIENT_ERROR_INTERVAL_S`."""
+        self.client_errors += 1
+        with contextlib.suppress(Exception):
+            self._last_client_error = " ".join(record.getMessage().split())[:300]
+        now = time.monotonic()
+        if now - self._client_error_at < CLIENT_ERROR_INTERVAL_S:
+            self._client_errors_suppressed += 1
+            return
+        self._client_error_at = now
+        self._flush_client_errors()
+
+    def _flush_client_errors(self, final: bool = False) -> None:
+        """Log the last SDK error and how many were not logged since the event before (at the
+        end: only if some were not)."""
+        n = self._client_errors_suppressed
+        if final and not n:
+            return
+        self._client_errors_suppressed = 0
+        if self.log is not None:
+            with contextlib.suppress(Exception):
+                self.log.warning("view_client_error", error=self._last_client_error, suppressed=n)
 
     # -- view-thread side ------------------------------------------------------------------
     def _fail(self, what: str, exc: BaseException) -> None:

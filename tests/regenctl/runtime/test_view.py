@@ -5,6 +5,7 @@ the loop's side; the hand-off is bounded; a port in use is one clear error."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import socket
@@ -233,3 +234,150 @@ def test_check_config_refuses_an_enabled_view_without_the_sdk(monkeypatch):
     )
     with pytest.raises(ConfigError, match=r"x\.yaml: view\.enabled: .*regenctl\[view\]"):
         check_paths(cfg, "x.yaml")
+
+
+class _Log:
+    """A structlog-like logger that keeps the events (from any thread)."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, str, dict]] = []
+
+    def _add(self, level: str, event: str, **kw) -> None:
+        self.events.append((level, event, kw))
+
+    def info(self, event: str, **kw) -> None:
+        self._add("info", event, **kw)
+
+    def warning(self, event: str, **kw) -> None:
+        self._add("warning", event, **kw)
+
+    def error(self, event: str, **kw) -> None:
+        self._add("error", event, **kw)
+
+    def named(self, event: str) -> list[dict]:
+        return [kw for _, e, kw in self.events if e == event]
+
+
+def test_a_client_that_connects_and_disconnects_in_a_loop_changes_nothing():
+    """300 connections dropped at every stage (mid-handshake, after the adverts, subscribed)
+    while rows go on: no row lost in the hand-off, no error, and a client after them gets every
+    row it subscribed to."""
+    import websockets
+
+    from tests.regenctl.runtime.foxglove_client import SUBPROTOCOL
+
+    k = 0
+
+    def offer(n: int) -> None:
+        nonlocal k
+        for _ in range(n):
+            view.offer(_row(k))
+            k += 1
+
+    async def go() -> list[int]:
+        for i in range(300):
+            stage = i % 3
+            if stage == 0:  # TCP only, gone before the WebSocket handshake ends
+                _, w = await asyncio.open_connection("127.0.0.1", view.port)
+                w.write(b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n")
+                w.transport.abort()
+            elif stage == 1:  # the handshake done, gone without a close frame
+                ws = await websockets.connect(
+                    f"ws://127.0.0.1:{view.port}", subprotocols=[SUBPROTOCOL]
+                )
+                ws.transport.abort()
+            else:  # subscribed, then gone (a crashed app)
+                c = await Client.connect(view.port)
+                await c.subscribe(TOPIC_ROW)
+                c.ws.transport.abort()
+            offer(10)
+        c = await Client.connect(view.port)
+        await c.subscribe(TOPIC_ROW)
+        offer(200)
+        got = [msg["cycle"] for _, msg in await c.messages(TOPIC_ROW, 1)]
+        while got[-1] < k - 1:  # rows still in the hand-off at the subscription come first
+            got += [msg["cycle"] for _, msg in await c.messages(TOPIC_ROW, 1)]
+        await c.ws.close()
+        return got
+
+    log = _Log()
+    view = LiveView(_config(queue_rows=100_000), status=lambda: {"mode": "test"}, log=log)
+    with view:
+        got = asyncio.run(go())
+    assert got == list(range(got[0], 3200)) and got[0] <= 3000  # every row, none twice
+    assert view.rows_offered == view.rows_queued == 3200
+    assert view.rows_dropped == 0 and view.errors == 0
+    assert view.rows_published + view.rows_unwatched == 3200
+    assert not log.named("view_error")
+
+
+def test_garbage_from_clients_is_answered_counted_and_logged_once_and_the_view_goes_on(capfd):
+    """Frames that are not the protocol (text that is no JSON, unknown ops, unknown channels,
+    binary junk, a 5 MB frame), bytes that are no WebSocket at all and a plain HTTP request:
+    the SDK answers the client (a status message) or drops it; the daemon's log gets one
+    ``view_client_error`` event (the rest counted), nothing on stderr that is not the daemon's,
+    and the next client gets its rows."""
+    garbage = [
+        "not json",
+        "{}",
+        json.dumps({"op": "nope"}),
+        json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 999}]}),
+        json.dumps({"op": "subscribe", "subscriptions": "x"}),
+        b"\x00\x01garbage",
+        b"\xff" * 100_000,
+        "x" * 5_000_000,
+    ]
+
+    async def go(view: LiveView) -> tuple[list[dict], int]:
+        c = await Client.connect(view.port)
+        answers = []
+        for frame in garbage:
+            await c.ws.send(frame)
+            while True:  # the SDK answers each bad frame with a status message
+                reply = await asyncio.wait_for(c.ws.recv(), 30)
+                if isinstance(reply, str) and json.loads(reply)["op"] == "status":
+                    answers.append(json.loads(reply))
+                    break
+        await c.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [12345]}))  # ignored
+        await c.ws.close()
+        for junk in (b"\x16\x03\x01\x02\x00" * 1000, b"GET / HTTP/1.1\r\nHost: x\r\n\r\n"):
+            r, w = await asyncio.open_connection("127.0.0.1", view.port)
+            w.write(junk)
+            with contextlib.suppress(ConnectionResetError):  # or reset, the junk unread
+                assert await asyncio.wait_for(r.read(), 30) == b""  # closed, nothing served
+            w.close()
+        good = await Client.connect(view.port)
+        await good.subscribe(TOPIC_ROW)
+        view.offer(_row(1))
+        ((_, msg),) = await good.messages(TOPIC_ROW, 1)
+        await good.ws.close()
+        return answers, msg["cycle"]
+
+    log = _Log()
+    with LiveView(_config(), status=lambda: {"mode": "test"}, log=log) as view:
+        answers, cycle = asyncio.run(go(view))
+        stderr_while_running = capfd.readouterr().err
+    assert cycle == 1
+    assert len(answers) == len(garbage) and all(a["level"] == 2 for a in answers)
+    assert "Unknown channel ID: 999" in [a["message"] for a in answers]
+    # one event while running, one at the stop with the count of those not logged one by one
+    first, last = log.named("view_client_error")
+    assert first["suppressed"] == 0 and first["error"]
+    assert view.client_errors >= len(garbage)  # and the failed handshakes
+    assert last["suppressed"] == view.client_errors - 1
+    assert (log.named("view_stopped")[0])["client_errors"] == view.client_errors
+    assert "Invalid message" not in stderr_while_running + capfd.readouterr().err
+
+
+def test_a_view_on_an_address_other_than_loopback_is_warned_about():
+    from regenctl.runtime.view import is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("127.3.2.1") and is_loopback("::1")
+    assert is_loopback("localhost") and is_loopback("LOCALHOST")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10")
+    assert not is_loopback("vehicle.local")  # a name: not known to be loopback
+    for host, warned in (("127.0.0.1", False), ("0.0.0.0", True)):
+        log = _Log()
+        with LiveView(ViewConfig(enabled=True, host=host, port=0), log=log):
+            pass
+        assert bool(log.named("view_exposed")) is warned, host
