@@ -290,7 +290,12 @@ class LiveView:
     def _attach_sdk_log(self, foxglove: Any) -> None:
         """Keep the SDK's log to warnings and up in the SDK itself (its first call decides, once
         per process), and take what reaches Python into :meth:`_sdk_record`."""
+        root = logging.getLogger()
+        before = list(root.handlers)
         foxglove.set_log_level(logging.WARNING)  # before any server: lower levels stay native
+        for h in root.handlers[:]:  # the SDK's logging.basicConfig: not ours to configure
+            if h not in before:
+                root.removeHandler(h)
         sdk = logging.getLogger(SDK_LOGGER)
         view = self
 

@@ -353,8 +353,12 @@ def test_garbage_from_clients_is_answered_counted_and_logged_once_and_the_view_g
         await good.ws.close()
         return answers, msg["cycle"]
 
+    import logging
+
     log = _Log()
+    root_handlers = list(logging.getLogger().handlers)
     with LiveView(_config(), status=lambda: {"mode": "test"}, log=log) as view:
+        assert logging.getLogger().handlers == root_handlers  # the process's logging untouched
         answers, cycle = asyncio.run(go(view))
         stderr_while_running = capfd.readouterr().err
     assert cycle == 1
