@@ -10,14 +10,21 @@ the Foxglove app on a laptop is), speaking the Foxglove SDK's WebSocket protocol
 * ``stalled``: subscribes, then never reads again (its socket buffers fill; the server drops the
   oldest messages of its backlog);
 * ``flooding``: subscribes and unsubscribes as fast as it can (bounded in time: the run's
-  length), reading nothing.
+  length), reading nothing;
+* ``churning``: connects, subscribes and drops the connection (no close frame), in a loop;
+* ``garbage``: sends frames that are not the protocol (text that is no JSON) as fast as it can,
+  reading nothing: each is an error in the SDK, which reaches the daemon's log handler
+  (``view_client_error``, rate-limited) through Python, so takes the GIL.
+
+The load average is printed beside each mode (at its start): on a shared machine compare the
+modes within one run, and rerun on a quiet one.
 
 The loop runs at normal priority unless ``--fifo PRIO`` (the daemon's
 ``loop.realtime_priority``): then the loop thread alone is SCHED_FIFO, the view's threads and
 the clients are not.
 
 Usage: .venv/bin/python benchmarks/bench_view.py [--seconds S] [--rounds N] [--decimation N]
-[--fifo PRIO]
+[--fifo PRIO] [--modes a,b,...]
 """
 
 from __future__ import annotations
@@ -34,10 +41,23 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SUBPROTOCOL = "foxglove.sdk.v1"
+#: The client processes' kinds.
+CLIENTS = ("reading", "stalled", "flooding", "churning", "garbage")
+#: The modes, by the short name --modes takes.
+MODES = {
+    "off": "no view",
+    "none": "view, no client",
+    "reading": "view, reading client",
+    "stalled": "view, stalled client (never reads)",
+    "flooding": "view, flooding client",
+    "churning": "view, churning client",
+    "garbage": "view, garbage client",
+}
 
 
 # --- the client processes -------------------------------------------------------------------
-async def _client(mode: str, port: int, seconds: float) -> dict:
+async def _subscribed(port: int) -> tuple:
+    """A connection subscribed to both channels, once its first message arrived."""
     import websockets
 
     url = f"ws://127.0.0.1:{port}"
@@ -51,6 +71,13 @@ async def _client(mode: str, port: int, seconds: float) -> dict:
     await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
     while not isinstance(await ws.recv(), bytes):  # the first message: the subscription is live
         pass
+    return ws, subs
+
+
+async def _client(mode: str, port: int, seconds: float) -> dict:
+    import websockets
+
+    ws, subs = await _subscribed(port)
     print("subscribed", flush=True)  # the benchmark's handshake: the loop starts now
     end = time.monotonic() + seconds
     received = sent = 0
@@ -76,6 +103,25 @@ async def _client(mode: str, port: int, seconds: float) -> dict:
             except websockets.ConnectionClosed:
                 break
             sent += 2
+            if sent % 200 == 0:
+                await asyncio.sleep(0)
+    elif mode == "churning":
+        ws.transport.abort()
+        while time.monotonic() < end:
+            try:
+                ws, _ = await asyncio.wait_for(_subscribed(port), max(0.05, end - time.monotonic()))
+            except (TimeoutError, OSError, websockets.ConnectionClosed):
+                continue
+            ws.transport.abort()  # a crashed app: no close frame
+            sent += 1
+    elif mode == "garbage":
+        ws.transport.pause_reading()
+        while time.monotonic() < end:
+            try:
+                await ws.send("not json")
+            except websockets.ConnectionClosed:
+                break
+            sent += 1
             if sent % 200 == 0:
                 await asyncio.sleep(0)
     ws.transport.abort()
@@ -111,7 +157,7 @@ def run_mode(seconds: float, mode: str, decimation: int, tmp: str, fifo: int = 0
         view.start()
         loop.after_row = view.offer
         kind = mode.removeprefix("view, ").split()[0]
-        if kind in ("reading", "stalled", "flooding"):
+        if kind in CLIENTS:
             client = subprocess.Popen(
                 [
                     sys.executable,
@@ -170,7 +216,12 @@ def main() -> None:
         "--fifo", type=int, default=0, metavar="PRIO", help="SCHED_FIFO priority of the loop"
     )
     ap.add_argument("--rounds", type=int, default=1, help="times each mode runs (in turn)")
-    ap.add_argument("--client", choices=("reading", "stalled", "flooding"), help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        help="comma-separated modes to run (default: all): " + ", ".join(MODES),
+    )
+    ap.add_argument("--client", choices=CLIENTS, help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
@@ -186,29 +237,31 @@ def main() -> None:
         f"on, view.decimation {args.decimation}, SCHED_FIFO {args.fifo or 'off'}; load average "
         f"{load:.2f} on {os.cpu_count()} CPUs at the start"
     )
-    modes = (
-        "no view",
-        "view, no client",
-        "view, reading client",
-        "view, stalled client (never reads)",
-        "view, flooding client",
-    )
+    unknown = [k for k in args.modes.split(",") if k.strip() not in MODES]
+    if unknown:
+        ap.error(f"--modes: unknown {', '.join(unknown)} (known: {', '.join(MODES)})")
+    modes = [MODES[k.strip()] for k in args.modes.split(",")]
     print(
-        f"  {'mode':<36}{'lateness p50':>13}{'p99':>11}{'max':>10}{'missed':>8}"
+        f"  {'mode':<36}{'load':>6}{'lateness p50':>13}{'p99':>11}{'max':>10}{'missed':>8}"
         f"{'rows/cycles':>13}{'published':>11}{'unwatched':>11}{'dropped':>9}{'client got':>12}"
     )
     results: dict[str, list[dict]] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.rounds):  # the modes in turn, so slow drifts of load hit them alike
             for mode in modes:
+                load = os.getloadavg()[0]
                 r = run_mode(args.seconds, mode, args.decimation, tmp, args.fifo)
                 results[mode].append(r)
                 got = r.get("received", "")
                 if mode.endswith("flooding client"):
                     got = f"sent {r.get('sent', 0)}"
+                elif mode.endswith("garbage client"):
+                    got = f"sent {r.get('sent', 0)}, {r.get('client_errors', 0)} err"
+                elif mode.endswith("churning client"):
+                    got = f"{r.get('sent', 0)} conn."
                 rows = f"{r['rows']}/{r['cycles']}"
                 print(
-                    f"  {mode:<36}{r['p50_us']:>10.1f} us{r['p99_us']:>8.1f} us"
+                    f"  {mode:<36}{load:>6.2f}{r['p50_us']:>10.1f} us{r['p99_us']:>8.1f} us"
                     f"{r['max_us']:>7.0f} us{r['missed']:>8}{rows:>13}"
                     f"{r.get('rows_published', ''):>11}{r.get('rows_unwatched', ''):>11}"
                     f"{r.get('rows_dropped', ''):>9}{got!s:>12}"
@@ -218,8 +271,9 @@ def main() -> None:
         for mode, rs in results.items():
             p50 = statistics.median(r["p50_us"] for r in rs)
             p99 = statistics.median(r["p99_us"] for r in rs)
-            print(f"  {mode:<36}{p50:>10.1f} us{p99:>8.1f} us")
-    print("  (p50/p99/max: the loop's wake-up lateness against its deadline; rows: telemetry rows")
+            print(f"  {mode:<36}{'':>6}{p50:>10.1f} us{p99:>8.1f} us")
+    print("  (load: the 1-minute load average at the mode's start;")
+    print("   p50/p99/max: the loop's wake-up lateness against its deadline; rows: telemetry rows")
     print("   written; published, unwatched, dropped: the view's rows handed to the server, taken")
     print("   while no client was subscribed, lost in the hand-off)")
 
