@@ -13,8 +13,9 @@ the Foxglove app on a laptop is), speaking the Foxglove SDK's WebSocket protocol
   length), reading nothing;
 * ``churning``: connects, subscribes and drops the connection (no close frame), in a loop;
 * ``garbage``: sends frames that are not the protocol (text that is no JSON) as fast as it can,
-  reading nothing: each is an error in the SDK, which reaches the daemon's log handler
-  (``view_client_error``, rate-limited) through Python, so takes the GIL.
+  reading nothing: each is an error in the SDK, answered to the client; ``client_errors`` (in
+  the ``client got`` column) counts those that reached Python (none unless
+  ``FOXGLOVE_LOG_LEVEL`` is set: each that does takes the GIL).
 
 The load average is printed beside each mode (at its start): on a shared machine compare the
 modes within one run, and rerun on a quiet one.

@@ -27,12 +27,15 @@ It never costs the cycle:
 The view's threads are started before the loop's first cycle makes the loop thread SCHED_FIFO
 (``loop.realtime_priority``), so they keep normal scheduling.
 
-The SDK's own log (its server's threads: a client's invalid message, a failed handshake) is
-kept to warnings and errors in the SDK itself (the ones below never reach Python, so never take
-the GIL) and goes into the daemon's log as ``view_client_error`` events, at most one a
-``CLIENT_ERROR_INTERVAL_S`` with the count of those suppressed meanwhile (``client_errors``
-counts them all): a client that sends garbage cannot flood the journal, nor write lines that are
-not JSON.
+The SDK's own log (its server's threads: each invalid frame of a client, each failed handshake)
+stays in the SDK: it is set to log nothing (``SDK_LOG_LEVEL``, above what it ever logs), since
+each record that reaches Python takes the GIL from the SDK's thread, and a client sending garbage
+as fast as it could then made the loop miss more than a quarter of its deadlines on a loaded
+machine (``benchmarks/bench_view.py --modes garbage``, docs/records.md). A client is told of its
+errors by the SDK itself (a ``status`` message). Where ``FOXGLOVE_LOG_LEVEL`` overrides that
+(debugging), what reaches Python goes into the daemon's log as ``view_client_error`` events, at
+most one a ``CLIENT_ERROR_INTERVAL_S`` with the count not logged meanwhile (``client_errors``
+counts them all), never as bare lines on stderr.
 
 The server binds to loopback by default: from a laptop, tunnel the port over SSH
 (``ssh -N -L 8765:127.0.0.1:8765 user@vehicle``, then connect the app to ``ws://localhost:8765``);
@@ -63,6 +66,8 @@ TOPICS = (m.TOPIC_ROW, m.TOPIC_STATUS)
 CLIENT_ERROR_INTERVAL_S = 10.0
 #: The Python logger the Foxglove SDK's native code logs to.
 SDK_LOGGER = "foxglove"
+#: The SDK's log level: it logs nothing at CRITICAL or above, so nothing reaches Python.
+SDK_LOG_LEVEL = logging.CRITICAL
 
 
 @dataclass(frozen=True)
@@ -288,11 +293,12 @@ class LiveView:
 
     # -- the SDK's log (its native threads) ------------------------------------------------
     def _attach_sdk_log(self, foxglove: Any) -> None:
-        """Keep the SDK's log to warnings and up in the SDK itself (its first call decides, once
-        per process), and take what reaches Python into :meth:`_sdk_record`."""
+        """Keep the SDK's log in the SDK (:data:`SDK_LOG_LEVEL`; its first call decides, once per
+        process; ``FOXGLOVE_LOG_LEVEL`` overrides it), and take what still reaches Python into
+        :meth:`_sdk_record`."""
         root = logging.getLogger()
         before = list(root.handlers)
-        foxglove.set_log_level(logging.WARNING)  # before any server: lower levels stay native
+        foxglove.set_log_level(SDK_LOG_LEVEL)  # before any server
         for h in root.handlers[:]:  # the SDK's logging.basicConfig: not ours to configure
             if h not in before:
                 root.removeHandler(h)
@@ -303,7 +309,7 @@ class LiveView:
             def emit(self, record: logging.LogRecord) -> None:
                 view._sdk_record(record)
 
-        self._sdk_handler = _Handler(logging.WARNING)
+        self._sdk_handler = _Handler(logging.NOTSET)
         self._sdk_propagate = sdk.propagate
         sdk.addHandler(self._sdk_handler)
         sdk.propagate = False  # not to Python's last-resort handler: bare lines on stderr

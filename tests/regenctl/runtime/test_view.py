@@ -311,12 +311,12 @@ def test_a_client_that_connects_and_disconnects_in_a_loop_changes_nothing():
     assert not log.named("view_error")
 
 
-def test_garbage_from_clients_is_answered_counted_and_logged_once_and_the_view_goes_on(capfd):
+def test_garbage_from_clients_is_answered_by_the_sdk_and_never_reaches_the_daemon(capfd):
     """Frames that are not the protocol (text that is no JSON, unknown ops, unknown channels,
     binary junk, a 5 MB frame), bytes that are no WebSocket at all and a plain HTTP request:
-    the SDK answers the client (a status message) or drops it; the daemon's log gets one
-    ``view_client_error`` event (the rest counted), nothing on stderr that is not the daemon's,
-    and the next client gets its rows."""
+    the SDK answers the client (a status message) or drops it; none of it reaches Python (the
+    SDK's log stays in the SDK: no GIL taken per bad frame, no bare line on stderr), and the next
+    client gets its rows."""
     garbage = [
         "not json",
         "{}",
@@ -364,13 +364,45 @@ def test_garbage_from_clients_is_answered_counted_and_logged_once_and_the_view_g
     assert cycle == 1
     assert len(answers) == len(garbage) and all(a["level"] == 2 for a in answers)
     assert "Unknown channel ID: 999" in [a["message"] for a in answers]
-    # one event while running, one at the stop with the count of those not logged one by one
-    first, last = log.named("view_client_error")
-    assert first["suppressed"] == 0 and first["error"]
-    assert view.client_errors >= len(garbage)  # and the failed handshakes
-    assert last["suppressed"] == view.client_errors - 1
-    assert (log.named("view_stopped")[0])["client_errors"] == view.client_errors
+    assert view.client_errors == 0 and not log.named("view_client_error")
+    assert not log.named("view_error") and view.errors == 0
     assert "Invalid message" not in stderr_while_running + capfd.readouterr().err
+
+
+def test_what_the_sdk_logs_where_foxglove_log_level_lets_it_is_logged_once_per_interval():
+    """FOXGLOVE_LOG_LEVEL (debugging) lets the SDK's records reach Python: they go into the
+    daemon's log as ``view_client_error`` events, one per CLIENT_ERROR_INTERVAL_S with the count
+    not logged meanwhile, the last of them at the stop."""
+    import logging
+
+    from regenctl.runtime import view as view_module
+
+    log = _Log()
+    view = LiveView(_config(), log=log)
+    clock = [100.0]
+    orig = view_module.time.monotonic
+    try:
+        view_module.time.monotonic = lambda: clock[0]
+
+        def record(msg: str) -> None:
+            view._sdk_record(logging.LogRecord("foxglove", logging.ERROR, "", 0, msg, (), None))
+
+        record("Invalid message from 127.0.0.1:1: expected\nvalue")
+        for k in range(999):
+            record(f"Invalid message from 127.0.0.1:{k}")
+        clock[0] += view_module.CLIENT_ERROR_INTERVAL_S
+        record("Dropping client 127.0.0.1:7: handshake failed")
+        record("x" * 10_000)
+        record("the last")
+    finally:
+        view_module.time.monotonic = orig
+    view._flush_client_errors(final=True)
+    view._flush_client_errors(final=True)  # nothing left: no event
+    events = log.named("view_client_error")
+    assert [e["suppressed"] for e in events] == [0, 999, 2]
+    assert events[0]["error"] == "Invalid message from 127.0.0.1:1: expected value"  # one line
+    assert events[1]["error"].startswith("Dropping client") and events[2]["error"] == "the last"
+    assert view.client_errors == 1003 and view.counters()["client_errors"] == 1003
 
 
 def test_a_view_on_an_address_other_than_loopback_is_warned_about():
