@@ -30,12 +30,12 @@ The view's threads are started before the loop's first cycle makes the loop thre
 The SDK's own log (its server's threads: each invalid frame of a client, each failed handshake)
 stays in the SDK: it is set to log nothing (``SDK_LOG_LEVEL``, above what it ever logs), since
 each record that reaches Python takes the GIL from the SDK's thread, and a client sending garbage
-as fast as it could then made the loop miss more than a quarter of its deadlines on a loaded
-machine (``benchmarks/bench_view.py --modes garbage``, docs/records.md). A client is told of its
-errors by the SDK itself (a ``status`` message). Where ``FOXGLOVE_LOG_LEVEL`` overrides that
-(debugging), what reaches Python goes into the daemon's log as ``view_client_error`` events, at
-most one a ``CLIENT_ERROR_INTERVAL_S`` with the count not logged meanwhile (``client_errors``
-counts them all), never as bare lines on stderr.
+as fast as it could then made the SCHED_FIFO loop miss a quarter of its deadlines on a loaded
+machine (``benchmarks/bench_view.py --fifo 10 --modes garbage``, docs/records.md). A client is
+told of its errors by the SDK itself (a ``status`` message). Where ``FOXGLOVE_LOG_LEVEL``
+overrides that (debugging), what reaches Python goes into the daemon's log as
+``view_client_error`` events, at most one a ``CLIENT_ERROR_INTERVAL_S`` with the count not logged
+meanwhile (``client_errors`` counts them all), never as bare lines on stderr.
 
 The server binds to loopback by default: from a laptop, tunnel the port over SSH
 (``ssh -N -L 8765:127.0.0.1:8765 user@vehicle``, then connect the app to ``ws://localhost:8765``);
