@@ -301,20 +301,54 @@ class CanSensorSource(_SessionUser, SensorSource):
     half a period early onto old frames. Off (a plain sleep to the grid point)
     with ``frame_driven: false``, on a virtual clock, or on an interface without a descriptor
     (python-can's ``virtual``).
+
+    The frames waited for (:attr:`wake_frames`) are those of a channel the sample needs whose
+    DBC cycle time (``GenMsgCycleTime``) is at most the control period ``period_s``: a period
+    brings one of each. A slower or event-driven frame is read as it is, never waited for (it
+    would hold most cycles to the grid point); with none left, the cycle is not frame-driven.
     """
 
-    def __init__(self, session: CanSession) -> None:
+    def __init__(self, session: CanSession, period_s: float = 0.0) -> None:
         super().__init__(session)
         self._last_read = -math.inf
-        cycles = [
-            session.codec.frames[fid].cycle_time_s or 0.0
-            for fid in session.receiver.expected_frames
-        ]
-        #: how long before its grid point a frame-driven cycle may start, s
-        self.early_s = 0.5 * max(cycles, default=0.0)
+        frames = session.codec.frames
+        limit = period_s * (1.0 + 1e-9) if period_s > 0.0 else math.inf
+        cycle = {fid: frames[fid].cycle_time_s or 0.0 for fid in session.receiver.expected_frames}
+        #: the frame ids a frame-driven cycle waits for (see the class docstring)
+        self.wake_frames: tuple[int, ...] = tuple(
+            fid for fid, c in cycle.items() if 0.0 < c <= limit
+        )
+        slowest = max((cycle[fid] for fid in self.wake_frames), default=0.0)
+        #: how long before its grid point a frame-driven cycle may start, s (half a frame cycle,
+        #: at most half a period)
+        self.early_s = 0.5 * min(slowest, period_s if period_s > 0.0 else slowest)
         #: cycles started by their frames / at their grid point (frame-driven waits only)
         self.frame_wakes = 0
         self.grid_wakes = 0
+
+    def open(self) -> None:
+        """Open the bus; with ``frame_driven``, log what the cycle waits for
+        (``can_frame_driven``), or why it cannot be (``can_frame_driven_off``, a warning)."""
+        was_open = self._open
+        super().open()
+        s = self.session
+        if was_open or not s.params.frame_driven or s.log is None or not s.clock.realtime:
+            return
+        names = [s.codec.frames[fid].name for fid in self.wake_frames]
+        if self.early_s <= 0.0:
+            s.log.warning(
+                "can_frame_driven_off",
+                reason="no sensor frame has a DBC cycle time (GenMsgCycleTime) of at most the "
+                "control period: each cycle starts at its grid point",
+            )
+        elif s.link.fileno() < 0:
+            s.log.warning(
+                "can_frame_driven_off",
+                reason=f"interface {s.params.interface!r} has no descriptor to wait on: each "
+                "cycle starts at its grid point",
+            )
+        else:
+            s.log.info("can_frame_driven", frames=names, early_ms=round(self.early_s * 1e3, 3))
 
     def read(self) -> Sample:
         s = self.session
@@ -334,6 +368,7 @@ class CanSensorSource(_SessionUser, SensorSource):
         earliest = deadline_s - self.early_s
         spin = float(getattr(clock, "spin_s", 0.0))
         fresh = s.receiver.fresh_since
+        wake_frames = self.wake_frames
         since = self._last_read
         # this period's frames are those received within the window before the grid point:
         # a set received earlier (a late one of the period before) does not start the cycle,
@@ -345,7 +380,7 @@ class CanSensorSource(_SessionUser, SensorSource):
                 break
             s.poll()
             now = clock.now()
-            if fresh(since, since_rx):
+            if fresh(since, since_rx, wake_frames):
                 self.frame_wakes += 1
                 return clock.sleep_until(earliest) if now < earliest else now
             left = deadline_s - spin - now
@@ -476,7 +511,7 @@ def create(role: str, params: CanParams, ctx: Any) -> SensorSource | RheostatDri
         )
         ctx.shared["can"] = session
     if role == "sensors":
-        return CanSensorSource(session)
+        return CanSensorSource(session, ctx.period_s)
     if role == "rheostat":
         return CanRheostatDrive(session)
     raise HalInitError(f"hal.can cannot provide role {role!r}")

@@ -136,13 +136,16 @@ class ChannelReceiver:
             self.codec.stats[frame_id].out_of_range += 1
         return status
 
-    def fresh_since(self, t_s: float, t_rx: float = -math.inf) -> bool:
-        """True when every expected frame kind brought a good frame (E2E verdict OK) taken
-        after ``t_s`` (the freshness clock's time) and received after ``t_rx`` (its receive
-        time stamp's clock)."""
+    def fresh_since(
+        self, t_s: float, t_rx: float = -math.inf, frames: tuple[int, ...] | None = None
+    ) -> bool:
+        """True when every frame kind of ``frames`` (default :attr:`expected_frames`) brought a
+        good frame (E2E verdict OK) taken after ``t_s`` (the freshness clock's time) and
+        received after ``t_rx`` (its receive time stamp's clock)."""
         ft = self._frame_t
         fr = self._frame_rx
-        return all(ft[fid] > t_s and fr[fid] > t_rx for fid in self.expected_frames)
+        ids = self.expected_frames if frames is None else frames
+        return all(ft[fid] > t_s and fr[fid] > t_rx for fid in ids)
 
     def _update_timeouts(self, now: float) -> None:
         for fid, t in self._frame_t.items():

@@ -5,20 +5,23 @@ which side of it the wake-up falls."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
-from hal.base import CHANNEL_INDEX, HalInitError, Health, VirtualClock, WallClock
+from hal.base import CHANNELS, HalInitError, VirtualClock, WallClock
 from hal.can.backend import create
 from hal.can.node import SeatCanNode
+from hal.can.params import CanTimeoutsParams
 from hal.registry import BuildContext
 from regenctl.runtime.app import sensor_waker
 
-from .conftest import make_params
+from .conftest import DBC, make_params
 
 VALUES = dict(
     deflection_m=0.01,
@@ -30,8 +33,26 @@ VALUES = dict(
 )
 
 
-@pytest.fixture
-def rig():
+class Log:
+    def __init__(self):
+        self.events: list[tuple[str, str, dict]] = []
+
+    def info(self, event, **kw):
+        self.events.append(("info", event, kw))
+
+    def warning(self, event, **kw):
+        self.events.append(("warning", event, kw))
+
+    def error(self, event, **kw):
+        self.events.append(("error", event, kw))
+
+
+@contextlib.contextmanager
+def _bench(dbc: str = DBC, period_s: float = 0.01, log=None):
+    """The CAN source on udp_multicast (a descriptor to wait on) and a seat node publishing to
+    it; two sets a cycle apart sent (the E2E reference and its confirmation), then a read.
+    Freshness timeouts of 5 s: a pause of the loaded VM (tens of ms) between two sends of a
+    test must not expire the E2E reference (after a timeout any counter starts a new one)."""
     # a port of its own (a socket bound to a port gets every group's datagrams sent to it)
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     params = make_params(
@@ -39,23 +60,32 @@ def rig():
         channel=f"239.74.163.{rnd.randint(50, 89)}",
         bus_options=(f"port={rnd.randint(48000, 48999)}",),
         frame_driven=True,
+        dbc=dbc,
+        timeouts=CanTimeoutsParams(**dict.fromkeys(CHANNELS, 5.0)),
     )
     clock = WallClock(spin_s=0.0)
-    sensors = create("sensors", params, BuildContext(clock=clock, period_s=0.01))
+    sensors = create("sensors", params, BuildContext(clock=clock, period_s=period_s, log=log))
     node = SeatCanNode(params)
     try:
         node.open()
         sensors.open()
     except HalInitError as exc:
         pytest.skip(f"this machine refuses IPv4 multicast on loopback: {exc}")
-    # two sets a cycle apart: the E2E reference and its confirmation, then a read
-    for _ in range(2):
-        node.publish(**VALUES)
-        time.sleep(0.01)
-    sensors.read()
-    yield clock, sensors, node
-    sensors.close()
-    node.close()
+    try:
+        for _ in range(2):
+            node.publish(**VALUES)
+            time.sleep(0.01)
+        sensors.read()
+        yield clock, sensors, node
+    finally:
+        sensors.close()
+        node.close()
+
+
+@pytest.fixture
+def rig():
+    with _bench() as r:
+        yield r
 
 
 def _waits_for_the_grid_point(clock, sensors, span_s: float = 0.05) -> None:
@@ -142,7 +172,7 @@ def test_a_frozen_sensor_resending_its_last_frame_does_not_count_as_arrived(rig)
 def test_a_flood_of_frames_without_the_whole_set_does_not_start_the_cycle(rig) -> None:
     """Frames pour in during the wait (each one wakes the bus descriptor): every kind but the
     laser's, over and over, and commands of another node; the cycle still waits for its grid
-    point, and then reads the laser's channel as not fresh."""
+    point."""
     clock, sensors, node = rig
     time.sleep(0.01)
     stop = threading.Event()
@@ -162,7 +192,6 @@ def test_a_flood_of_frames_without_the_whole_set_does_not_start_the_cycle(rig) -
     d = sensors.diagnostics()
     assert d["IMU_ACCEL.received"] > 10  # it was a flood
     assert d["LASER_DEFLECTION.received"] == 2  # the two sets of the fixture
-    assert sensors.read().health[CHANNEL_INDEX["deflection"]] is not Health.OK
 
 
 def test_the_frames_of_the_cycle_before_do_not_start_the_next(rig) -> None:
@@ -202,3 +231,55 @@ def test_the_loop_gets_the_waker_of_the_can_sensors() -> None:
     sensors = create("sensors", make_params(), BuildContext(clock=VirtualClock()))
     assert sensor_waker(sensors) == sensors.wait_until
     assert sensor_waker(object()) is None  # type: ignore[arg-type]
+
+
+def _dbc_with_cycle(tmp_path, frame_id: int, cycle_ms: int) -> str:
+    text = Path(DBC).read_text()
+    line = f'BA_ "GenMsgCycleTime" BO_ {frame_id} 10;'
+    assert line in text
+    path = tmp_path / "seat.dbc"
+    path.write_text(text.replace(line, f'BA_ "GenMsgCycleTime" BO_ {frame_id} {cycle_ms};'))
+    return str(path)
+
+
+def test_a_frame_slower_than_the_period_is_not_waited_for(tmp_path) -> None:
+    """RHEO_STATUS every 100 ms (a status frame): the sensor frames of a period start the cycle
+    without it."""
+    log = Log()
+    with _bench(_dbc_with_cycle(tmp_path, 0x140, 100), log=log) as (clock, sensors, node):
+        assert [sensors.session.codec.frames[f].name for f in sensors.wake_frames] == [
+            "LASER_DEFLECTION",
+            "IMU_ACCEL",
+            "LOAD_POWER",
+        ]
+        assert sensors.early_s == 0.005
+        sensors.early_s = 10.0
+        time.sleep(0.01)
+        node.publish(**VALUES, silent=("rheostat_angle",))
+        deadline = clock.now() + 2.0
+        assert sensors.wait_until(deadline) < deadline - 1.0, sensors.diagnostics()
+    assert ("info", "can_frame_driven") in [(lv, e) for lv, e, _ in log.events]
+
+
+def test_frames_slower_than_the_period_make_no_frame_driven_cycle() -> None:
+    """A 5 ms loop over 10 ms frames: no period brings a whole set; the cycle keeps the grid
+    and the log says why."""
+    log = Log()
+    with _bench(period_s=0.005, log=log) as (clock, sensors, node):
+        assert sensors.wake_frames == () and sensors.early_s == 0.0
+        time.sleep(0.01)
+        node.publish(**VALUES)
+        deadline = clock.now() + 0.05
+        assert sensors.wait_until(deadline) >= deadline
+        d = sensors.diagnostics()
+        assert (d["frame_wakes"], d["grid_wakes"]) == (0, 0)  # a plain sleep, not a wait
+    off = [kw for lv, e, kw in log.events if e == "can_frame_driven_off"]
+    assert len(off) == 1 and "GenMsgCycleTime" in off[0]["reason"]
+
+
+def test_the_half_frame_window_is_at_most_half_a_period() -> None:
+    """10 ms frames in a 20 ms loop: each is waited for, the cycle starts 5 ms early at most."""
+    sensors = create("sensors", make_params(), BuildContext(clock=VirtualClock(), period_s=0.02))
+    assert len(sensors.wake_frames) == 4 and sensors.early_s == 0.005
+    fast = create("sensors", make_params(), BuildContext(clock=VirtualClock(), period_s=0.004))
+    assert fast.wake_frames == () and fast.early_s == 0.0
