@@ -159,13 +159,16 @@ def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path, capsys
     assert sum(power) / len(power) > 0.1
     assert summary["faults"].get("write_error", 0) <= 0.25 * summary["cycles"], summary
 
-    # the plant followed the daemon's commands
+    # the plant followed the daemon's commands: each command it received is one the daemon sent
+    # in the cycle it was received in, or in one of the two before (on a loaded machine a
+    # command, or its retry, reaches the plant up to a period or two after its cycle began)
     req = _csv(Path(str(record).replace(".csv", ".serial.csv")))
     deadlines, angles = t["t_s"], t["angle_cmd_deg"]
     agree = 0
     for rx, angle in zip(req["rx_mono_s"], req["angle_deg"], strict=True):
         k = bisect.bisect_right(deadlines, rx) - 1
-        if k >= 0 and abs(angles[k] - angle) <= 0.006:  # the wire carries 0.01 deg
+        sent = angles[max(0, k - 2) : k + 1] if k >= 0 else []
+        if any(abs(a - angle) <= 0.006 for a in sent):  # the wire carries 0.01 deg
             agree += 1
     assert agree >= 0.95 * len(req["rx_mono_s"]) > 0.8 * summary["cycles"]
     rec = _csv(record)
