@@ -136,8 +136,10 @@ def test_plant_holds_until_the_first_serial_command_then_follows_it(tmp_path):
 
         reply = _wait(read)
         assert reply and reply.angle_deg == pytest.approx(100.0)  # initial 50 Ohm
-        time.sleep(0.1)
-        assert plant.seat.plant_time_s == 0.0  # held while no command came
+        # held while no command came: over periods the plant has run and recorded (a row is
+        # complete once the next period has begun), not over a wall-clock pause
+        assert _wait(lambda: plant.cycles >= 3), plant.cycles
+        assert plant.seat.plant_time_s == 0.0
         sent = []
         for angle in [40.0] * 20 + [20.0] * 20:
             try:
@@ -278,30 +280,38 @@ def test_held_clock_stands_still_then_runs_on_from_where_it_stood():
 
 
 @pytest.mark.parametrize("mode", ["freeze", "dropout"])
-def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(mode: str) -> None:
+def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
+    mode: str, tmp_path: Path
+) -> None:
     """A frozen ECU repeats its frame (same counter, same payload), a dropped-out one sends
     nothing: the daemon's CAN backend finds the deflection stale during the fault, the other
-    channels healthy, and the deflection healthy again after it."""
+    channels healthy, and the deflection healthy again after it. Every period the plant ran
+    during the fault (its record says which: a loaded machine skips some) sent the faulty frame,
+    and the daemon got each repeat."""
     from hal.sim.params import ChannelFaultParams, FaultsParams
 
-    fault = ChannelFaultParams(mode=mode, start_s=0.4, duration_s=0.4, dropout_rate=1.0)
+    start_s, duration_s = 0.4, 0.4
+    fault = ChannelFaultParams(mode=mode, start_s=start_s, duration_s=duration_s, dropout_rate=1.0)
     sim = SimSeatParams(seed=6, faults=FaultsParams(deflection=fault))
     can = _can()
-    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False))
+    record = os.fspath(tmp_path / "plant.csv")
+    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False, record_path=record))
     plant.open()
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     sensors = create("sensors", "can", can, ctx)
     sensors.open()
     seen: list[tuple[float, Health, Health]] = []
     try:
-        thread, summary = _run_in_thread(plant, 1.4)
-        while thread.is_alive():
+        thread, summary = _run_in_thread(plant)  # until the test has seen the fault end
+        deadline = time.monotonic() + HANG_S
+        while not any(t > 1.0 for t, _, _ in seen) and time.monotonic() < deadline:
             s = sensors.read()
             with plant._lock:
                 plant_t = plant.seat.plant_time_s
             seen.append((plant_t, s.channel_health("deflection"), s.channel_health("seat_acc")))
             time.sleep(0.004)
-        thread.join(timeout=10)
+        _stop(plant, thread)
+        sensors.read()  # the frames sent before the stop
         d = sensors.diagnostics()
     finally:
         sensors.close()
@@ -312,12 +322,17 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(mode: s
     assert Health.OK in before and Health.OK in after
     assert during and Health.OK not in during, sorted(set(during))
     assert Health.OK in [a for t, _, a in seen if 0.48 < t < 0.78]  # the IMU frame carries on
+    ran = [r["plant_t_s"] for r in _read_csv(record)]
+    faulty = sum(start_s <= t < start_s + duration_s for t in ran)  # periods in the fault
+    assert faulty > 0 and len(ran) == summary["cycles"]
     if mode == "freeze":
-        assert summary["can_frames_frozen"] >= 30
-        assert d["LASER_DEFLECTION.repeated"] >= 30  # the repeats reached the daemon as such
+        assert abs(summary["can_frames_frozen"] - faulty) <= 1  # (a step on the boundary)
+        # each repeat reached the daemon as such
+        assert d["LASER_DEFLECTION.repeated"] == summary["can_frames_frozen"]
         assert summary["can_frames_silent"] == 0
     else:
-        assert summary["can_frames_silent"] >= 30 and summary["can_frames_frozen"] == 0
+        assert abs(summary["can_frames_silent"] - faulty) <= 1
+        assert summary["can_frames_frozen"] == 0
     assert d["LASER_DEFLECTION.invalid_episodes"] == 0  # stale, not a second sender
 
 
