@@ -42,8 +42,15 @@ def test_a_dead_log_pipe_does_not_stop_or_slow_the_loop(daemon, tmp_path):
     assert summary["telemetry_rows"] == summary["cycles"] and summary["telemetry_rows_lost"] == 0
     data = read_telemetry(tmp_path / "t.csv")  # the run's file (its start event went nowhere)
     assert len(data["cycle"]) == summary["cycles"]
-    # at its rate: deadlines missed stay a small fraction (a stalled loop would miss them all)
-    assert summary["missed_deadlines"] < 0.1 * summary["periods"], summary
+    assert int(data["missed"].sum()) == summary["missed_deadlines"]
+    # at its rate: deadlines missed stay a small fraction (a stalled loop would miss them all).
+    # Counted from the third row on: the first cycle's first read of the simulated seat loads
+    # its kernels (0.2-0.4 s here under load, whatever the log does), and the row after it
+    # carries the periods that skipped; that gap belongs to start-up, not to the log pipe.
+    steady = data["missed"][2:]
+    span = len(steady) + int(steady.sum())
+    assert span >= 250, summary
+    assert int(steady.sum()) < 0.1 * span, (int(data["missed"][1]), summary)
 
 
 def test_a_full_log_device_does_not_stop_the_loop(daemon, tmp_path):
