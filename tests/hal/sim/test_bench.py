@@ -295,16 +295,23 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     sim = SimSeatParams(seed=6, faults=FaultsParams(deflection=fault))
     can = _can()
     record = os.fspath(tmp_path / "plant.csv")
-    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False, record_path=record))
-    plant.open()
+    # the daemon's side first: the plant's clock runs from its open (no command to wait for),
+    # and the fault is on that clock; a first CAN open in a process (cantools, the DBC) takes
+    # seconds on a loaded machine, which would carry the plant past the fault unobserved
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     sensors = create("sensors", "can", can, ctx)
     sensors.open()
+    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False, record_path=record))
     seen: list[tuple[float, Health, Health]] = []
     try:
-        thread, summary = _run_in_thread(plant)  # until the test has seen the fault end
+        plant.open()
+        # until the test has seen the deflection healthy again after the fault (a frame kind
+        # that timed out takes a few good frames to be valid again), or a hang
+        thread, summary = _run_in_thread(plant)
         deadline = time.monotonic() + HANG_S
-        while not any(t > 1.0 for t, _, _ in seen) and time.monotonic() < deadline:
+        while time.monotonic() < deadline and not any(
+            t > 0.95 and h == Health.OK for t, h, _ in seen
+        ):
             s = sensors.read()
             with plant._lock:
                 plant_t = plant.seat.plant_time_s
@@ -314,12 +321,12 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
         sensors.read()  # the frames sent before the stop
         d = sensors.diagnostics()
     finally:
-        sensors.close()
         plant.close()
+        sensors.close()
     before = [h for t, h, _ in seen if 0.15 < t < 0.35]
     during = [h for t, h, _ in seen if 0.48 < t < 0.78]  # past the 30 ms freshness timeout
     after = [h for t, h, _ in seen if t > 0.95]
-    assert Health.OK in before and Health.OK in after
+    assert Health.OK in before and Health.OK in after, [(round(t, 3), h.name) for t, h, _ in seen]
     assert during and Health.OK not in during, sorted(set(during))
     assert Health.OK in [a for t, _, a in seen if 0.48 < t < 0.78]  # the IMU frame carries on
     ran = [r["plant_t_s"] for r in _read_csv(record)]
@@ -327,8 +334,10 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     assert faulty > 0 and len(ran) == summary["cycles"]
     if mode == "freeze":
         assert abs(summary["can_frames_frozen"] - faulty) <= 1  # (a step on the boundary)
-        # each repeat reached the daemon as such
-        assert d["LASER_DEFLECTION.repeated"] == summary["can_frames_frozen"]
+        # each repeat reached the daemon as such, or as a copy come too soon (frames the
+        # loaded plant sent late arrive bunched: E2E discards such a copy as early)
+        rep, early = d["LASER_DEFLECTION.repeated"], d["LASER_DEFLECTION.early"]
+        assert 0 < rep <= summary["can_frames_frozen"] <= rep + early, d
         assert summary["can_frames_silent"] == 0
     else:
         assert abs(summary["can_frames_silent"] - faulty) <= 1
