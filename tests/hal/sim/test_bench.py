@@ -342,7 +342,13 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     else:
         assert abs(summary["can_frames_silent"] - faulty) <= 1
         assert summary["can_frames_frozen"] == 0
-    assert d["LASER_DEFLECTION.invalid_episodes"] == 0  # stale, not a second sender
+    # stale, not a second sender: no verdict a frozen or resumed sender could wrongly earn. The
+    # rate check alone may fire here: a plant thread delayed by more than a period on a loaded
+    # machine sends ten frames within eight periods, as a second sender would (seen once in 12
+    # runs beside two busy loops); a frozen sender on an exact clock: tests/hal/can/test_backend
+    laser = str({k: v for k, v in d.items() if k.startswith("LASER_DEFLECTION")})
+    assert d["LASER_DEFLECTION.conflicts"] == d["LASER_DEFLECTION.wrong_sequence"] == 0, laser
+    assert d["LASER_DEFLECTION.invalid_episodes"] <= d["LASER_DEFLECTION.rate_exceeded"], laser
 
 
 def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path):
