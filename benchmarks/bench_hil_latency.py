@@ -52,6 +52,7 @@ import json
 import os
 import random
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -94,6 +95,7 @@ def _config(tmp: str, fifo: int, rheostat: str = "serial", frame_driven: bool = 
     if frame_driven:
         dbc = "    dbc: config/seat.dbc\n"
         text = text.replace(dbc, dbc + "    frame_driven: true\n")
+    text += f"daemon:\n  status_socket: {os.path.join(tmp, 'status.sock')}\n"
     path = os.path.join(tmp, "bench.yaml")
     with open(path, "w") as f:
         f.write(text)
@@ -127,23 +129,61 @@ def run_bench(
         end = time.monotonic() + 30
         while not os.path.islink(link) and plant.poll() is None and time.monotonic() < end:
             time.sleep(0.05)
-        run = subprocess.run(
+        err = open(os.path.join(tmp, "daemon.log"), "w+")  # noqa: SIM115
+        run = subprocess.Popen(
             [
                 *(sys.executable, "-m", "regenctl.cli", "run", "--config", cfg),
                 *("--duration", str(seconds), "--telemetry", tel, "--json"),
             ],
             cwd=ROOT,
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=err,
             text=True,
         )
+        status = _late_status(os.path.join(tmp, "status.sock"), run, seconds)
+        out, _ = run.communicate()
+        err.seek(0)
+        errors = err.read()
+        err.close()
     finally:
         plant.send_signal(signal.SIGINT)
         plant.wait(timeout=20)
         log.close()
     if run.returncode != 0:
-        sys.exit(f"regenctl run failed:\n{run.stderr[-3000:]}")
+        sys.exit(f"regenctl run failed:\n{errors[-3000:]}")
     log_name = ".serial.csv" if rheostat == "serial" else ".can.csv"
-    return record, record.replace(".csv", log_name), tel, json.loads(run.stdout)
+    summary = json.loads(out)
+    summary["status"] = status
+    return record, record.replace(".csv", log_name), tel, summary
+
+
+def _status(path: str) -> dict | None:
+    """The daemon's status document (tests/e2e/conftest.py's read_status), None without one."""
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(2.0)
+            s.connect(path)
+            data = b""
+            while chunk := s.recv(65536):
+                data += chunk
+        return json.loads(data)
+    except (OSError, ValueError):
+        return None
+
+
+def _late_status(path: str, run: subprocess.Popen, seconds: float) -> dict | None:
+    """The status 90 % through the run (the CAN source's frame_wakes/grid_wakes are there, not
+    in the summary): asked twice only (once it answers, then once late), so that rendering it
+    in the daemon costs at most two of its cycles a little."""
+    first = None
+    while first is None and run.poll() is None:
+        first = _status(path)
+        if first is None:
+            time.sleep(0.05)
+    if first is None:
+        return None
+    time.sleep(max(0.0, 0.9 * seconds - first.get("cycles", 0) * 0.01))
+    return _status(path) or first
 
 
 def analyse(
@@ -195,6 +235,8 @@ def analyse(
         work.append(rx[i] - max(read, pub[j]))
     n = len(t["t_s"])
     print(f"cycles {n}: " + ", ".join(f"{v} {k}" for k, v in kinds.items()))
+    early = sum(1 for late in t["lateness_us"] if late < 0.0)
+    print(f"cycles started before their grid point (by their frames): {early} of {n}")
     print(_fmt("frames sent -> command at the plant (bound)", total))
     print(_fmt("  of which: frames sent -> daemon's read", wait))
     print(_fmt("  of which: read -> command at the plant", work))
@@ -338,6 +380,21 @@ def main() -> None:
     if lead is None:  # the plant's default (hal.sim.bench.FRAME_DRIVEN_LEAD_S when frame-driven)
         lead = 0.002 if args.frame_driven else 0.0006
     analyse(record, requests, tel, lead)
+    status = summary.get("status") or {}
+    can = (status.get("hal") or {}).get("sensors") or {}
+    if "frame_wakes" in can:
+        wakes = can["frame_wakes"] + can["grid_wakes"]
+        print(
+            f"CAN source, at cycle {status.get('cycles')}: frame_wakes {can['frame_wakes']}, "
+            f"grid_wakes {can['grid_wakes']} ({100.0 * can['frame_wakes'] / max(1, wakes):.1f} % "
+            "of the waits ended by the period's frames)"
+        )
+    if can.get("rx_to_tx_n"):  # the CAN drive's own figure (RHEO_CMD on the same session)
+        print(
+            f"CAN source: newest frame received -> command sent, median "
+            f"{can['rx_to_tx_p50_us']:.0f} us, p99 {can['rx_to_tx_p99_us']:.0f} us "
+            f"(over the last {min(4096, can['rx_to_tx_n'])} commands)"
+        )
     if not args.keep:
         import shutil
 
