@@ -74,12 +74,16 @@ def test_a_frame_driven_bench_keeps_its_rate_and_starts_cycles_on_their_frames(t
     early = sum(1 for late in t["lateness_us"] if late < 0.0)
     assert early >= 0.5 * len(t["lateness_us"]), early  # woken by the frames, mostly
     # each SET_ANGLE the plant got carries the angle of the cycle that sent it: the last
-    # cycle that woke before the request arrived
+    # cycle that woke before the request arrived, or one of the two before (as in
+    # test_bench.py: on a loaded machine a command, or its retry, can arrive a period or two
+    # after its cycle began)
     woke = [d + late * 1e-6 for d, late in zip(t["t_s"], t["lateness_us"], strict=True)]
+    angles = t["angle_cmd_deg"]
     req = _csv(Path(str(record).replace(".csv", ".serial.csv")))
     agree = 0
     for rx, angle in zip(req["rx_mono_s"], req["angle_deg"], strict=True):
         k = bisect.bisect_right(woke, rx) - 1
-        if k >= 0 and abs(t["angle_cmd_deg"][k] - angle) <= 0.006:  # the wire: 0.01 deg
+        sent = angles[max(0, k - 2) : k + 1] if k >= 0 else []
+        if any(abs(a - angle) <= 0.006 for a in sent):  # the wire carries 0.01 deg
             agree += 1
-    assert agree >= 0.9 * len(req["rx_mono_s"]) > 0.5 * summary["cycles"], (agree, len(woke))
+    assert agree >= 0.95 * len(req["rx_mono_s"]) > 0.5 * summary["cycles"], (agree, len(woke))
