@@ -20,9 +20,7 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("record", metavar="RUN", help="telemetry CSV of the run (or an .mf4/.mcap)")
-    p.add_argument(
-        "--to", required=True, choices=("mf4", "mcap"), help="the format to write"
-    )
+    p.add_argument("--to", required=True, choices=("mf4", "mcap"), help="the format to write")
     p.add_argument(
         "--out",
         metavar="FILE",

@@ -16,8 +16,7 @@ PACKAGES = ("hal", "regenctl")
 
 #: Circles still to be broken by the restructuring (issue 15); each entry is the set of modules
 #: on one circle. Must shrink to nothing; a new circle fails the test at once.
-KNOWN_CIRCLES: list[frozenset[str]] = [
-]
+KNOWN_CIRCLES: list[frozenset[str]] = []
 
 
 def _module_name(path: Path) -> str:

@@ -412,4 +412,3 @@ class PlannedLQLaw(LQLaw):
 
     def spec(self) -> str:
         return "plan" + super().spec()[2:]
-

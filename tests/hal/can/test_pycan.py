@@ -19,10 +19,7 @@ def _run(code: str) -> str:
 
 def test_asammdf_still_imports_afterwards_in_the_same_process():
     pytest.importorskip("asammdf")
-    code = (
-        "import hal.can.bus, asammdf, can\n"
-        "print(hal.can.bus.can is can, asammdf.MDF.__name__)"
-    )
+    code = "import hal.can.bus, asammdf, can\nprint(hal.can.bus.can is can, asammdf.MDF.__name__)"
     assert _run(code) == "True MDF"
 
 

@@ -95,9 +95,7 @@ def test_asammdf_reads_every_value_of_the_run_equal_to_the_csv_with_units(run, r
         assert health[np.flatnonzero(ref["health"] == 0)[0]] == b""
 
 
-def test_the_mcap_library_reads_every_row_equal_to_the_csv_with_the_live_views_schema(
-    run, records
-):
+def test_the_mcap_library_reads_every_row_equal_to_the_csv_with_the_live_views_schema(run, records):
     ref = read_telemetry(run)
     got: dict[str, list[float]] = {c: [] for c in COLUMNS}
     with open(records["mcap"], "rb") as f:
