@@ -1,7 +1,8 @@
 """Small interfaces between the controller and whatever provides the seat.
 
 The controller sees three things: a :class:`SensorSource` that returns one :class:`Sample` per
-cycle, a :class:`RheostatDrive` that takes an angle command, and a :class:`Clock` that decides
+cycle (with, from a backend that has one, the optional :class:`Preview` of the floor ahead), a
+:class:`RheostatDrive` that takes an angle command, and a :class:`Clock` that decides
 whether a cycle waits for wall time or advances virtual time. Real drivers (CAN, serial) and the
 simulated seat implement the same interfaces, so the loop code is the same everywhere.
 
@@ -62,6 +63,31 @@ CHANNELS: tuple[str, ...] = (
 #: Index of each channel in :attr:`Sample.health`.
 CHANNEL_INDEX: dict[str, int] = {name: i for i, name in enumerate(CHANNELS)}
 ALL_OK: tuple[Health, ...] = (Health.OK,) * len(CHANNELS)
+#: Name of the optional preview channel (:class:`Preview`). It is not one of :data:`CHANNELS`:
+#: a backend without it gives ``Sample.preview = None``, not a channel reported MISSING.
+PREVIEW = "preview"
+
+
+@dataclass(slots=True, frozen=True)
+class Preview:
+    """The floor motion ahead: what a vehicle can tell the seat of the road to come.
+
+    A cab or front-axle sensor, or a road profile ahead, gives the cabin floor's vertical
+    velocity ``lead_s`` seconds after the sample's time stamp (its own health like any other
+    channel). The velocity is what the seat's model takes as its disturbance (d1 = zv' of
+    Eq. 15, the floor's share of the damper force in Eq. 13); one value per sample, so a
+    consumer that keeps the values of the last ``lead_s`` seconds knows the floor's trajectory
+    from now to ``lead_s`` ahead.
+
+    Attributes:
+        floor_vel_mps: cabin floor velocity zv' at ``Sample.t_s + lead_s``, m/s (up positive).
+        lead_s: the preview time tau, s (>= 0; 0 is the floor velocity now).
+        health: the channel's :class:`Health`; the value is to be used only when ``OK``.
+    """
+
+    floor_vel_mps: float
+    lead_s: float
+    health: Health = Health.OK
 
 
 @dataclass(slots=True, frozen=True)
@@ -77,6 +103,8 @@ class Sample:
         voltage_v: voltage across Re, V.
         rheostat_angle_deg: measured rheostat angle, degrees (2 degrees per Ohm).
         health: per-channel :class:`Health`, in :data:`CHANNELS` order.
+        preview: the floor ahead (:class:`Preview`), or None from a backend without a preview
+            channel (or with it switched off).
     """
 
     t_s: float
@@ -87,10 +115,11 @@ class Sample:
     voltage_v: float
     rheostat_angle_deg: float
     health: tuple[Health, ...] = ALL_OK
+    preview: Preview | None = None
 
     @property
     def healthy(self) -> bool:
-        """True when every channel is OK."""
+        """True when every channel of :data:`CHANNELS` is OK (the preview has its own health)."""
         return not any(self.health)
 
     def channel_health(self, channel: str) -> Health:
@@ -275,6 +304,7 @@ class DriveFeedbackSource(SensorSource):
             s.voltage_v,
             float(angle),
             tuple(h),
+            s.preview,
         )
 
     def diagnostics(self) -> dict[str, int | float | str]:

@@ -498,6 +498,55 @@ class FaultsParams:
     voltage: ChannelFaultParams = section(ChannelFaultParams, doc="voltage channel")
     rheostat_angle: ChannelFaultParams = section(ChannelFaultParams, doc="angle channel")
     rheostat_stuck: RheostatStuckParams = section(RheostatStuckParams, doc="stuck motor")
+    preview: ChannelFaultParams = section(ChannelFaultParams, doc="preview channel (floor ahead)")
+
+
+@dataclass(frozen=True)
+class PreviewParams:
+    """The preview channel (:class:`hal.base.Preview`): the floor velocity ``lead_s`` ahead.
+
+    In the simulated seat the floor is known ahead (the excitation is computed before the plant
+    reaches it), so the channel is the true floor velocity zv'(t + lead_s) seen by a sensor:
+    ``quantise(zv'(t + lead) + bias + noise)``, noise ~ N(0, noise_std^2) white, one draw per
+    read from a random stream of its own (switching the preview on changes no other channel's
+    noise), saturated at +-``range_mps`` (``Health.OUT_OF_RANGE``). The lead is rounded to whole
+    plant steps. Faults: ``hal.sim.faults.preview`` (freeze, dropout, nan, out_of_range, as
+    for the other channels). Off by default: a seat without it gives ``Sample.preview = None``.
+    """
+
+    enabled: bool = param(False, doc="give the preview channel (the floor velocity ahead)")
+    lead_s: float = param(
+        0.1, unit="s", doc="preview time tau: how far ahead of the sample", lo=0.0, hi=2.0
+    )
+    noise_std_mps: float = param(
+        0.0, unit="m/s", doc="standard deviation of the preview's white noise", lo=0.0, hi=10.0
+    )
+    bias_mps: float = param(
+        0.0, unit="m/s", doc="constant offset of the preview", lo=-10.0, hi=10.0
+    )
+    quantum_mps: float = param(
+        0.0, unit="m/s", doc="quantisation step of the preview (0 = none)", lo=0.0, hi=1.0
+    )
+    range_mps: float = param(
+        2.0, unit="m/s", doc="measuring range +-range_mps (OUT_OF_RANGE beyond)", lo=1e-3, hi=100.0
+    )
+
+    def __post_init__(self) -> None:
+        require(0.0 <= self.lead_s <= 2.0, f"lead_s must be in [0, 2] s, got {self.lead_s!r}")
+        _non_negative(noise_std_mps=self.noise_std_mps, quantum_mps=self.quantum_mps)
+        _positive(range_mps=self.range_mps)
+        require(math.isfinite(self.bias_mps), f"bias_mps must be finite, got {self.bias_mps!r}")
+
+    def sensor(self) -> ChannelSensorParams:
+        """The channel's sensor model (no delay: the lead is the preview's whole timing)."""
+        return ChannelSensorParams(
+            noise_std=self.noise_std_mps,
+            bias=self.bias_mps,
+            quantum=self.quantum_mps,
+            delay_s=0.0,
+            range_lo=-self.range_mps,
+            range_hi=self.range_mps,
+        )
 
 
 # --- floor excitation (hal.sim.excitation builds it from these) ----------------------------
@@ -676,6 +725,7 @@ class SimSeatParams:
     sensors: SensorsParams = section(SensorsParams, doc="sensor models")
     faults: FaultsParams = section(FaultsParams, doc="fault injection")
     excitation: ExcitationParams = section(ExcitationParams, doc="floor motion driving the seat")
+    preview: PreviewParams = section(PreviewParams, doc="preview channel: the floor ahead")
 
     def __post_init__(self) -> None:
         if self.plant not in PLANTS:

@@ -9,7 +9,9 @@ a stall and in virtual time it follows the virtual clock exactly.
 
 The floor motion comes from a :class:`hal.sim.excitation.Excitation` at the same step, fetched in
 blocks ahead of use (it does not depend on the seat); its sample ``j`` is the floor at plant time
-``j * dt_s``.
+``j * dt_s``. Because it is known ahead, the seat can give the preview channel
+(``hal.sim.preview``, :class:`hal.base.Preview`): each read's floor velocity ``lead_s`` after the
+read's time, through :class:`hal.sim.sensors.PreviewSensor` (noise, faults).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from hal.sim.plant import (
     new_state,
     pack_params,
 )
-from hal.sim.sensors import SensorModel
+from hal.sim.sensors import PreviewSensor, SensorModel
 
 if TYPE_CHECKING:
     from hal.sim.excitation import Excitation
@@ -109,6 +111,13 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._kernel = kernel_for(params.plant)
         self._p = pack_params(params)
         self._sensors = SensorModel(params.sensors, params.faults, params.dt_s, params.seed)
+        pv = params.preview
+        self._preview = (
+            PreviewSensor(pv, params.faults.preview, params.dt_s, params.seed)
+            if pv.enabled
+            else None
+        )
+        self._lead = self._preview.lead_steps if self._preview is not None else 0
         ring = 64
         while ring < self._sensors.max_delay_steps + 2:
             ring *= 2
@@ -170,7 +179,9 @@ class SimulatedSeat(SensorSource, RheostatDrive):
             return
         self._excitation.reset()
         self._steps = 0
-        self._fetch()
+        self._zv = self._vv = self._av = np.zeros(0)
+        self._ex_n = self._ex_pos = 0
+        self._extend(1 + self._lead)
         self._state = new_state(self.params, zv_acc0=float(self._av[0]))
         row0 = initial_row(self.params, self._state, self._zv[0], self._vv[0], self._av[0])
         self._ex_pos = 1
@@ -182,6 +193,8 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._sent = 0
         self._out[0] = row0
         self._sensors.reset(row0)
+        if self._preview is not None:
+            self._preview.reset(float(self._vv[self._lead]))
         self._t_open = self._clock.now()
         self._open = True
 
@@ -193,21 +206,27 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self._open = False
 
     # --- plant ------------------------------------------------------------------------------
-    def _fetch(self) -> None:
-        zv, vv, av = self._excitation.next_block(EXCITATION_BLOCK)
-        self._zv = np.ascontiguousarray(zv, dtype=np.float64)
-        self._vv = np.ascontiguousarray(vv, dtype=np.float64)
-        self._av = np.ascontiguousarray(av, dtype=np.float64)
-        n = len(self._zv)
-        if n == 0 or len(self._vv) != n or len(self._av) != n:
-            # an empty block would make sync() spin forever; unequal ones would misread
-            raise HalIOError(
-                f"excitation {type(self._excitation).__name__} gave a block of "
-                f"{len(self._zv)}/{len(self._vv)}/{len(self._av)} samples "
-                f"for {EXCITATION_BLOCK} asked"
-            )
-        self._ex_n = n
-        self._ex_pos = 0
+    def _extend(self, ahead: int) -> None:
+        """Fetch floor blocks until the buffer holds ``ahead`` samples from the read position.
+
+        The buffer keeps the sample before the read position (index ``_ex_pos - 1`` is the
+        floor at the newest step, :meth:`read`'s preview of lead 0) and everything after it.
+        """
+        while self._ex_n - self._ex_pos < ahead:
+            zv, vv, av = self._excitation.next_block(EXCITATION_BLOCK)
+            n = len(zv)
+            if n == 0 or len(vv) != n or len(av) != n:
+                # an empty block would make sync() spin forever; unequal ones would misread
+                raise HalIOError(
+                    f"excitation {type(self._excitation).__name__} gave a block of "
+                    f"{len(zv)}/{len(vv)}/{len(av)} samples for {EXCITATION_BLOCK} asked"
+                )
+            keep = max(self._ex_pos - 1, 0)
+            self._zv = np.concatenate((self._zv[keep:], np.asarray(zv, dtype=np.float64)))
+            self._vv = np.concatenate((self._vv[keep:], np.asarray(vv, dtype=np.float64)))
+            self._av = np.concatenate((self._av[keep:], np.asarray(av, dtype=np.float64)))
+            self._ex_pos -= keep
+            self._ex_n = len(self._zv)
 
     def _grow(self, rows_needed: int) -> None:
         cap = self._out.shape[0]
@@ -224,8 +243,8 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         while n > 0:
             avail = self._ex_n - self._ex_pos
             if avail <= 0:
-                self._fetch()
-                avail = self._ex_n
+                self._extend(1)
+                avail = self._ex_n - self._ex_pos
             m = n if n < avail else avail
             if self._sink is not None:
                 # rows are overwritten in a ring: hand over what the next m steps would
@@ -260,7 +279,14 @@ class SimulatedSeat(SensorSource, RheostatDrive):
         self.sync()
         t = self._steps * self._dt
         v, health = self._sensors.read(self._out, self._steps, t)
-        return Sample(self._t_open + t, v[0], v[1], v[2], v[3], v[4], v[5], health)
+        pv = self._preview
+        preview = None
+        if pv is not None:
+            lead = self._lead
+            if self._ex_n - self._ex_pos < lead:
+                self._extend(lead)
+            preview = pv.read(float(self._vv[self._ex_pos - 1 + lead]), t)
+        return Sample(self._t_open + t, v[0], v[1], v[2], v[3], v[4], v[5], health, preview)
 
     def command_angle(self, angle_deg: float) -> None:
         """Advance to now, then command the rheostat to ``angle_deg`` (clamped to its travel).
@@ -293,6 +319,11 @@ class SimulatedSeat(SensorSource, RheostatDrive):
     def excitation_duration_s(self) -> float | None:
         """Natural length of the floor excitation, s (None: endless, e.g. a random road)."""
         return self._excitation.duration_s
+
+    @property
+    def preview_lead_s(self) -> float | None:
+        """The preview channel's lead, s (rounded to plant steps); None when it is off."""
+        return self._preview.lead_s if self._preview is not None else None
 
     @property
     def end_stop_hits(self) -> int:

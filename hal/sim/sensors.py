@@ -20,6 +20,9 @@ Faults (:class:`hal.sim.params.ChannelFaultParams`), active on the plant clock d
   ``OUT_OF_RANGE``.
 
 The stuck-rheostat fault lives in the plant kernel (the motor does not move).
+
+The preview channel (:class:`PreviewSensor`, ``hal.sim.preview``) reads the floor velocity ahead
+through the same kernel, as a one-channel sensor with a random stream of its own.
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ import math
 import numpy as np
 from numba import njit
 
-from hal.base import CHANNELS, Health
+from hal.base import CHANNELS, Health, Preview
 from hal.sim.params import (
     FAULT_MODES,
     ChannelFaultParams,
     ChannelSensorParams,
     FaultsParams,
+    PreviewParams,
     SensorsParams,
 )
 from hal.sim.plant import COL
@@ -225,3 +229,67 @@ class SensorModel:
         )
         v = self.vals.tolist()
         return v, self.health_of(v[self._n])
+
+
+#: Spawn key of the preview channel's random stream (the other channels use the bare seed).
+PREVIEW_STREAM = 16
+
+
+class PreviewSensor:
+    """The simulated preview channel: noise, bias, quantisation, range and faults on the true
+    floor velocity ``lead_steps`` plant steps ahead (:class:`hal.sim.params.PreviewParams`).
+
+    The same kernel as the other channels (:func:`sense`, one channel), its random stream
+    spawned from the seat's seed with :data:`PREVIEW_STREAM`: the same seed and reads give the
+    same previews, and the other channels' readings do not depend on whether it is on.
+
+    Args:
+        params: the channel's settings (``hal.sim.preview``).
+        faults: its fault (``hal.sim.faults.preview``).
+        dt_s: the plant step, s (the lead is rounded to whole steps).
+        seed: the seat's seed.
+    """
+
+    def __init__(
+        self, params: PreviewParams, faults: ChannelFaultParams, dt_s: float, seed: int
+    ) -> None:
+        self.lead_steps = round(params.lead_s / dt_s)
+        self.lead_s = self.lead_steps * dt_s
+        self.cp = np.array([_channel_row(params.sensor(), faults, dt_s)])
+        self.cols = np.zeros(1, dtype=np.int64)
+        self._seed = np.random.SeedSequence(seed, spawn_key=(PREVIEW_STREAM,))
+        self._true = np.zeros((1, 1))
+        self.vals = np.zeros(2)
+        self.held = np.zeros(1)
+        self.ctr = np.zeros(1, dtype=np.int64)
+        self.reset(0.0)
+
+    def reset(self, initial_mps: float) -> None:
+        """Restart the random stream and hold ``initial_mps`` (+ bias) for a freeze at t = 0."""
+        self._rng = np.random.Generator(np.random.PCG64(self._seed))
+        self._refill()
+        self.held[0] = initial_mps + self.cp[0, C_BIAS]
+
+    def _refill(self) -> None:
+        self.noise = self._rng.standard_normal((NOISE_BLOCK, 1))
+        self.uni = self._rng.random((NOISE_BLOCK, 1))
+        self.ctr[0] = 0
+
+    def read(self, true_mps: float, t_plant_s: float) -> Preview:
+        """The preview read at plant time ``t_plant_s`` of the true floor velocity ahead."""
+        if self.ctr[0] >= NOISE_BLOCK:
+            self._refill()
+        self._true[0, 0] = true_mps
+        sense(
+            self._true,
+            0,
+            self.cp,
+            self.cols,
+            self.noise,
+            self.uni,
+            self.ctr,
+            self.held,
+            t_plant_s,
+            self.vals,
+        )
+        return Preview(float(self.vals[0]), self.lead_s, Health(int(self.vals[1])))

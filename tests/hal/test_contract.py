@@ -29,6 +29,7 @@ from hal.base import (
     DriveFeedbackSource,
     HalIOError,
     Health,
+    Preview,
     RheostatDrive,
     Sample,
     SensorSource,
@@ -52,6 +53,8 @@ class Rig:
     angle: float = 0.0
     silent: bool = False
     closers: list[Any] = field(default_factory=list)
+    #: the preview channel's lead, s, when the backend gives one (None: no preview channel)
+    preview_lead_s: float | None = None
 
     def step(self, n: int = 1) -> None:
         """Let ``n`` periods pass, the far side answering as hardware would."""
@@ -73,15 +76,28 @@ class Rig:
         return DriveFeedbackSource(self.sensors, self.drive)
 
 
-def _sim_rig(tmp_path: Path) -> Rig:
-    from hal.sim.params import SimSeatParams
+def _sim_params(preview_lead_s: float | None = None, preview_fault: str = "none") -> Any:
+    import dataclasses
 
+    from hal.sim.params import ChannelFaultParams, PreviewParams, SimSeatParams
+
+    p = SimSeatParams()
+    if preview_lead_s is None:
+        return p
+    faults = dataclasses.replace(
+        p.faults, preview=ChannelFaultParams(mode=preview_fault, start_s=0.1)
+    )
+    pv = PreviewParams(enabled=True, lead_s=preview_lead_s, noise_std_mps=0.01)
+    return dataclasses.replace(p, preview=pv, faults=faults)
+
+
+def _sim_rig(tmp_path: Path, preview_lead_s: float | None = None, fault: str = "none") -> Rig:
     clock = VirtualClock()
     ctx = registry.BuildContext(clock, PERIOD)
-    p = SimSeatParams()
+    p = _sim_params(preview_lead_s, fault)
     sensors = registry.create("sensors", "sim", p, ctx)
     drive = registry.create("rheostat", "sim", p, ctx)
-    return Rig("sim", sensors, drive, clock)
+    return Rig("sim", sensors, drive, clock, preview_lead_s=preview_lead_s)
 
 
 def _can_rig(tmp_path: Path) -> Rig:
@@ -116,11 +132,10 @@ def _can_rig(tmp_path: Path) -> Rig:
     return rig
 
 
-def _serial_rig(tmp_path: Path) -> Rig:
+def _serial_rig(tmp_path: Path, preview_lead_s: float | None = None, fault: str = "none") -> Rig:
     from hal.serial.params import SerialParams
     from hal.serial.protocol import Status
     from hal.serial.server import RheostatServer, open_pty_pair
-    from hal.sim.params import SimSeatParams
 
     link = os.fspath(tmp_path / "rheostat")
     master, _ = open_pty_pair(link)
@@ -133,7 +148,7 @@ def _serial_rig(tmp_path: Path) -> Rig:
     server.start()
     clock = VirtualClock()
     ctx = registry.BuildContext(clock, 0.2)  # a slow loop, for the generous budget below
-    sensors = registry.create("sensors", "sim", SimSeatParams(), ctx)
+    sensors = registry.create("sensors", "sim", _sim_params(preview_lead_s, fault), ctx)
     # Generous reply timeouts: the contract is about behaviour, and a shared VM stalls for
     # tens of ms (the driver's timing is tested in tests/hal/serial).
     p = SerialParams(
@@ -145,18 +160,22 @@ def _serial_rig(tmp_path: Path) -> Rig:
         stale_after_s=0.2,
     )
     drive = registry.create("rheostat", "serial", p, ctx)
-    rig = Rig("serial", sensors, drive, clock)
+    rig = Rig("serial", sensors, drive, clock, preview_lead_s=preview_lead_s)
     rig.silence = server.stop
     rig.closers += [server.stop, master.close]
     return rig
 
 
 RIGS = {"sim": _sim_rig, "can": _can_rig, "serial": _serial_rig}
+#: Backends with the preview channel on (lead 0.2 s); ``fault`` makes it stale from 0.1 s.
+PREVIEW_RIGS = {
+    "sim": lambda tmp_path, fault: _sim_rig(tmp_path, 0.2, fault),
+    "serial": lambda tmp_path, fault: _serial_rig(tmp_path, 0.2, fault),  # sim sensors
+}
 
 
-@pytest.fixture(params=list(RIGS))
-def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
-    r = RIGS[request.param](tmp_path)
+@contextlib.contextmanager
+def _opened(r: Rig) -> Iterator[Rig]:
     r.sensors.open()
     r.drive.open()
     r.step()
@@ -167,6 +186,12 @@ def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
         r.sensors.close()
         for c in r.closers:
             c()
+
+
+@pytest.fixture(params=list(RIGS))
+def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
+    with _opened(RIGS[request.param](tmp_path)) as r:
+        yield r
 
 
 def test_a_read_gives_a_sample_with_one_health_per_channel(rig: Rig) -> None:
@@ -238,3 +263,36 @@ def test_a_silent_far_side_makes_the_angle_unhealthy_not_an_exception(rig: Rig) 
         if health != Health.OK:
             break
     assert health != Health.OK, rig.name
+
+
+def test_a_backend_without_a_preview_channel_reports_none_not_a_fake_one(rig: Rig) -> None:
+    assert rig.preview_lead_s is None
+    for _ in range(3):
+        rig.step()
+        assert rig.source().read().preview is None
+
+
+@pytest.mark.parametrize("name", list(PREVIEW_RIGS))
+def test_a_preview_channel_gives_the_floor_ahead_with_its_own_health(
+    name: str, tmp_path: Path
+) -> None:
+    with _opened(PREVIEW_RIGS[name](tmp_path, "none")) as r:
+        for _ in range(5):
+            r.step()
+            s = r.source().read()
+            assert isinstance(s.preview, Preview)
+            assert s.preview.lead_s == pytest.approx(r.preview_lead_s)
+            assert s.preview.health == Health.OK
+            assert math.isfinite(s.preview.floor_vel_mps)
+            assert s.healthy  # the preview has its own health, apart from the channels'
+
+
+@pytest.mark.parametrize("name", list(PREVIEW_RIGS))
+def test_a_failing_preview_channel_is_unhealthy_and_the_sample_still_comes(
+    name: str, tmp_path: Path
+) -> None:
+    with _opened(PREVIEW_RIGS[name](tmp_path, "freeze")) as r:
+        r.step(20)  # past the fault's start
+        s = r.source().read()
+        assert s.preview is not None and s.preview.health != Health.OK
+        assert s.healthy

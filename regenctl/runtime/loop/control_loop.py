@@ -50,7 +50,13 @@ from regenctl.runtime.loop.detectors import (
     OverrunStorm,
     RheostatTracking,
 )
-from regenctl.runtime.loop.faults import FaultLog, channel_names, health_mask, nonfinite_mask
+from regenctl.runtime.loop.faults import (
+    FaultLog,
+    channel_names,
+    health_mask,
+    nonfinite_mask,
+    preview_bad,
+)
 from regenctl.runtime.loop.records import LiveChange, LoopResult, LoopSnapshot, StatsSnapshot
 from regenctl.runtime.telemetry.schema import (
     CONTROL_MASK,
@@ -63,6 +69,7 @@ from regenctl.runtime.telemetry.schema import (
     FAULT_RHEOSTAT,
     FAULT_SAMPLE,
     FAULT_WRITE,
+    PREVIEW_BIT,
 )
 from regenctl.runtime.telemetry.writer import TelemetryWriter
 from regenctl.runtime.timing import DurationStats, window_summary_us
@@ -70,6 +77,9 @@ from regenctl.runtime.timing import DurationStats, window_summary_us
 _NAN = float("nan")
 _ALL_MASK = (1 << len(CHANNELS)) - 1
 _AUX_MASK = _ALL_MASK & ~CONTROL_MASK
+#: Faults of these channels are ``aux_channel`` faults: every channel the law can do without,
+#: and the preview (a preview law falls back by itself; the fault is counted like any other).
+_AUX_FAULT_MASK = _AUX_MASK | PREVIEW_BIT
 _ANGLE_BIT = 1 << CHANNEL_INDEX["rheostat_angle"]
 _ALL_BAD: tuple[Health, ...] = (Health.MISSING,) * len(CHANNELS)
 _FAIL_SAFE = int(Branch.FAIL_SAFE)  # a module constant: an enum lookup costs ~70 ns a cycle
@@ -490,6 +500,8 @@ class ControlLoop:
             if "read_error" in faults.active:
                 faults.clear("read_error", r.deadline)
             mask = 0 if sample.healthy else health_mask(sample)
+            if sample.preview is not None and preview_bad(sample):
+                mask |= PREVIEW_BIT
             # one test for six values: a NaN or an infinity makes the sum non-finite (a sum that
             # overflows only sends the exact per-channel test below, which finds nothing)
             if not isfinite(
@@ -553,9 +565,9 @@ class ControlLoop:
             faults.raise_("frozen_sensor", deadline, channels=channel_names(frozen))
         elif "frozen_sensor" in active:
             faults.clear("frozen_sensor", deadline)
-        if mask & _AUX_MASK:
+        if mask & _AUX_FAULT_MASK:
             fault = fault or FAULT_AUX
-            faults.raise_("aux_channel", deadline, channels=channel_names(mask & _AUX_MASK))
+            faults.raise_("aux_channel", deadline, channels=channel_names(mask & _AUX_FAULT_MASK))
         elif "aux_channel" in active:
             faults.clear("aux_channel", deadline)
         r.fault = fault

@@ -9,7 +9,8 @@ from __future__ import annotations
 from math import isfinite
 from typing import Any
 
-from hal.base import CHANNEL_INDEX, CHANNELS, Sample
+from hal.base import CHANNEL_INDEX, Sample
+from regenctl.runtime.telemetry.schema import HEALTH_BITS, PREVIEW_BIT
 
 _VALUE_FIELDS = (
     ("deflection", "deflection_m"),
@@ -22,12 +23,22 @@ _VALUE_FIELDS = (
 
 
 def health_mask(sample: Sample) -> int:
-    """Bit mask of unhealthy channels (bit i set when ``CHANNELS[i]`` is not OK)."""
+    """Bit mask of unhealthy channels (bit i set when ``CHANNELS[i]`` is not OK), and the
+    preview's bit when the sample has a preview that is not OK (:func:`preview_bad`)."""
     mask = 0
     for i, h in enumerate(sample.health):
         if h:
             mask |= 1 << i
+    if sample.preview is not None and preview_bad(sample):
+        mask |= PREVIEW_BIT
     return mask
+
+
+def preview_bad(sample: Sample) -> bool:
+    """True when the sample's preview (it has one) reports a fault or has a value or lead that
+    is not a finite number (a lead below zero too: a 'preview' of the past)."""
+    p = sample.preview
+    return bool(p.health) or not (isfinite(p.floor_vel_mps) and isfinite(p.lead_s)) or p.lead_s < 0
 
 
 def nonfinite_mask(sample: Sample) -> int:
@@ -40,8 +51,9 @@ def nonfinite_mask(sample: Sample) -> int:
 
 
 def channel_names(mask: int) -> list[str]:
-    """Channel names of the bits set in ``mask``."""
-    return [CHANNELS[i] for i in range(len(CHANNELS)) if mask >> i & 1]
+    """Channel names of the bits set in ``mask`` (:data:`~regenctl.runtime.telemetry.schema.
+    HEALTH_BITS`: the sensor channels, then the preview)."""
+    return [HEALTH_BITS[i] for i in range(len(HEALTH_BITS)) if mask >> i & 1]
 
 
 class FaultLog:

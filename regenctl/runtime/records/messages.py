@@ -24,12 +24,12 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hal.base import CHANNELS
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.telemetry.schema import (
     COLUMNS,
     DESCRIPTIONS,
     FAULT_NAMES,
+    HEALTH_BITS,
     INTEGER_COLUMN_NAMES,
     UNITS,
 )
@@ -66,8 +66,9 @@ def branch_name(code: int) -> str:
 
 
 def unhealthy_channels(mask: int) -> list[str]:
-    """Channel names (:data:`hal.base.CHANNELS`) of the bits set in a ``health`` mask."""
-    return [CHANNELS[i] for i in range(len(CHANNELS)) if mask >> i & 1]
+    """Channel names (:data:`~regenctl.runtime.telemetry.schema.HEALTH_BITS`: the sensor
+    channels, then the preview) of the bits set in a ``health`` mask."""
+    return [HEALTH_BITS[i] for i in range(len(HEALTH_BITS)) if mask >> i & 1]
 
 
 def _named_constants(names: Mapping[int, str]) -> list[dict[str, Any]]:
@@ -93,7 +94,7 @@ def row_json_schema() -> dict[str, Any]:
     props["unhealthy"] = {
         "type": "array",
         "items": {"type": "string"},
-        "description": "channels whose health bit is set (" + ", ".join(CHANNELS) + ")",
+        "description": "channels whose health bit is set (" + ", ".join(HEALTH_BITS) + ")",
     }
     props["infinite"] = {
         "type": "array",

@@ -9,7 +9,7 @@ writer formats it with :data:`ROW_FORMAT`, the reader checks it against :data:`C
 
 from __future__ import annotations
 
-from hal.base import CHANNEL_INDEX
+from hal.base import CHANNEL_INDEX, CHANNELS, PREVIEW
 
 #: The columns in row order: (name, unit, description). Units are SI (degrees at the rheostat,
 #: us for timing) and also end each name; "" for codes and counts. The loop builds its rows in
@@ -32,7 +32,7 @@ COLUMN_SPECS: tuple[tuple[str, str, str], ...] = (
     ("current_a", "A", "current through Re"),
     ("voltage_v", "V", "voltage across Re"),
     ("power_w", "W", "harvested power P = Ue Ie"),
-    ("health", "", "bit mask of unhealthy channels (bit i = hal.base.CHANNELS[i]); 0 = all OK"),
+    ("health", "", "bit mask of unhealthy channels (bit i = HEALTH_BITS[i]); 0 = all OK"),
     ("fault", "", "the first fault code that applied (FAULT_NAMES below); 0 none"),
     ("lateness_us", "us", "wake-up lateness against the deadline"),
     ("read_us", "us", "HAL read duration"),
@@ -47,6 +47,13 @@ COLUMNS: tuple[str, ...] = tuple(name for name, _, _ in COLUMN_SPECS)
 UNITS: dict[str, str] = {name: unit for name, unit, _ in COLUMN_SPECS}
 #: What each column holds.
 DESCRIPTIONS: dict[str, str] = {name: doc for name, _, doc in COLUMN_SPECS}
+
+#: What each bit of the ``health`` column stands for: bit i is ``hal.base.CHANNELS[i]``, and the
+#: bit after them the optional preview channel (set when a sample's preview is not OK; a sample
+#: without a preview sets none).
+HEALTH_BITS: tuple[str, ...] = (*CHANNELS, PREVIEW)
+#: The preview channel's bit in the ``health`` column.
+PREVIEW_BIT: int = 1 << HEALTH_BITS.index(PREVIEW)
 
 #: Channels the control law needs: one of them unhealthy is an ``unhealthy_sample`` fault (the
 #: controller decides what it means); any other channel unhealthy is an ``aux_channel`` fault.
