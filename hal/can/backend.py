@@ -457,9 +457,11 @@ class CanRheostatDrive(_SessionUser, RheostatDrive):
         if a < s.cmd_lo or a > s.cmd_hi:
             self.commands_clipped += 1
             a = min(max(a, s.cmd_lo), s.cmd_hi)
+        counter = s.codec.next_counter(s.cmd_id)
         fid, data = s.codec.encode(s.cmd_id, {s.cmd_signal: a})
         s.commanded(data)
         if not s.link.send(fid, data):
+            s.codec.withdraw(fid, counter)  # the next command takes its place in the sequence
             self.commands_failed += 1
             raise HalIOError(
                 f"CAN rheostat command not sent (bus {s.link.state}: {s.link.last_error})"

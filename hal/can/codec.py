@@ -438,6 +438,15 @@ class FrameCodec:
         """The alive counter the next :meth:`encode` of this frame will use."""
         return self._tx_counter[self.frame(name_or_id).frame_id]
 
+    def withdraw(self, name_or_id: str | int, counter: int) -> None:
+        """The frame just encoded with alive counter ``counter`` was not sent (the bus was
+        down or refused it): the next :meth:`encode` uses ``counter`` again. A receiver then
+        sees no gap in the sequence that no frame on the bus made: after an outage of 16 k
+        cycles, an alive counter advanced per attempt would come back with the reference's
+        counter and a new payload, which E2E rightly reads as a second sender (CONFLICT);
+        after any other outage shorter than the frame's timeout, as a wrong sequence."""
+        self._tx_counter[self.frame(name_or_id).frame_id] = counter & 0x0F
+
     def reset_tx_counters(self) -> None:
         """Start every frame's alive counter at 0 again."""
         for fid in self._tx_counter:

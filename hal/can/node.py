@@ -93,7 +93,10 @@ class SeatCanNode:
         cycle = self.codec.frames[self._cmd_id].cycle_time_s or 0.01
         #: no command for this long: the next one starts a new sequence (E2E NODATA)
         self.command_timeout_s = 3.0 * cycle
-        self._cmd_t = -math.inf  # time.monotonic() of the last command taken
+        # time.monotonic() of the last command frame the E2E guard accepted (OK), taken or
+        # refused: while the kind is INVALID its good frames count towards recovery, and an
+        # expiry timed from the last *taken* command would reset that count every poll
+        self._cmd_t = -math.inf
         self.published = 0
         self.send_failures = 0
         self.commands = 0
@@ -205,6 +208,7 @@ class SeatCanNode:
         else:
             self._last_data[fid] = bytes(data)
         if not self.link.send(fid, data):
+            self.codec.withdraw(fid, used)
             self.send_failures += 1
 
     def poll_command(self) -> float | None:
@@ -238,6 +242,7 @@ class SeatCanNode:
             status, values = self.codec.decode(msg.arbitration_id, msg.data, msg.dlc)
             if status != OK or values is None:
                 continue
+            self._cmd_t = now
             if guard.state == INVALID:
                 self.commands_refused += 1
                 continue
@@ -245,7 +250,6 @@ class SeatCanNode:
             if isinstance(v, (int, float)) and math.isfinite(v):
                 out.append(Command(float(v), msg.timestamp, int(values[counter_signal])))
                 self.commands += 1
-                self._cmd_t = now
         return out
 
     def diagnostics(self) -> dict[str, int | float | str]:

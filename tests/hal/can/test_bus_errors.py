@@ -10,7 +10,7 @@ import pytest
 
 from hal.base import HalInitError, HalIOError, Health, VirtualClock
 from hal.can.backend import create
-from hal.can.codec import FrameCodec
+from hal.can.codec import OK, FrameCodec
 from hal.registry import BuildContext
 
 from .conftest import DBC, make_params
@@ -207,6 +207,26 @@ def test_a_send_that_fails_once_does_not_drop_the_bus(setup) -> None:
         drive.command_angle(20.0)
     assert len(factory.bus.sent) == 10 and len(factory.buses) == 1
     assert sensors.diagnostics()["bus_state"] == "active" and "can_bus_error" not in log.names()
+
+
+def test_commands_not_sent_leave_no_gap_in_the_alive_counter(setup) -> None:
+    """An outage of 16 k command periods must not bring the rheostat back the reference's
+    counter with a new angle (E2E: a second commander) or any other jump (a wrong sequence):
+    the counter moves only with frames that went out."""
+    factory, clock, _log, sensors, drive, _tx = setup
+    rx = FrameCodec.from_file(DBC)
+    drive.command_angle(10.0)
+    factory.bus.fail_send = True
+    for _ in range(15):  # 15 failed, then the 16th the first after the outage
+        with pytest.raises(HalIOError):
+            drive.command_angle(30.0)
+    _recover(factory, clock, sensors)
+    drive.command_angle(40.0)
+    sent = [m for b in factory.buses for m in b.sent]
+    assert len(sent) == 2
+    verdicts = [rx.decode(m.arbitration_id, m.data, m.dlc)[0] for m in sent]
+    counters = [rx.unpack(m.arbitration_id, m.data, m.dlc)[1]["RheoCmd_Counter"] for m in sent]
+    assert verdicts == [OK, OK] and (counters[1] - counters[0]) % 16 == 1, counters
 
 
 def test_a_reopened_bus_that_fails_again_is_the_same_episode(setup) -> None:

@@ -4,11 +4,13 @@ fault knobs. Checked against a plain python-can virtual bus and a separate codec
 from __future__ import annotations
 
 import math
+import time
 
 import can
 import pytest
 
 from hal.can.codec import CORRUPTED, OK, REPEATED, FrameCodec
+from hal.can.e2e import INVALID, VALID
 from hal.can.node import SeatCanNode
 from hal.can.params import CanParams
 
@@ -97,6 +99,46 @@ def test_poll_command_returns_the_latest_and_then_none(node_and_peer) -> None:
     assert node.poll_command() == pytest.approx(33.33, abs=0.005)
     assert node.poll_command() is None
     assert node.diagnostics()["commands"] == 3
+
+
+def test_commands_refused_while_invalid_recover_after_the_command_timeout(node_and_peer) -> None:
+    """Two commanders for a moment make the command kind INVALID; the good frames after it
+    count towards recovery even when INVALID outlasted the command timeout (an expiry timed
+    from the last command *taken* reset that count at every poll: the seat refused its only
+    commander for good)."""
+    node, peer = node_and_peer
+    node.command_timeout_s = 0.2  # a stall of the test's process shorter than this is harmless
+    tx = FrameCodec.from_file(DBC)
+
+    def send(angle: float, counter: int | None = None) -> None:
+        fid, data = tx.encode("RHEO_CMD", {"RheoCmd_Angle": angle}, counter=counter)
+        peer.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    send(10.0, counter=0)
+    send(11.0, counter=1)
+    assert node.poll_command() == pytest.approx(11.0, abs=0.005)
+    send(66.0, counter=1)  # the reference's counter, another angle: a second commander
+    assert node.poll_command() is None and node.command_state == INVALID
+    time.sleep(0.25)  # longer than the command timeout
+    got = []
+    for k in range(node.codec.guards[node._cmd_id].recovery_frames + 1):
+        send(20.0 + k, counter=2 + k)
+        got.append(node.poll_command())
+    assert node.command_state == VALID
+    assert got[-1] == pytest.approx(20.0 + len(got) - 1, abs=0.005), got
+
+
+def test_a_frame_the_bus_refused_leaves_no_gap_in_the_alive_counter(params: CanParams) -> None:
+    node = SeatCanNode(params)
+    node.open()
+    try:
+        before = node.codec.next_counter("LASER_DEFLECTION")
+        node.link.close()  # down: every send refused
+        node.publish(**VALUES)
+        assert node.send_failures > 0
+        assert node.codec.next_counter("LASER_DEFLECTION") == before
+    finally:
+        node.close()
 
 
 def test_poll_command_ignores_corrupted_and_foreign_frames(node_and_peer) -> None:
