@@ -48,6 +48,8 @@ def _can() -> CanParams:
 
 #: Seconds after which a wait counts as a hang (not a speed check).
 HANG_S = 60.0
+#: SCHED_FIFO priority of a plant thread whose sending times are judged (tests/e2e uses 10 too).
+FIFO = 10
 
 
 def _run_in_thread(
@@ -301,7 +303,12 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
     sensors = create("sensors", "can", can, ctx)
     sensors.open()
-    plant = BenchPlant(sim, can, None, PlantParams(wait_for_command=False, record_path=record))
+    # the plant's thread at SCHED_FIFO, as the bench runs it (``--realtime-priority``): what is
+    # judged is a sender's timing, and a sender preempted past a period by CPU-bound neighbours
+    # sends bunched frames that E2E rightly refuses (10 within 8 periods: too fast for one
+    # sender; early copies: a counter run too long); without CAP_SYS_NICE it logs and goes on
+    params = PlantParams(wait_for_command=False, record_path=record, realtime_priority=FIFO)
+    plant = BenchPlant(sim, can, None, params)
     seen: list[tuple[float, Health, Health]] = []
     try:
         plant.open()
@@ -342,13 +349,8 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     else:
         assert abs(summary["can_frames_silent"] - faulty) <= 1
         assert summary["can_frames_frozen"] == 0
-    # stale, not a second sender: no verdict a frozen or resumed sender could wrongly earn. The
-    # rate check alone may fire here: a plant thread delayed by more than a period on a loaded
-    # machine sends ten frames within eight periods, as a second sender would (seen once in 12
-    # runs beside two busy loops); a frozen sender on an exact clock: tests/hal/can/test_backend
     laser = str({k: v for k, v in d.items() if k.startswith("LASER_DEFLECTION")})
-    assert d["LASER_DEFLECTION.conflicts"] == d["LASER_DEFLECTION.wrong_sequence"] == 0, laser
-    assert d["LASER_DEFLECTION.invalid_episodes"] <= d["LASER_DEFLECTION.rate_exceeded"], laser
+    assert d["LASER_DEFLECTION.invalid_episodes"] == 0, laser  # stale, not a second sender
 
 
 def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path):
