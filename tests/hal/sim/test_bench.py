@@ -192,12 +192,17 @@ def test_sensor_frames_reach_the_daemons_can_backend(tmp_path):
     sensors = create("sensors", "can", can, ctx)
     sensors.open()
     try:
-        assert _wait(lambda: sensors.read().channel_health("deflection") == Health.OK)
-        s = sensors.read()
+        # one reading with every channel fresh: each frame kind is valid after its own first
+        # frames, and a reader late by more than a freshness timeout finds some stale again
+        def fresh() -> object:
+            s = sensors.read()
+            return s if all(h == Health.OK for h in s.health) else None
+
+        s = _wait(fresh)
+        assert s, sensors.read()
         with plant._lock:
             truth = plant.seat.truth
         # at rest at the equilibrium (held): deflection near 0, the angle at 50 Ohm
-        assert s.channel_health("seat_acc") == Health.OK
         assert abs(s.deflection_m - truth.h) < 1e-3
         assert s.rheostat_angle_deg == pytest.approx(100.0, abs=0.5)
     finally:
