@@ -354,8 +354,19 @@ def test_a_frozen_or_dropped_out_sensor_behind_can_is_seen_by_the_daemon(
     else:
         assert abs(summary["can_frames_silent"] - faulty) <= 1
         assert summary["can_frames_frozen"] == 0
+    # stale, not a second sender. E2E judges the frames' send times: a sender whose thread was
+    # held up past a period sends bunched frames, which it rightly refuses (ten within eight
+    # periods: more than one sender sends; a copy sooner than half a period: early, and a run
+    # of them a wrong sequence). Such a verdict is accepted only when the plant's own record
+    # shows that bunching: a frame goes out between a period's wake-up and its publishing end.
     laser = str({k: v for k, v in d.items() if k.startswith("LASER_DEFLECTION")})
-    assert d["LASER_DEFLECTION.invalid_episodes"] == 0, laser  # stale, not a second sender
+    assert d["LASER_DEFLECTION.conflicts"] == 0, laser  # no timing makes a second payload
+    if d["LASER_DEFLECTION.invalid_episodes"]:
+        rec = _read_csv(record)
+        wake, pub, period = [r["wake_mono_s"] for r in rec], [r["pub_mono_s"] for r in rec], 0.01
+        too_fast = any(wake[i + 9] - pub[i] < 8 * period for i in range(len(rec) - 9))
+        early = any(wake[i + 1] - pub[i] < 0.5 * period for i in range(len(rec) - 1))
+        assert too_fast or early, f"INVALID without a bunched sender: {laser}"
 
 
 def test_rheostat_on_can_takes_every_command_as_it_arrives_and_logs_it(tmp_path):
