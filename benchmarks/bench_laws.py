@@ -10,6 +10,9 @@ p99 well under 1 ms for every law at 100 Hz.
 2. The whole compute stage of the cycle (estimate + law + map) from the loop's own timing, in
    virtual time on the integrated plant (the standard random scenario), p50 / p99 / max.
 
+   The preview laws get a preview every call (lead ``PREVIEW_LEAD_S``), so the figures are of
+   the preview path (without a preview the law is the plan law, and costs what it costs).
+
 3. ``table``: the comparison table of docs/evaluation.md ("Laws beyond the paper"): three
    plants (simplified without friction, integrated without friction, integrated with 60 N) at
    the default rheostat (1500 deg/s) and the slow one (600 deg/s), on the standard random
@@ -36,7 +39,19 @@ from regenctl.runtime import app
 from regenctl.runtime.config import Config
 from regenctl.runtime.control.laws import parse_controller
 
-LAWS = ("hinf", "skyhook", "lq", "lq:energy=0.3", "plan", "plan:horizon=16,tau=0.2")
+LAWS = (
+    "hinf",
+    "skyhook",
+    "lq",
+    "lq:energy=0.3",
+    "plan",
+    "plan:horizon=16,tau=0.2",
+    "preview",
+    "preview:friction=60",
+)
+#: The preview channel the preview laws get in the cost sections: lead 0.4 s (the longest the
+#: law uses by default), so every call takes the preview path.
+PREVIEW_LEAD_S = 0.4
 
 
 def _stats(us: np.ndarray) -> str:
@@ -47,13 +62,17 @@ def _stats(us: np.ndarray) -> str:
 
 
 def law_calls(n: int) -> None:
+    from hal.base import ALL_OK, Preview, Sample
+
     print(f"1. law call alone, {n} calls on random states")
     rng = np.random.default_rng(0)
     states = rng.normal(0.0, [0.02, 0.2, 0.2], size=(n, 3))
     r0 = rng.uniform(0.0, 50.0, size=n)
+    floor = rng.normal(0.0, 0.09, size=n)  # the preview's floor velocity, m/s
     for spec in LAWS:
         law = parse_controller(spec)
         planner = getattr(law, "plans_resistance", False)
+        observes = law.observes_sample
         out = np.empty(n)
         cpu = np.empty(n)
         gc.collect()
@@ -61,6 +80,9 @@ def law_calls(n: int) -> None:
         try:
             for i in range(n):
                 x1, x2, hd = states[i]
+                if observes:  # the sample's preview, outside the timing (the loop's read)
+                    pv = Preview(float(floor[i]), PREVIEW_LEAD_S)
+                    law.observe(Sample(i * 0.01, x1, 0.0, 0.0, 0.0, 0.0, 50.0, ALL_OK, pv))
                 c0 = time.thread_time_ns()
                 t0 = time.perf_counter_ns()
                 if planner:
@@ -78,10 +100,17 @@ def law_calls(n: int) -> None:
 def in_cycle(seconds: float) -> None:
     print(f"   load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"2. compute stage of the cycle (estimate + law + map), {seconds:g} s simulated")
+    from hal.sim.params import PreviewParams
+
     cfg = app.with_overrides(Config(), plant="integrated", seed=2)
+    pv = PreviewParams(enabled=True, lead_s=PREVIEW_LEAD_S)
+    cfg_pv = dataclasses.replace(
+        cfg, hal=cfg.hal.with_section("sim", dataclasses.replace(cfg.hal.sim, preview=pv))
+    )
     app.simulate(cfg, duration_s=1.0)  # warm up (numba compile)
     for spec in LAWS:
-        sim = app.simulate(cfg, duration_s=seconds, controller_spec=spec)
+        c = cfg_pv if spec.startswith("preview") else cfg
+        sim = app.simulate(c, duration_s=seconds, controller_spec=spec)
         d = sim.loop.timing["compute"]
         print(
             f"  {spec:<28} p50 {d['p50_us']:7.1f}  p99 {d['p99_us']:7.1f}  "

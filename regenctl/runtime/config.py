@@ -274,6 +274,11 @@ class Config:
         if "sim" not in self.hal.backends:
             return out
         sim, ctl = self.hal.sim, self.control
+        if ctl.law == "preview" and self.hal.sensors == "sim" and not sim.preview.enabled:
+            out.append(
+                "control.law is preview but hal.sim.preview.enabled is false: the simulated "
+                "seat gives no preview, so the law runs as the plan law"
+            )
         pairs = [
             (
                 "control.rheostat.deg_per_ohm",

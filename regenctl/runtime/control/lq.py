@@ -343,10 +343,11 @@ class PlannedLQLaw(LQLaw):
         object.__setattr__(self, "_targets", np.linspace(m.r_min, m.r_max, int(targets)))
         object.__setattr__(self, "_r_lo", m.r_min)
         object.__setattr__(self, "_r_hi", m.r_max)
-        object.__setattr__(self, "_steps", np.arange(1, int(horizon) + 1, dtype=float))
+        n_max = self._max_periods()
+        object.__setattr__(self, "_steps", np.arange(1, n_max + 1, dtype=float))
         tau = self.params.floor_tau_s
         decay = math.exp(-self.period_s / tau) if tau > 0.0 else 1.0
-        object.__setattr__(self, "_decay", decay ** np.arange(int(horizon)))
+        object.__setattr__(self, "_decay", decay ** np.arange(n_max))
         object.__setattr__(self, "_phit", np.ascontiguousarray(self.design.phi.T))
 
     def resistance(
@@ -365,19 +366,46 @@ class PlannedLQLaw(LQLaw):
             step_ohm: the most the rheostat moves in one period, Ohm.
         """
         m = self.model
-        d = self.design
         if re_now_ohm is None:  # no position known: the rheostat can go anywhere this cycle
             re_now_ohm = min(max(self._comfort_re(x1_m, x2_mps, h_dot_mps), m.r_min), m.r_max)
+        w = x2_mps - h_dot_mps  # floor velocity, held over the horizon
+        tau = self.params.floor_tau_s
+        n_h = self._horizon
+        wv = w * self._decay[:n_h] if tau > 0.0 else np.full(n_h, w)  # floor velocity, each step
         r0 = min(max(re_now_ohm, self._r_lo), self._r_hi)
-        targets = np.append(self._targets, r0)
-        reach = step_ohm * self._steps  # (N,) furthest move after j + 1 periods
-        rtraj = r0 + np.clip((targets - r0)[:, None], -reach[None, :], reach[None, :])
+        best = self._plan(x1_m, x2_mps, self._trajectories(r0, step_ohm, n_h), wv)
+        self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
+        return best
+
+    def _trajectories(self, r0_ohm: float, step_ohm: float, n: int) -> np.ndarray:
+        """The resistance trajectories the rheostat can follow from ``r0_ohm`` over ``n``
+        periods, Ohm, one a row: at full rate (``step_ohm`` a period) towards each target,
+        then held there; the last row stays at ``r0_ohm``."""
+        targets = np.append(self._targets, r0_ohm)
+        reach = step_ohm * self._steps[:n]  # (N,) furthest move after j + 1 periods
+        return r0_ohm + np.clip((targets - r0_ohm)[:, None], -reach[None, :], reach[None, :])
+
+    def _plan(
+        self,
+        x1_m: float,
+        x2_mps: float,
+        rtraj: np.ndarray,
+        wv: np.ndarray,
+        s_end: np.ndarray | None = None,
+    ) -> float:
+        """The first resistance of the cheapest of the trajectories ``rtraj`` (Ohm, one a row,
+        column j the resistance over period j), for the floor velocity ``wv[j]`` (m/s) over
+        period j (held over the period).
+
+        The cost of the state x at the horizon's end is the LQ value x'Px, plus 2 x's_end when
+        ``s_end`` is given: the linear term of the value with a known floor beyond the horizon
+        (:mod:`regenctl.runtime.control.preview`)."""
+        m = self.model
+        d = self.design
+        n_h = len(wv)
         dk = m.ak / (m.bk + rtraj) + m.ck  # (P, N)
         dc = m.ac / (m.bc + rtraj) + m.cc
-        w = x2_mps - h_dot_mps  # floor velocity, held over the horizon
-        n_p, n_x, n_h = len(targets), len(d.gam), self._horizon
-        tau = self.params.floor_tau_s
-        wv = w * self._decay if tau > 0.0 else np.full(n_h, w)  # floor velocity, each step
+        n_p, n_x = len(rtraj), len(d.gam)
         dcw = dc * wv  # the floor's share of -dc h' = -dc (zs' - zv')
         wgam = wv[:, None] * d.gam_w
         x = np.empty((n_p, n_x))
@@ -400,9 +428,13 @@ class PlannedLQLaw(LQLaw):
         cost = ((xs @ d.qd) * xs).sum(axis=(0, 2))
         cost += 2.0 * ((xs @ d.nd) * us).sum(axis=0) + d.rd * (us * us).sum(axis=0)
         cost += ((x @ d.p) * x).sum(axis=1)
-        best = float(rtraj[int(np.argmin(cost)), 0])
-        self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
-        return best
+        if s_end is not None:
+            cost += 2.0 * (x @ s_end)
+        return float(rtraj[int(np.argmin(cost)), 0])
+
+    def _max_periods(self) -> int:
+        """The longest trajectory the law plans, periods (its horizon)."""
+        return self._horizon
 
     def _comfort_re(self, x1_m: float, x2_mps: float, h_dot_mps: float) -> float:
         from regenctl.runtime.control.mapping import map_force

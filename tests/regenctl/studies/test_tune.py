@@ -140,7 +140,7 @@ def test_the_best_law_written_to_the_shipped_config_loads_as_that_law(tmp_path) 
 def test_the_spaces_keys_and_forms_are_the_registrys() -> None:
     from regenctl.runtime.control import laws
 
-    assert set(tune.spaces()) == {"fixed", "hinf", "lq", "plan", "skyhook"}
+    assert set(tune.spaces()) == {"fixed", "hinf", "lq", "plan", "preview", "skyhook"}
     assert tune.spaces()["hinf"] == dict(laws.kind("hinf").space)
     assert tune.law_keys("lq") == ("q", "rho", "energy", "harvest", "lead")
     assert tune.config_keys_for("skyhook", {"c": 700.0}) == {

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[4]
 
 
 def test_every_law_module_is_found_with_its_forms():
-    assert laws.names() == ("fixed", "hinf", "lq", "plan", "skyhook")
+    assert laws.names() == ("fixed", "hinf", "lq", "plan", "preview", "skyhook")
     assert "'hinf:<k1>,<k2>'" in laws.forms() and "skyhook:<c N s/m>" in laws.help_text()
 
 
@@ -36,7 +36,7 @@ def test_the_config_keys_are_the_laws_declarations():
     assert law.metadata["choices"] == laws.names()
 
 
-@pytest.mark.parametrize("name", ["fixed", "hinf", "lq", "plan", "skyhook"])
+@pytest.mark.parametrize("name", ["fixed", "hinf", "lq", "plan", "preview", "skyhook"])
 def test_a_form_made_from_values_parses_back_to_them(name):
     k = laws.kind(name)
     values = {key: v * 0.75 for key, v in k.values(k.params()).items()}
