@@ -26,7 +26,8 @@ Detected by the loop itself (:class:`FaultDetection`, off unless configured; the
 detected, where it threatens control, and clears by itself when the condition is gone):
 
 * ``rheostat_tracking``: the healthy measured rheostat angle stays more than ``tracking_tol_deg``
-  away from the previous command for ``tracking_cycles`` cycles (motor stuck or stalled);
+  outside the last two commands, not turning towards them by more than that a cycle, for
+  ``tracking_cycles`` cycles (motor stuck or stalled);
 * ``overrun_storm``: ``storm_overruns`` or more overrun cycles (work finished after the next
   deadline, or periods skipped) among the last ``storm_window`` cycles;
 * ``frozen_sensor``: a channel reporting OK whose value has not changed by a single bit for

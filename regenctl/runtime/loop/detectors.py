@@ -8,8 +8,8 @@ a cycle one call and a few comparisons: they run 100 times a second on the contr
 * :class:`FrozenSensor`: a channel reporting OK whose value has not changed by a single bit for
   ``stuck_cycles`` cycles (a stuck-at sensor: noise alone moves a live one).
 * :class:`RheostatTracking`: the healthy measured rheostat angle stays more than
-  ``tracking_tol_deg`` outside the last two commands for ``tracking_cycles`` cycles (a motor
-  stuck or stalled).
+  ``tracking_tol_deg`` outside the last two commands, without turning towards them by more than
+  that a cycle, for ``tracking_cycles`` cycles (a motor stuck or stalled).
 * :class:`OverrunStorm`: ``storm_overruns`` or more overrun cycles (work finished after the next
   deadline, or periods skipped) among the last ``storm_window`` cycles.
 """
@@ -105,18 +105,26 @@ class FrozenSensor:
 
 
 class RheostatTracking:
-    """A healthy measured angle outside the last two commands by more than ``tol_deg``,
-    ``cycles`` cycles in a row.
+    """A healthy measured angle outside the last two commands by more than ``tol_deg`` and not
+    moving towards them by more than ``tol_deg`` a cycle, ``cycles`` cycles in a row: a motor
+    stuck or stalled.
 
     Outside the last two, not the last one: a reply or status frame read in this cycle may show
-    where the motor was before the last command took effect (serial, CAN: one period). Once the
-    fault is on, only the last command counts (it clears when the motor is really there, and
-    cannot flap on a changing command). The loop tells it every command that went out
-    (:meth:`commanded`) and every write that failed (:meth:`write_failed`: the motor may be
-    anywhere, nothing is checked until the next command went out).
+    where the motor was before the last command took effect (serial, CAN: one period). Moving
+    towards them counts as following: a motor that turns at its rate limit on a ramp the
+    controller rate-limits to the same rate never catches up with a command that reached it
+    late, and stays more than a period behind for as long as the ramp lasts (the two-process
+    bench: 7 such episodes in 6000 cycles on a quiet machine, every one a motor turning 13-15
+    deg a cycle towards the command). A motor that does not turn, turns away, or turns slower
+    than ``tol_deg`` a cycle (300 deg/s at 3 deg and 100 Hz; the rheostat's is 1500) is
+    counted. Once the fault is on, only the last command counts (it clears when the motor is
+    really there or turning towards it, and cannot flap on a changing command). The loop tells
+    it every command that went out (:meth:`commanded`) and every write that failed
+    (:meth:`write_failed`: the motor may be anywhere, nothing is checked until the next command
+    went out).
     """
 
-    __slots__ = ("_bad", "cycles", "last_deg", "prev_deg", "tol_deg")
+    __slots__ = ("_bad", "_meas", "cycles", "last_deg", "prev_deg", "tol_deg")
 
     def __init__(self, tol_deg: float = 0.0, cycles: int = 5) -> None:
         self.tol_deg = tol_deg
@@ -124,11 +132,14 @@ class RheostatTracking:
         self.last_deg = _NAN  # the angle commanded last cycle (NaN: none, or its write failed)
         self.prev_deg = _NAN  # the one before
         self._bad = 0
+        self._meas = _NAN  # the healthy measured angle of the last check (NaN: none)
 
     def update(self, angle_deg: float, healthy: bool) -> bool:
         """True when the motor has not followed for ``cycles`` cycles (False while off)."""
         tol = self.tol_deg
         last = self.last_deg
+        before = self._meas
+        self._meas = angle_deg if healthy else _NAN
         if not (tol and healthy and last == last):
             self._bad = 0
             return False
@@ -139,11 +150,18 @@ class RheostatTracking:
                 lo = prev
             else:
                 hi = prev
-        if angle_deg < lo - tol or angle_deg > hi + tol:
-            self._bad += 1
-            return self._bad >= self.cycles
-        self._bad = 0
-        return False
+        if angle_deg < lo - tol:
+            turning = angle_deg - before > tol  # False when there is no angle before (NaN)
+        elif angle_deg > hi + tol:
+            turning = before - angle_deg > tol
+        else:
+            self._bad = 0
+            return False
+        if turning:
+            self._bad = 0
+            return False
+        self._bad += 1
+        return self._bad >= self.cycles
 
     def commanded(self, angle_deg: float) -> None:
         """The command ``angle_deg`` went out this cycle."""

@@ -79,6 +79,7 @@ def test_frozen_sensor_off_and_on():
 
 def _tracking_reference(steps, tol, cycles):
     last_cmd = prev_cmd = NAN
+    meas = NAN  # the healthy angle of the check before (NaN after an unhealthy one)
     track_bad = 0
     out = []
     for kind, angle, healthy in steps:
@@ -88,13 +89,18 @@ def _tracking_reference(steps, tol, cycles):
                 lo = hi = last_cmd
                 if prev_cmd == prev_cmd and track_bad < cycles:
                     lo, hi = min(lo, prev_cmd), max(hi, prev_cmd)
-                if angle < lo - tol or angle > hi + tol:
+                below, above = angle < lo - tol, angle > hi + tol
+                towards = meas == meas and (
+                    (below and angle - meas > tol) or (above and meas - angle > tol)
+                )
+                if (below or above) and not towards:
                     track_bad += 1
                     bad = track_bad >= cycles
                 else:
                     track_bad = 0
             else:
                 track_bad = 0
+            meas = angle if healthy else NAN
             out.append(bad)
         elif kind == "cmd":
             prev_cmd, last_cmd = last_cmd, angle
@@ -107,7 +113,7 @@ def _tracking_reference(steps, tol, cycles):
 
 STEPS = st.tuples(
     st.sampled_from(["check", "check", "cmd", "cmd", "fail", "none"]),
-    st.sampled_from([0.0, 10.0, 12.0, 20.0, 40.0, 100.0]),
+    st.sampled_from([0.0, 10.0, 12.0, 14.0, 20.0, 40.0, 100.0]),
     st.booleans(),
 )
 
@@ -148,3 +154,35 @@ def test_overrun_storm_counts_the_last_window_of_cycles(overruns, window, limit)
         assert active == det.active == (bool(window) and sum(recent) >= limit)
     det.reset()
     assert det.count == 0 and not det.active
+
+
+def test_a_motor_turning_at_its_rate_limit_behind_a_ramp_is_following():
+    """The bench's case: commands rate-limited to the motor's 15 deg a cycle, the measured angle
+    two and a half commands behind (the command reached the motor late): outside the last two
+    commands for the whole ramp, but turning 15 deg a cycle towards them."""
+    det = RheostatTracking(3.0, 5)
+    cmds = [3.39 + 15.0 * k for k in range(7)]
+    flagged = []
+    for c in cmds:
+        det.commanded(c)
+        flagged.append(det.update(max(3.39, c - 37.5), True))
+    assert not any(flagged)
+    # the same ramp with the motor turning late, then stopping at 40 deg (k = 5): still from
+    # k = 6, five cycles counted (6-10), a fault from k = 10 on
+    det = RheostatTracking(3.0, 5)
+    flagged = []
+    for k in range(12):
+        det.commanded(3.39 + 15.0 * k)
+        flagged.append(det.update(min(3.39 + 15.0 * k - 37.5, 40.0) if k > 2 else 3.39, True))
+    assert flagged == [False] * 10 + [True] * 2
+
+
+def test_a_motor_turning_slower_than_the_tolerance_a_cycle_is_not_following():
+    det = RheostatTracking(3.0, 5)
+    det.commanded(90.0)
+    flagged = [det.update(10.0 + 2.0 * k, True) for k in range(6)]  # 200 deg/s towards 90
+    assert flagged == [False] * 4 + [True] * 2
+    det = RheostatTracking(3.0, 5)
+    det.commanded(90.0)
+    flagged = [det.update(50.0 - 10.0 * k, True) for k in range(6)]  # fast, the wrong way
+    assert flagged == [False] * 4 + [True] * 2
