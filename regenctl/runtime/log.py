@@ -15,6 +15,13 @@ Under journald (``$JOURNAL_STREAM`` names standard error) the writer thread send
 a native journal entry instead (:mod:`regenctl.runtime.journal`): the priority of its level,
 ``SYSLOG_IDENTIFIER=regenctl``, the event's keys as fields, the JSON line as ``MESSAGE``. Off
 journald the JSON lines are written as they always were.
+
+The libraries the daemon uses (python-can, pyserial, numba, the Foxglove SDK) log through the
+standard ``logging`` module; with no handler, Python's last-resort handler would print their
+warnings to standard error as plain text, breaking "one JSON object per line". ``configure``
+installs :class:`StdlibBridge` on the root logger: each of their records at ``warning`` or above
+(or at the configured level, if higher) becomes a ``library_log`` event with the logger's name,
+its level and its message, through the same sink and the same journal priority.
 """
 
 from __future__ import annotations
@@ -276,6 +283,49 @@ def open_log_file(path: str) -> int:
     return fd
 
 
+#: Lowest level of a library's records that reach the log (their info and debug are chatter).
+LIBRARY_LEVEL = logging.WARNING
+
+
+class StdlibBridge(logging.Handler):
+    """A ``logging`` handler that turns each record into a ``library_log`` event of the
+    ``regenctl`` structlog logger (so a library's warning is one JSON line, or a journal entry
+    with its priority). Never raises into the library's caller."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            try:
+                message = record.getMessage()
+            except Exception:  # a format string and arguments that do not match
+                message = f"{record.msg!r} % {record.args!r}"
+            kw: dict[str, Any] = {"logger": record.name, "message": message[:2000]}
+            if record.exc_info:
+                kw["exc"] = logging.Formatter().formatException(record.exc_info)[-2000:]
+            lvl = record.levelno
+            name = (
+                "error"
+                if lvl >= logging.ERROR
+                else "warning"
+                if lvl >= logging.WARNING
+                else ("info" if lvl >= logging.INFO else "debug")
+            )
+            getattr(structlog.get_logger("regenctl"), name)("library_log", **kw)
+        except Exception:  # the log must never raise into python-can's receive thread
+            self.handleError(record)
+
+
+def _bridge_stdlib(level: str) -> None:
+    """Route the standard ``logging`` records into this log (see the module docstring)."""
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        if isinstance(h, StdlibBridge):
+            root.removeHandler(h)
+    bridge = StdlibBridge(max(LIBRARY_LEVEL, _LEVELS[level]))
+    root.addHandler(bridge)
+    if root.level == logging.NOTSET or root.level > bridge.level:
+        root.setLevel(bridge.level)
+
+
 def configure(
     level: str = "info", fmt: str = "json", path: str = "", stream: TextIO | None = None
 ) -> Any:
@@ -338,4 +388,5 @@ def configure(
         logger_factory=lambda *_args: logger,
         cache_logger_on_first_use=False,
     )
+    _bridge_stdlib(level)
     return structlog.get_logger("regenctl")

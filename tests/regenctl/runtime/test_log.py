@@ -154,3 +154,34 @@ def test_a_log_file_planted_as_a_link_is_refused_and_its_target_left_alone(tmp_p
     finally:
         os.close(fd)
     assert fresh.read_text() == "line\n"
+
+
+def test_a_librarys_warning_is_a_json_event_not_a_plain_line(tmp_path):
+    """python-can, pyserial and numba log through ``logging``: their warnings become
+    ``library_log`` events in the same JSON sink; their info chatter is not logged."""
+    import logging
+
+    path = tmp_path / "events.log"
+    rlog.configure("info", "json", str(path))
+    logging.getLogger("can.interfaces.udp_multicast").warning("socket %s lost", "eth0")
+    logging.getLogger("can").info("chatter")
+    # a mismatched format and arguments: still a line (emitted directly: pytest's own capture
+    # handler on the root logger raises on it first)
+    bad = logging.LogRecord("serial", logging.ERROR, __file__, 1, "bad %d args", ("x",), None)
+    next(h for h in logging.getLogger().handlers if isinstance(h, rlog.StdlibBridge)).handle(bad)
+    try:
+        raise OSError(5, "I/O error")
+    except OSError:
+        logging.getLogger("foxglove").exception("send failed")
+    rlog.shutdown()
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    assert [(x["event"], x["level"], x["logger"]) for x in lines] == [
+        ("library_log", "warning", "can.interfaces.udp_multicast"),
+        ("library_log", "error", "serial"),
+        ("library_log", "error", "foxglove"),
+    ]
+    assert lines[0]["message"] == "socket eth0 lost"
+    assert "bad %d args" in lines[1]["message"]
+    assert "OSError: [Errno 5] I/O error" in lines[2]["exc"]
+    bridges = [h for h in logging.getLogger().handlers if isinstance(h, rlog.StdlibBridge)]
+    assert len(bridges) == 1  # configure again: still one
