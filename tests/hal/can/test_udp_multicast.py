@@ -64,6 +64,20 @@ def _has_read_everything(pid: int) -> bool:
     return True
 
 
+def _threads(pid: int) -> dict[str, str]:
+    """State and kernel wait channel of each thread of ``pid`` (for a hang's message)."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+            with open(f"/proc/{pid}/task/{tid}/wchan") as f:
+                out[tid] = f"{state} {f.read().strip()}"
+        except OSError as exc:
+            out[tid] = str(exc)
+    return out
+
+
 def test_frames_and_command_cross_between_two_udp_multicast_buses() -> None:
     pid = os.getpid()
     params = make_params(
@@ -174,7 +188,13 @@ def test_python_can_logger_records_the_bus_and_cantools_decodes_it(tmp_path) -> 
         assert _wait(lambda: _has_read_everything(logger.pid)), "can.logger kept reading"
     finally:
         logger.send_signal(signal.SIGINT)  # can.logger finishes its file on Ctrl-C
-        logger.communicate(timeout=30)
+        try:
+            logger.communicate(timeout=HANG_S)  # 0.7 s at load 8.5 beside the suite
+        except subprocess.TimeoutExpired:
+            where = _threads(logger.pid)
+            logger.kill()
+            out = logger.communicate()[0]
+            pytest.fail(f"can.logger ignored SIGINT for {HANG_S:g} s; threads {where}; {out!r}")
     text = log_file.read_text()
     assert text.count(" 110#") == 5 and text.count(" 140#") == 5
     exe = Path(sys.executable).with_name("cantools")
