@@ -4,7 +4,8 @@ The bench's plant process (``regenctl plant``) uses :class:`SeatCanNode` to spea
 frames of ``config/seat.dbc`` that the real laser, IMU, power board and rheostat controller send,
 with alive counters and CRCs, and to receive the daemon's rheostat command. It is the mirror of
 :mod:`hal.can.backend`: it sends every DBC frame that ``params.node`` (the daemon) does not send,
-and receives the ones it does.
+and receives the ones it does. The optional PREVIEW frame (the floor ahead, from a cab or
+front-axle sensor) goes out only when the seat has a preview to give.
 
 Fault knobs for tests and for bench fault scenarios (:meth:`SeatCanNode.inject`): skip frames (the
 counter still advances, so the receiver counts them lost), repeat a counter, corrupt a CRC,
@@ -28,11 +29,12 @@ import time
 from collections.abc import Collection, Mapping
 from typing import Any, NamedTuple
 
-from hal.base import CHANNELS
+from hal.base import CHANNELS, Health, Preview
 from hal.can.bus import CanLink
 from hal.can.codec import OK, FrameCodec
 from hal.can.e2e import INVALID, E2EState
 from hal.can.params import CanParams
+from hal.can.receiver import locate, preview_signals
 
 #: Fault kinds of :meth:`SeatCanNode.inject`.
 FAULTS: tuple[str, ...] = ("skip", "repeat", "corrupt", "truncate")
@@ -81,8 +83,22 @@ class SeatCanNode:
         refs["rheostat_status"] = params.signals.rheostat_status
         self._targets: dict[str, tuple[int, str]] = {}
         for key, ref in refs.items():
-            spec, sig = self.codec.locate(ref)
+            spec, sig = locate(self.codec, params, key, ref)
             self._targets[key] = (spec.frame_id, sig.name)
+        carrying = {fid for fid, _ in self._targets.values()}
+        #: the frames every publish sends: those of the node's side carrying a channel or the
+        #: rheostat status (a frame it has nothing to put in, such as PREVIEW without a
+        #: preview, is not sent)
+        self.cyclic_ids = tuple(fid for fid in self.tx_ids if fid in carrying)
+        pv = preview_signals(self.codec, params)
+        #: the preview's frame id, sent only with a preview (None: no preview channel)
+        self.preview_id: int | None = None
+        if pv is not None:
+            spec, vel, lead = pv
+            self._targets["preview"] = (spec.frame_id, vel.name)
+            self._targets["preview_lead"] = (spec.frame_id, lead.name)
+            if spec.frame_id in self.tx_ids and spec.frame_id not in carrying:
+                self.preview_id = spec.frame_id
         cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
         self._cmd_id = cmd_spec.frame_id
         self._cmd_signal = cmd_sig.name
@@ -144,6 +160,7 @@ class SeatCanNode:
         voltage_v: float,
         rheostat_angle_deg: float,
         rheostat_status: int = 0,
+        preview: Preview | None = None,
         frozen: Collection[str] = (),
         silent: Collection[str] = (),
     ) -> None:
@@ -152,11 +169,16 @@ class SeatCanNode:
         Values outside a signal's DBC range are sent as they are (saturated at what the bit
         field holds), so the daemon sees them out of range; NaN is sent as SNA. A frame the bus
         refuses is counted in ``send_failures`` (the link logs and recovers), never raised.
-        ``frozen`` and ``silent`` name channels (of :data:`hal.base.CHANNELS`) whose sensor
-        froze or dropped out: the frame carrying one is sent again exactly as last time (same
-        counter, same payload), or not at all (its counter stays where it was).
+        ``frozen`` and ``silent`` name channels (of :data:`hal.base.CHANNELS`, or
+        ``"preview"``) whose sensor froze or dropped out: the frame carrying one is sent again
+        exactly as last time (same counter, same payload), or not at all (its counter stays
+        where it was).
+
+        ``preview`` (:class:`hal.base.Preview`) goes out in the preview's frame (PREVIEW): its
+        floor velocity (SNA when NaN or when its health is INVALID) and its lead. Without one
+        that frame is not sent, as on a vehicle without a preview sensor.
         """
-        values = {
+        values: dict[str, Any] = {
             "deflection": deflection_m,
             "seat_acc": seat_acc_mps2,
             "base_acc": base_acc_mps2,
@@ -165,13 +187,19 @@ class SeatCanNode:
             "rheostat_angle": rheostat_angle_deg,
             "rheostat_status": rheostat_status,
         }
-        frames: dict[int, dict[str, Any]] = {fid: {} for fid in self.tx_ids}
+        frames: dict[int, dict[str, Any]] = {fid: {} for fid in self.cyclic_ids}
+        if preview is not None and "preview" in self._targets:
+            vel = preview.floor_vel_mps
+            values["preview"] = math.nan if preview.health == Health.INVALID else vel
+            values["preview_lead"] = preview.lead_s
+            if self.preview_id is not None:
+                frames[self.preview_id] = {}
         for key, value in values.items():
             fid, sig = self._targets[key]
             if fid in frames:
                 frames[fid][sig] = value
-        hold = {self._targets[c][0] for c in frozen}
-        mute = {self._targets[c][0] for c in silent}
+        hold = {self._targets[c][0] for c in frozen if c in self._targets}
+        mute = {self._targets[c][0] for c in silent if c in self._targets}
         for fid, sigs in frames.items():
             if fid in mute:
                 self.frames_silent += 1

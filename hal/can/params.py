@@ -39,6 +39,11 @@ def _signal_ref(name: str, ref: str) -> None:
     )
 
 
+#: The preview channel's signals in ``config/seat.dbc`` (its PREVIEW frame).
+PREVIEW_SIGNAL = "PREVIEW.PreviewFloorVel"
+PREVIEW_LEAD_SIGNAL = "PREVIEW.PreviewLead"
+
+
 @dataclass(frozen=True)
 class CanSignalsParams:
     """Which DBC signal carries each channel (``FRAME.Signal``)."""
@@ -54,10 +59,30 @@ class CanSignalsParams:
         doc="rheostat controller state (choice SENSOR_FAULT invalidates the angle)",
     )
     command: str = param("RHEO_CMD.RheoCmd_Angle", doc="rheostat angle command, deg")
+    preview: str = param(
+        "",
+        doc="the preview channel (optional): the signal of the floor velocity zv' a preview "
+        f"time ahead, m/s; in config/seat.dbc {PREVIEW_SIGNAL}. Never waited for; its faults "
+        "never make a control channel unhealthy. Empty (the default): no preview channel, "
+        "Sample.preview is None (a vehicle without a preview sensor)",
+    )
+    preview_lead: str = param(
+        PREVIEW_LEAD_SIGNAL,
+        doc="the preview time the sender measured the preview for, s (a signal of the "
+        "preview's frame)",
+    )
 
     def __post_init__(self) -> None:
         for name in (*CHANNELS, "rheostat_status", "command"):
             _signal_ref(name, getattr(self, name))
+        if self.preview:
+            _signal_ref("preview", self.preview)
+            _signal_ref("preview_lead", self.preview_lead)
+            require(
+                self.preview_lead.partition(".")[0] == self.preview.partition(".")[0],
+                f"preview_lead must be a signal of the preview's frame "
+                f"{self.preview.partition('.')[0]}, got {self.preview_lead!r}",
+            )
 
 
 def _timeout(doc: str) -> float:
@@ -78,6 +103,7 @@ class CanTimeoutsParams:
     current: float = _timeout("load current freshness timeout")
     voltage: float = _timeout("load voltage freshness timeout")
     rheostat_angle: float = _timeout("rheostat status (measured angle) freshness timeout")
+    preview: float = _timeout("preview frame freshness timeout (the preview goes STALE)")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,13 @@ given time:
 * SNA (signal not available), or a rheostat status ``SENSOR_FAULT`` for the angle, is ``INVALID``
   (value NaN).
 
+The optional preview channel (``hal.can.signals.preview``: the PREVIEW frame's floor velocity
+and preview time, :class:`hal.base.Preview`) follows the same rules with its own timeout
+(``hal.can.timeouts.preview``), apart from the channels: its frame is never one of the
+:attr:`ChannelReceiver.expected_frames` (a frame-driven cycle does not wait for it) and its
+faults never touch ``Sample.health``. A preview time that is SNA or outside its DBC range makes
+the preview INVALID. ``Sample.preview`` is None without a preview channel (the default).
+
 Used by the live backend (frames drained from the bus) and by the trace replay (frames read from
 a file), so both judge frames the same way.
 """
@@ -27,13 +34,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from hal.base import CHANNELS, Health, Sample
+from hal.base import CHANNELS, HalInitError, Health, Preview, Sample
 from hal.can.codec import OK, FrameCodec, FrameSpec, SignalSpec, in_range
 from hal.can.e2e import INIT, INVALID, FrameGuard
 from hal.can.params import CanParams
 
 _NAN = math.nan
 _N = len(CHANNELS)
+_PV = _N  # slot of the preview's floor velocity
+_PL = _N + 1  # slot of the preview's lead
 _ANGLE = CHANNELS.index("rheostat_angle")
 _OK, _STALE, _OOR, _INVALID, _MISSING = (
     Health.OK,
@@ -44,6 +53,30 @@ _OK, _STALE, _OOR, _INVALID, _MISSING = (
 )
 
 
+def locate(
+    codec: FrameCodec, params: CanParams, key: str, ref: str
+) -> tuple[FrameSpec, SignalSpec]:
+    """``hal.can.signals.<key>`` (``ref``, ``FRAME.Signal``) -> its frame and signal in the DBC;
+    HalInitError naming the key, the DBC file and what is missing."""
+    try:
+        return codec.locate(ref)
+    except HalInitError as exc:
+        raise HalInitError(f"{params.dbc}: hal.can.signals.{key}: {exc}") from None
+
+
+def preview_signals(
+    codec: FrameCodec, params: CanParams
+) -> tuple[FrameSpec, SignalSpec, SignalSpec] | None:
+    """The preview's frame, floor velocity and lead signals (``hal.can.signals.preview``,
+    ``preview_lead``), or None for a config without a preview channel (``preview: ""``, the
+    default). A name not in the DBC is a HalInitError naming the key and the file."""
+    if not params.signals.preview:
+        return None
+    spec, vel = locate(codec, params, "preview", params.signals.preview)
+    _, lead = locate(codec, params, "preview_lead", params.signals.preview_lead)
+    return spec, vel, lead
+
+
 class ChannelReceiver:
     """Per-channel state fed by frames; see the module docstring for the health rules."""
 
@@ -51,15 +84,26 @@ class ChannelReceiver:
         self.codec = codec
         self.params = params
         self._absent = frozenset(CHANNELS.index(c) for c in params.absent)
+        #: the preview's frame, floor velocity and lead signals (None: no preview channel)
+        self.preview = preview_signals(codec, params)
+        slots = _N if self.preview is None else _N + 2
         self._timeout = [float(getattr(params.timeouts, c)) for c in CHANNELS]
-        #: frame id -> [(channel index, signal)] carried by that frame
+        refs = [(ch, getattr(params.signals, ch)) for ch in CHANNELS]
+        if self.preview is not None:
+            self._timeout += [float(params.timeouts.preview)] * 2
+            refs += [("preview", params.signals.preview)]
+            refs += [("preview_lead", params.signals.preview_lead)]
+        #: frame id -> [(slot, signal)] carried by that frame (slots: the channels of
+        #: :data:`CHANNELS`, then the preview's floor velocity and lead)
         self._by_frame: dict[int, list[tuple[int, SignalSpec]]] = {}
         self._frame_of: list[int] = []
-        for i, ch in enumerate(CHANNELS):
-            spec, sig = codec.locate(getattr(params.signals, ch))
+        for i, (key, ref) in enumerate(refs):
+            spec, sig = locate(codec, params, key, ref)
             self._by_frame.setdefault(spec.frame_id, []).append((i, sig))
             self._frame_of.append(spec.frame_id)
-        status_spec, status_sig = codec.locate(params.signals.rheostat_status)
+        status_spec, status_sig = locate(
+            codec, params, "rheostat_status", params.signals.rheostat_status
+        )
         self._status_frame = status_spec.frame_id
         self._status_signal = status_sig.name
         #: the latest rheostat controller status (its DBC choice name, or the number)
@@ -68,24 +112,25 @@ class ChannelReceiver:
         self._frame_timeout: dict[int, float] = {
             fid: min(self._timeout[i] for i, _ in chans) for fid, chans in self._by_frame.items()
         }
-        #: the E2E guard of the frame carrying each channel
+        #: the E2E guard of the frame carrying each slot
         self._guard: list[FrameGuard] = [codec.guards[fid] for fid in self._frame_of]
         self._frame_t: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
         # receive time stamp (t_rx) of the last good frame of each kind
         self._frame_rx: dict[int, float] = dict.fromkeys(self._by_frame, -math.inf)
-        #: the frames carrying a channel that is not absent (what a period's sample needs)
+        #: the frames carrying a channel that is not absent (what a period's sample needs; the
+        #: preview's frame is not one of them: it is optional, never waited for)
         self.expected_frames: tuple[int, ...] = tuple(
             sorted({self._frame_of[i] for i in range(_N) if i not in self._absent})
         )
         self._frame_stale: dict[int, bool] = dict.fromkeys(self._by_frame, True)
-        self._value = [_NAN] * _N
-        self._t = [-math.inf] * _N
-        self._quality = [_OK] * _N  # from the last valid frame: OK, OUT_OF_RANGE or INVALID
+        self._value = [_NAN] * slots
+        self._t = [-math.inf] * slots
+        self._quality = [_OK] * slots  # from the last valid frame: OK, OUT_OF_RANGE or INVALID
         self.last_rx_s = -math.inf
 
     @property
     def frame_ids(self) -> tuple[int, ...]:
-        """Ids of the frames carrying channels."""
+        """Ids of the frames carrying channels (and the preview)."""
         return tuple(sorted(self._by_frame))
 
     def frame(
@@ -155,7 +200,8 @@ class ChannelReceiver:
                 self.codec.expire(fid)
 
     def health(self, index: int, now: float) -> Health:
-        """Health of channel ``index`` (of :data:`hal.base.CHANNELS`) at ``now``."""
+        """Health of channel ``index`` (of :data:`hal.base.CHANNELS`; the slots after them are
+        the preview's floor velocity and lead) at ``now``."""
         if index in self._absent:
             return _MISSING
         if now - self._t[index] > self._timeout[index]:
@@ -174,7 +220,22 @@ class ChannelReceiver:
         v = self._value
         health = tuple(self.health(i, now) for i in range(_N))
         values = [_NAN if h is _MISSING else v[i] for i, h in enumerate(health)]
-        return Sample(now, *values, health=health)
+        preview = None if self.preview is None else self._preview_at(now)
+        return Sample(now, *values, health=health, preview=preview)
+
+    def _preview_at(self, now: float) -> Preview:
+        """The preview at ``now``: STALE (timeout, E2E INIT) or INVALID (E2E INVALID, SNA) as a
+        channel; OUT_OF_RANGE for a floor velocity outside the DBC range; INVALID for a preview
+        time that is SNA or outside its DBC range (a preview of an unknown time is unusable)."""
+        hv = self.health(_PV, now)
+        hl = self.health(_PL, now)
+        if hv is _STALE or hl is _STALE:
+            h = _STALE
+        elif hl is not _OK:
+            h = _INVALID
+        else:
+            h = hv
+        return Preview(self._value[_PV], self._value[_PL], h)
 
     def angle(self, now: float) -> tuple[float, Health]:
         """The measured rheostat angle, deg, and its health (for ``RheostatDrive.feedback``)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hal.can.params import CanParams
+from hal.can.params import PREVIEW_SIGNAL, CanParams, CanSignalsParams
 
 DBC = str(Path(__file__).resolve().parents[3] / "config" / "seat.dbc")
 _counter = itertools.count()
@@ -24,6 +24,11 @@ def make_params(**overrides: object) -> CanParams:
     """CanParams on a fresh virtual channel, the repository's DBC."""
     base = CanParams(interface="virtual", channel=unique_channel(), bitrate=0, dbc=DBC)
     return dataclasses.replace(base, **overrides)
+
+
+def make_preview_params(**overrides: object) -> CanParams:
+    """:func:`make_params` with the preview channel on (``hal.can.signals.preview``)."""
+    return make_params(signals=CanSignalsParams(preview=PREVIEW_SIGNAL), **overrides)
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -23,7 +24,7 @@ from hal.can.codec import (
     frame_crc,
     in_range,
 )
-from hal.sim.params import SensorsParams
+from hal.sim.params import PreviewParams, SensorsParams
 
 from .conftest import DBC
 
@@ -63,6 +64,7 @@ def test_every_frame_is_periodic_11_bit_with_crc_and_counter(codec: FrameCodec) 
         "IMU_ACCEL",
         "LOAD_POWER",
         "RHEO_STATUS",
+        "PREVIEW",
     }
     for f in codec.frames.values():
         assert f.frame_id <= 0x7FF
@@ -87,8 +89,28 @@ def test_dbc_ranges_are_the_sensor_measuring_ranges(codec: FrameCodec) -> None:
 
 
 def test_sensor_node_and_daemon_sides_from_the_dbc(codec: FrameCodec) -> None:
-    assert codec.ids_received_by("REGENCTL") == (0x110, 0x120, 0x130, 0x140)
+    assert codec.ids_received_by("REGENCTL") == (0x110, 0x120, 0x130, 0x140, 0x150)
     assert codec.ids_sent_by("REGENCTL") == (0x100,)
+    assert codec.ids_sent_by("PREVIEW_SENSOR") == (0x150,)
+
+
+def test_the_preview_frame_carries_a_cab_floor_velocity_and_its_preview_time(
+    codec: FrameCodec,
+) -> None:
+    spec = codec.frame("PREVIEW")
+    assert (spec.crc_signal, spec.counter_signal) == ("Preview_CRC", "Preview_Counter")
+    assert spec.senders == ("PREVIEW_SENSOR",) and spec.receivers == ("REGENCTL",)
+    vel = spec.signals["PreviewFloorVel"]
+    lead = spec.signals["PreviewLead"]
+    # at least +-2 m/s in 0.1 mm/s steps; the preview time 0..2 s in 1 ms steps; both with SNA
+    assert (vel.minimum, vel.maximum) == (-2.0, 2.0) and vel.has_sna
+    assert spec.message.get_signal_by_name("PreviewFloorVel").scale <= 1e-4
+    assert (lead.minimum, lead.maximum) == (0.0, 2.0) and lead.has_sna
+    assert spec.message.get_signal_by_name("PreviewLead").scale == pytest.approx(1e-3)
+    # the bit fields reach beyond the ranges: an out-of-range value or a negative lead is sent
+    assert vel.enc_lo < -2.0 and vel.enc_hi > 2.0 and lead.enc_lo < 0.0
+    # the simulated preview's default measuring range is the DBC's
+    assert PreviewParams().range_mps == vel.maximum
 
 
 @pytest.mark.parametrize(
@@ -99,6 +121,8 @@ def test_sensor_node_and_daemon_sides_from_the_dbc(codec: FrameCodec) -> None:
         ("LOAD_POWER", {"LoadCurrent": 1.2672, "LoadVoltage": -63.5}),
         ("RHEO_STATUS", {"RheoAngle": 99.99, "RheoSt_Status": 2}),
         ("RHEO_CMD", {"RheoCmd_Angle": 42.42}),
+        ("PREVIEW", {"PreviewFloorVel": -1.23456, "PreviewLead": 0.2}),
+        ("PREVIEW", {"PreviewFloorVel": 1.9999, "PreviewLead": 1.999}),
     ],
 )
 def test_round_trip_within_one_quantum(codec: FrameCodec, frame: str, values: dict) -> None:
@@ -126,6 +150,20 @@ def test_nan_is_sent_as_sna_and_read_as_not_a_number(codec: FrameCodec) -> None:
     assert str(got["SeatAcc"]) == "SNA"
     assert in_range(sig, got["SeatAcc"]) is None
     assert in_range(codec.frame("IMU_ACCEL").signals["BaseAcc"], got["BaseAcc"]) is True
+
+
+def test_a_preview_of_nan_is_sna_and_a_negative_lead_decodes_out_of_range(
+    codec: FrameCodec,
+) -> None:
+    spec = codec.frame("PREVIEW")
+    rx = FrameCodec.from_file(DBC)
+    fid, data = codec.encode("PREVIEW", {"PreviewFloorVel": math.nan, "PreviewLead": -0.05})
+    status, got = rx.decode(fid, data)
+    assert status == OK and got is not None
+    assert str(got["PreviewFloorVel"]) == "SNA"
+    assert in_range(spec.signals["PreviewFloorVel"], got["PreviewFloorVel"]) is None
+    assert got["PreviewLead"] == pytest.approx(-0.05)
+    assert in_range(spec.signals["PreviewLead"], got["PreviewLead"]) is False
 
 
 def test_out_of_range_values_are_sent_and_decode_out_of_range(codec: FrameCodec) -> None:
@@ -180,15 +218,19 @@ def test_cantools_command_line_decodes_a_candump_log(codec: FrameCodec) -> None:
     cmd = [str(exe)] if exe.exists() else [shutil.which("cantools") or "cantools"]
     fid, data = codec.encode("LASER_DEFLECTION", {"Deflection": 0.0125})
     fid2, data2 = codec.encode("RHEO_STATUS", {"RheoAngle": 55.5, "RheoSt_Status": 0})
+    fid3, data3 = codec.encode("PREVIEW", {"PreviewFloorVel": -0.4321, "PreviewLead": 0.15})
     log = (
         f"(1765830000.000000) vcan0 {fid:03X}#{data.hex().upper()}\n"
         f"(1765830000.001000) vcan0 {fid2:03X}#{data2.hex().upper()}\n"
+        f"(1765830000.002000) vcan0 {fid3:03X}#{data3.hex().upper()}\n"
     )
     out = subprocess.run(
         [*cmd, "decode", DBC], input=log, capture_output=True, text=True, timeout=60, check=True
     ).stdout
     assert "LASER_DEFLECTION" in out and "Deflection: 0.0125 m" in out
     assert "RHEO_STATUS" in out and "RheoAngle: 55.5 deg" in out and "RheoSt_Status: OK" in out
+    assert "PREVIEW" in out and re.search(r"PreviewFloorVel: -0\.4321(0000\d*)? m/s", out)
+    assert "PreviewLead: 0.15 s" in out
 
 
 @settings(max_examples=300, deadline=None)

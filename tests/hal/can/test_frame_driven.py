@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from hal.base import CHANNELS, HalInitError, VirtualClock, WallClock
+from hal.base import CHANNELS, HalInitError, Preview, VirtualClock, WallClock
 from hal.can.backend import create
 from hal.can.node import SeatCanNode
-from hal.can.params import CanTimeoutsParams
+from hal.can.params import PREVIEW_SIGNAL, CanSignalsParams, CanTimeoutsParams
 from hal.registry import BuildContext
 from regenctl.runtime.app import sensor_waker
 
@@ -48,7 +48,7 @@ class Log:
 
 
 @contextlib.contextmanager
-def _bench(dbc: str = DBC, period_s: float = 0.01, log=None):
+def _bench(dbc: str = DBC, period_s: float = 0.01, log=None, preview: bool = False):
     """The CAN source on udp_multicast (a descriptor to wait on) and a seat node publishing to
     it; two sets a cycle apart sent (the E2E reference and its confirmation), then a read.
     Freshness timeouts of 5 s: a pause of the loaded VM (tens of ms) between two sends of a
@@ -62,6 +62,7 @@ def _bench(dbc: str = DBC, period_s: float = 0.01, log=None):
         frame_driven=True,
         dbc=dbc,
         timeouts=CanTimeoutsParams(**dict.fromkeys(CHANNELS, 5.0)),
+        signals=CanSignalsParams(preview=PREVIEW_SIGNAL if preview else ""),
     )
     clock = WallClock(spin_s=0.0)
     sensors = create("sensors", params, BuildContext(clock=clock, period_s=period_s, log=log))
@@ -113,6 +114,29 @@ def test_the_cycle_starts_when_its_frames_are_in(rig) -> None:
     assert (sample.deflection_m, sample.seat_acc_mps2) == pytest.approx((0.01, 0.2))
     d = sensors.diagnostics()
     assert (d["frame_wakes"], d["grid_wakes"]) == (1, 0)
+
+
+def test_a_period_without_its_preview_frame_still_wakes_on_the_sensor_frames() -> None:
+    with _bench(preview=True) as (clock, sensors, node):
+        _wakes_without_the_preview(clock, sensors, node)
+
+
+def _wakes_without_the_preview(clock, sensors, node) -> None:
+    assert sensors.session.receiver.preview is not None  # the preview channel is on
+    assert 0x150 not in sensors.wake_frames  # optional: never waited for
+    sensors.early_s = 10.0
+    time.sleep(0.01)
+    node.publish(**VALUES, preview=Preview(0.2, 0.1))  # a period with its preview ...
+    assert sensors.wait_until(clock.now() + 2.0) < clock.now() + 1.0
+    sensors.read()
+    time.sleep(0.01)
+    node.publish(**VALUES)  # ... and one whose preview sender is silent
+    deadline = clock.now() + 2.0
+    woke = sensors.wait_until(deadline)
+    assert woke < deadline - 1.0, sensors.diagnostics()
+    d = sensors.diagnostics()
+    assert (d["frame_wakes"], d["grid_wakes"]) == (2, 0)
+    assert sensors.read().healthy
 
 
 def test_a_period_with_a_frame_missing_waits_for_its_grid_point(rig) -> None:

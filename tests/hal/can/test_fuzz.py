@@ -17,27 +17,37 @@ from hypothesis import strategies as st
 
 from hal.base import CHANNELS, Health, Sample, VirtualClock
 from hal.can.backend import create
-from hal.can.codec import FrameCodec
+from hal.can.codec import FrameCodec, frame_crc
 from hal.registry import BuildContext
 
-from .conftest import DBC, make_params
+from .conftest import DBC, make_preview_params
 from .test_bus_errors import Factory
 
 FUZZ_EXAMPLES = 300
-DBC_IDS = (0x100, 0x110, 0x120, 0x130, 0x140)
-SENSOR_IDS = frozenset((0x110, 0x120, 0x130, 0x140))
+DBC_IDS = (0x100, 0x110, 0x120, 0x130, 0x140, 0x150)
+SENSOR_IDS = frozenset((0x110, 0x120, 0x130, 0x140, 0x150))  # the PREVIEW frame too
 _TX = FrameCodec.from_file(DBC)
 _VALID = {
     0x110: ("LASER_DEFLECTION", {"Deflection": 0.01}),
     0x120: ("IMU_ACCEL", {"SeatAcc": 0.1, "BaseAcc": -0.2}),
     0x130: ("LOAD_POWER", {"LoadCurrent": 0.3, "LoadVoltage": 4.0}),
     0x140: ("RHEO_STATUS", {"RheoAngle": 50.0, "RheoSt_Status": 0}),
+    0x150: ("PREVIEW", {"PreviewFloorVel": -0.3, "PreviewLead": 0.1}),
 }
 
 
 @st.composite
 def frames(draw) -> can.Message:
-    kind = draw(st.sampled_from(["random", "random_dbc_id", "real", "truncated", "bitflip"]))
+    kind = draw(
+        st.sampled_from(
+            ["random", "random_dbc_id", "real", "truncated", "bitflip", "random_preview"]
+        )
+    )
+    if kind == "random_preview":  # any signal bits under a good CRC: SNA, range, any lead
+        spec = _TX.frames[0x150]
+        body = bytearray(draw(st.binary(min_size=spec.length, max_size=spec.length)))
+        body[0] = frame_crc(0x150, body, 0)
+        return can.Message(arbitration_id=0x150, data=bytes(body), is_extended_id=False)
     if kind in ("random", "random_dbc_id"):
         fid = draw(st.integers(0, 0x7FF)) if kind == "random" else draw(st.sampled_from(DBC_IDS))
         data = draw(st.binary(min_size=0, max_size=8))
@@ -71,7 +81,7 @@ def test_random_frames_never_escape_read_and_are_all_counted(
     factory = Factory()
     clock = VirtualClock(1.0)
     ctx = BuildContext(clock=clock, options={"can.bus_factory": factory})
-    sensors = create("sensors", make_params(max_frames_per_read=16), ctx)
+    sensors = create("sensors", make_preview_params(max_frames_per_read=16), ctx)
     sensors.open()
     try:
         factory.bus.inbox.extend(batch)
@@ -86,6 +96,11 @@ def test_random_frames_never_escape_read_and_are_all_counted(
                 value = getattr(sample, Sample.__slots__[i + 1])
                 if h == Health.OK:
                     assert math.isfinite(value)
+            pv = sample.preview
+            assert pv is not None  # the preview channel is on
+            if pv.health == Health.OK:
+                assert math.isfinite(pv.floor_vel_mps) and abs(pv.floor_vel_mps) <= 2.0
+                assert 0.0 <= pv.lead_s <= 2.0
         assert reads <= math.ceil(len(batch) / 16)
         d = sensors.diagnostics()
         assert d["rx_frames"] == len(batch)
@@ -123,6 +138,4 @@ def test_random_frames_never_escape_read_and_are_all_counted(
 
 
 def _crc(m: can.Message) -> int:
-    from hal.can.codec import frame_crc
-
     return frame_crc(m.arbitration_id, m.data, 0)

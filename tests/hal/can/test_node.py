@@ -9,12 +9,13 @@ import time
 import can
 import pytest
 
+from hal.base import Health, Preview
 from hal.can.codec import CORRUPTED, OK, REPEATED, FrameCodec
 from hal.can.e2e import INVALID, VALID
 from hal.can.node import SeatCanNode
 from hal.can.params import CanParams
 
-from .conftest import DBC
+from .conftest import DBC, make_preview_params
 
 VALUES = dict(
     deflection_m=0.0123,
@@ -197,3 +198,71 @@ def test_inject_rejects_unknown_fault(params: CanParams) -> None:
     node = SeatCanNode(params)
     with pytest.raises(ValueError, match="fault must be"):
         node.inject("IMU_ACCEL", "explode")
+
+
+def _preview_frames(peer: can.BusABC, rx: FrameCodec) -> list[tuple[int, dict | None]]:
+    return [
+        rx.decode(m.arbitration_id, m.data, m.dlc)
+        for m in _drain(peer)
+        if m.arbitration_id == 0x150
+    ]
+
+
+@pytest.fixture
+def preview_node_and_peer():
+    params = make_preview_params()
+    with SeatCanNode(params) as node:
+        peer = can.Bus(interface="virtual", channel=params.channel)
+        yield node, peer
+        peer.shutdown()
+
+
+def test_the_preview_goes_out_only_with_a_preview_value_health_and_lead(
+    preview_node_and_peer,
+) -> None:
+    node, peer = preview_node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    node.publish(**VALUES)  # a seat without a preview: no PREVIEW frame
+    assert _preview_frames(peer, rx) == []
+    node.publish(**VALUES, preview=Preview(-0.4321, 0.15))
+    node.publish(**VALUES, preview=Preview(0.25, 0.15, Health.INVALID))  # its sensor failed
+    node.publish(**VALUES, preview=Preview(math.nan, 0.15, Health.OUT_OF_RANGE))
+    (s1, v1), (s2, v2), (s3, v3) = _preview_frames(peer, rx)
+    assert (s1, s2, s3) == (OK, OK, OK)
+    assert v1["PreviewFloorVel"] == pytest.approx(-0.4321, abs=5e-5)
+    assert v1["PreviewLead"] == pytest.approx(0.15, abs=5e-4)
+    assert str(v2["PreviewFloorVel"]) == "SNA" and str(v3["PreviewFloorVel"]) == "SNA"
+    assert v2["PreviewLead"] == pytest.approx(0.15, abs=5e-4)
+
+
+def test_a_frozen_preview_repeats_its_frame_and_a_dropped_out_one_sends_none(
+    preview_node_and_peer,
+) -> None:
+    node, peer = preview_node_and_peer
+    rx = FrameCodec.from_file(DBC)
+    pv = Preview(0.1, 0.2)
+    node.publish(**VALUES, preview=pv)
+    node.publish(**VALUES, preview=Preview(0.3, 0.2), frozen=("preview",))
+    node.publish(**VALUES, preview=Preview(0.5, 0.2), silent=("preview",))
+    node.publish(**VALUES, preview=Preview(0.7, 0.2))
+    got = _preview_frames(peer, rx)
+    assert [s for s, _ in got] == [OK, REPEATED, OK]  # the frozen copy is no new data
+    assert got[2][1]["PreviewFloorVel"] == pytest.approx(0.7, abs=5e-5)
+    assert rx.stats[0x150].lost == 0  # the dropped-out reading left no counter gap
+    assert (node.frames_frozen, node.frames_silent) == (1, 1)
+
+
+def test_a_node_without_a_preview_channel_never_sends_the_preview_frame(
+    params: CanParams,
+) -> None:
+    p = params  # the default: no preview channel
+    assert p.signals.preview == ""
+    with SeatCanNode(p) as node:
+        assert node.preview_id is None
+        peer = can.Bus(interface="virtual", channel=p.channel)
+        try:
+            node.publish(**VALUES, preview=Preview(0.1, 0.2))
+            ids = sorted(m.arbitration_id for m in _drain(peer))
+        finally:
+            peer.shutdown()
+    assert ids == [0x110, 0x120, 0x130, 0x140]

@@ -62,6 +62,17 @@ def test_a_bench_section_builds() -> None:
         ({"signals": {"deflection": "Deflection"}}, "FRAME.Signal"),
         ({"interface": " "}, "python-can interface"),
         ({"bitrat": 1}, "unknown option"),
+        ({"signals": {"preview": "PreviewFloorVel"}}, "FRAME.Signal"),
+        (
+            {
+                "signals": {
+                    "preview": "PREVIEW.PreviewFloorVel",
+                    "preview_lead": "IMU_ACCEL.SeatAcc",
+                }
+            },
+            "preview_lead must be a signal of",
+        ),
+        ({"timeouts": {"preview": 11.0}}, "above the maximum"),
     ],
 )
 def test_bad_values_are_config_errors_naming_the_key(data: dict, message: str) -> None:
