@@ -85,6 +85,13 @@ class CanSession:
             raise HalInitError(
                 f"hal.can.receive_ids: 0x{unknown[0]:03X} is not a frame of {params.dbc}"
             )
+        pv = self.receiver.preview
+        if pv is not None and params.receive_ids and pv[0].frame_id not in params.receive_ids:
+            raise HalInitError(
+                f"{params.dbc}: hal.can.receive_ids: the preview's frame {pv[0].name} "
+                f"(0x{pv[0].frame_id:03X}) is not received: add it, or set "
+                f'hal.can.signals.preview to "" (no preview channel)'
+            )
         cmd_spec, cmd_sig = self.codec.locate(params.signals.command)
         self.cmd_id = cmd_spec.frame_id
         self.cmd_name = cmd_spec.name

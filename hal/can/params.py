@@ -75,9 +75,9 @@ class CanSignalsParams:
     def __post_init__(self) -> None:
         for name in (*CHANNELS, "rheostat_status", "command"):
             _signal_ref(name, getattr(self, name))
+        _signal_ref("preview_lead", self.preview_lead)
         if self.preview:
             _signal_ref("preview", self.preview)
-            _signal_ref("preview_lead", self.preview_lead)
             require(
                 self.preview_lead.partition(".")[0] == self.preview.partition(".")[0],
                 f"preview_lead must be a signal of the preview's frame "

@@ -63,6 +63,7 @@ def test_a_bench_section_builds() -> None:
         ({"interface": " "}, "python-can interface"),
         ({"bitrat": 1}, "unknown option"),
         ({"signals": {"preview": "PreviewFloorVel"}}, "FRAME.Signal"),
+        ({"signals": {"preview_lead": "PreviewLead"}}, "FRAME.Signal"),
         (
             {
                 "signals": {

@@ -258,3 +258,11 @@ def test_the_preview_frame_is_not_one_a_frame_driven_cycle_waits_for(rig: Rig) -
     waits = {rig.node.codec.frames[fid].name for fid in rig.sensors.wake_frames}
     assert waits == {"LASER_DEFLECTION", "IMU_ACCEL", "LOAD_POWER", "RHEO_STATUS"}
     assert len(CHANNELS) == 6
+
+
+def test_a_receive_filter_without_the_preview_frame_is_an_error() -> None:
+    p = make_preview_params(receive_ids=(0x110, 0x120, 0x130, 0x140))
+    with pytest.raises(HalInitError, match=r"receive_ids: the preview's frame PREVIEW \(0x150\)"):
+        create("sensors", p, BuildContext(clock=VirtualClock(), period_s=PERIOD))
+    p = make_preview_params(receive_ids=(0x110, 0x120, 0x130, 0x140, 0x150))
+    create("sensors", p, BuildContext(clock=VirtualClock(), period_s=PERIOD))  # builds
