@@ -24,6 +24,12 @@ daemon sees repeated frames and the channel goes stale. In ``dropout`` mode a lo
 frame not sent (its counter does not advance). Both stay detectable on the daemon's side; a
 fresh counter on a frozen value would not be.
 
+Preview. With ``hal.sim.preview.enabled`` and ``hal.can.signals.preview`` naming the PREVIEW
+frame's signal, the plant sends the seat's preview (the floor velocity ``lead_s`` ahead, its
+lead; SNA when the simulated preview is INVALID) in that frame every period, its freeze and
+dropout faults (``hal.sim.faults.preview``) as for the sensors above. Without either, no PREVIEW
+frame goes out, as on a vehicle without a preview sensor.
+
 Timing. Sensor frames go out ``lead_s`` before each of the daemon's deadlines, on the same
 absolute grid the daemon uses (``t = k / loop.rate_hz + loop.phase_offset_s`` on
 CLOCK_MONOTONIC, which every process on the host shares), so the daemon's cycle finds a fresh
@@ -57,7 +63,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from hal.base import CHANNELS, Clock, HalInitError, Health, WallClock
+from hal.base import CHANNELS, Clock, HalInitError, Health, Sample, WallClock
 from hal.can.e2e import INVALID as E2E_INVALID
 from hal.params import ConfigError, load_section, load_yaml, param
 
@@ -474,6 +480,7 @@ class BenchPlant:
                 voltage_v=sample.voltage_v,
                 rheostat_angle_deg=sample.rheostat_angle_deg,
                 rheostat_status=status,
+                preview=sample.preview,
                 frozen=frozen,
                 silent=silent,
             )
@@ -506,19 +513,7 @@ class BenchPlant:
         return self.summary()
 
     def _sensor_faults(self, sample: Any) -> tuple[list[str], list[str]]:
-        """Channels whose simulated sensor is frozen, or lost this reading (dropout), now: a
-        stale channel of a ``freeze`` or ``dropout`` fault (hal.sim.sensors)."""
-        frozen: list[str] = []
-        silent: list[str] = []
-        faults = self.sim.faults
-        for i, h in enumerate(sample.health):
-            if h == Health.STALE:
-                mode = getattr(faults, CHANNELS[i]).mode
-                if mode == "freeze":
-                    frozen.append(CHANNELS[i])
-                elif mode == "dropout":
-                    silent.append(CHANNELS[i])
-        return frozen, silent
+        return sensor_faults(sample, self.sim.faults)
 
     def _flush_rows(self) -> None:
         if self._writer is not None and self._rows:
@@ -555,6 +550,25 @@ class BenchPlant:
             if self.serial is None:
                 out["can_commands_refused"] = self.node.commands_refused
         return out
+
+
+def sensor_faults(sample: Sample, faults: Any) -> tuple[list[str], list[str]]:
+    """Channels whose simulated sensor is frozen, or lost this reading (dropout), now: a stale
+    channel of a ``freeze`` or ``dropout`` fault of ``faults`` (``hal.sim.faults``; see
+    hal.sim.sensors), and ``"preview"`` for the preview channel's. What
+    :meth:`hal.can.node.SeatCanNode.publish` takes as ``frozen`` and ``silent``."""
+    frozen: list[str] = []
+    silent: list[str] = []
+    stale = [CHANNELS[i] for i, h in enumerate(sample.health) if h == Health.STALE]
+    if sample.preview is not None and sample.preview.health == Health.STALE:
+        stale.append("preview")
+    for name in stale:
+        mode = getattr(faults, name).mode
+        if mode == "freeze":
+            frozen.append(name)
+        elif mode == "dropout":
+            silent.append(name)
+    return frozen, silent
 
 
 def load_plant(

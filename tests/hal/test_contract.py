@@ -100,23 +100,44 @@ def _sim_rig(tmp_path: Path, preview_lead_s: float | None = None, fault: str = "
     return Rig("sim", sensors, drive, clock, preview_lead_s=preview_lead_s)
 
 
-def _can_rig(tmp_path: Path) -> Rig:
+def _can_rig(tmp_path: Path, preview_lead_s: float | None = None, fault: str = "none") -> Rig:
+    """With ``preview_lead_s``: the preview channel on (``hal.can.signals.preview``), its sensor
+    a simulated seat's preview (with ``fault``), sent as the bench's plant sends it."""
     from hal.can.node import SeatCanNode
-    from hal.can.params import CanParams
+    from hal.can.params import PREVIEW_SIGNAL, CanParams, CanSignalsParams
+    from hal.sim.bench import sensor_faults
 
     channel = f"contract-{os.getpid()}-{tmp_path.name}"
     p = CanParams(interface="virtual", channel=channel, bitrate=0, dbc=DBC)
+    if preview_lead_s is not None:
+        p = CanParams(
+            interface="virtual",
+            channel=channel,
+            bitrate=0,
+            dbc=DBC,
+            signals=CanSignalsParams(preview=PREVIEW_SIGNAL),
+        )
     node = SeatCanNode(p)
     node.open()
     clock = VirtualClock(100.0)
     ctx = registry.BuildContext(clock, PERIOD)
     sensors = registry.create("sensors", "can", p, ctx)
     drive = registry.create("rheostat", "can", p, ctx)
+    seat: Any = None
+    sim = _sim_params(preview_lead_s, fault)
+    if preview_lead_s is not None:
+        seat = registry.create("sensors", "sim", sim, registry.BuildContext(clock, PERIOD))
+        seat.open()
 
     def far(rig: Rig) -> None:
         cmd = node.poll_command()
         if cmd is not None:
             rig.angle = cmd
+        preview, frozen, silent = None, [], []
+        if seat is not None:
+            s = seat.read()
+            preview = s.preview
+            frozen, silent = sensor_faults(s, sim.faults)
         node.publish(
             deflection_m=0.001,
             seat_acc_mps2=0.1,
@@ -124,11 +145,20 @@ def _can_rig(tmp_path: Path) -> Rig:
             current_a=0.2,
             voltage_v=2.0,
             rheostat_angle_deg=rig.angle,
+            preview=preview,
+            frozen=frozen,
+            silent=silent,
         )
+        if seat is not None:
+            # the daemon's side reads every period, as its loop does: periods of frames drained
+            # at one instant would be more frames than one sender sends (E2E INVALID)
+            sensors.read()
 
-    rig = Rig("can", sensors, drive, clock, far=far, angle=10.0)
+    rig = Rig("can", sensors, drive, clock, far=far, angle=10.0, preview_lead_s=preview_lead_s)
     rig.silence = lambda: setattr(rig, "silent", True)
     rig.closers.append(node.close)
+    if seat is not None:
+        rig.closers.append(seat.close)
     return rig
 
 
@@ -171,6 +201,7 @@ RIGS = {"sim": _sim_rig, "can": _can_rig, "serial": _serial_rig}
 PREVIEW_RIGS = {
     "sim": lambda tmp_path, fault: _sim_rig(tmp_path, 0.2, fault),
     "serial": lambda tmp_path, fault: _serial_rig(tmp_path, 0.2, fault),  # sim sensors
+    "can": lambda tmp_path, fault: _can_rig(tmp_path, 0.2, fault),  # the PREVIEW frame
 }
 
 
@@ -277,6 +308,7 @@ def test_a_preview_channel_gives_the_floor_ahead_with_its_own_health(
     name: str, tmp_path: Path
 ) -> None:
     with _opened(PREVIEW_RIGS[name](tmp_path, "none")) as r:
+        r.step()  # a bus backend's start-up: E2E takes its first frames as reference (INIT)
         for _ in range(5):
             r.step()
             s = r.source().read()
@@ -296,3 +328,23 @@ def test_a_failing_preview_channel_is_unhealthy_and_the_sample_still_comes(
         s = r.source().read()
         assert s.preview is not None and s.preview.health != Health.OK
         assert s.healthy
+
+
+@pytest.mark.parametrize("name", list(PREVIEW_RIGS))
+@pytest.mark.parametrize(
+    ("fault", "health"),
+    [("freeze", Health.STALE), ("dropout", Health.STALE), ("nan", Health.INVALID)],
+)
+def test_a_frozen_or_silent_preview_is_stale_and_a_preview_not_available_invalid(
+    name: str, fault: str, health: Health, tmp_path: Path
+) -> None:
+    with _opened(PREVIEW_RIGS[name](tmp_path, fault)) as r:
+        r.step(8)  # before the fault's start at 0.1 s: fresh values
+        s = r.source().read()
+        assert s.preview is not None and s.preview.health == Health.OK
+        r.step(12)  # past the fault's start and a freshness timeout
+        s = r.source().read()
+        assert s.preview is not None and s.preview.health == health
+        assert s.healthy  # the control channels never pay for it
+        if health == Health.INVALID:
+            assert math.isnan(s.preview.floor_vel_mps)

@@ -16,6 +16,7 @@ import os
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -431,3 +432,59 @@ def test_the_rheostat_on_can_takes_no_command_from_two_commanders():
         b.close()
         _stop(plant, thread)
         plant.close()
+
+
+@pytest.mark.parametrize("mode", ["freeze", "dropout"])
+def test_the_seats_preview_goes_out_on_can_and_its_faults_reach_the_daemon_as_stale(
+    mode: str, tmp_path: Path
+) -> None:
+    """With a preview on the simulated seat and on the CAN section, the plant sends PREVIEW
+    every period: the daemon's CAN backend reads the floor ahead with the seat's lead, OK; a
+    frozen or dropped-out preview sensor reaches it as a STALE preview while every control
+    channel stays healthy, and the preview is OK again after the fault."""
+    from hal.can.params import PREVIEW_SIGNAL, CanSignalsParams
+    from hal.sim.params import ChannelFaultParams, FaultsParams, PreviewParams
+
+    fault = ChannelFaultParams(mode=mode, start_s=0.4, duration_s=0.4, dropout_rate=1.0)
+    sim = SimSeatParams(
+        seed=6,
+        preview=PreviewParams(enabled=True, lead_s=0.15),
+        faults=FaultsParams(preview=fault),
+    )
+    can = dataclasses.replace(_can(), signals=CanSignalsParams(preview=PREVIEW_SIGNAL))
+    ctx = BuildContext(clock=WallClock(spin_s=0.0), period_s=0.01)
+    sensors = create("sensors", "can", can, ctx)
+    sensors.open()  # first (cantools, the DBC): see the fault test above
+    params = PlantParams(wait_for_command=False, realtime_priority=FIFO)
+    plant = BenchPlant(sim, can, None, params)
+    seen: list[tuple[float, Any]] = []
+    try:
+        plant.open()
+        thread, summary = _run_in_thread(plant)
+        deadline = time.monotonic() + HANG_S
+        while time.monotonic() < deadline and not any(
+            t > 0.95 and s.preview.health == Health.OK for t, s in seen
+        ):
+            s = sensors.read()
+            with plant._lock:
+                plant_t = plant.seat.plant_time_s
+            seen.append((plant_t, s))
+            time.sleep(0.004)
+        _stop(plant, thread)
+        d = sensors.diagnostics()
+    finally:
+        plant.close()
+        sensors.close()
+    before = [s.preview for t, s in seen if 0.15 < t < 0.35]
+    during = [s.preview.health for t, s in seen if 0.48 < t < 0.78]
+    after = [s.preview.health for t, s in seen if t > 0.95]
+    ok = [p for p in before if p.health == Health.OK]
+    assert ok and Health.OK in after, [(round(t, 3), s.preview) for t, s in seen]
+    assert all(abs(p.floor_vel_mps) < 2.0 and p.lead_s == pytest.approx(0.15) for p in ok)
+    assert during and Health.OK not in during, sorted(set(during))
+    assert Health.STALE in during
+    # the control channels carry on through the preview's fault
+    assert any(s.healthy for t, s in seen if 0.48 < t < 0.78)
+    assert d["PREVIEW.received"] > 0 and d["PREVIEW.conflicts"] == 0
+    key = "can_frames_frozen" if mode == "freeze" else "can_frames_silent"
+    assert summary[key] > 0
