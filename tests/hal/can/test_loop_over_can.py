@@ -8,21 +8,22 @@ import math
 
 import can
 
-from hal.base import Health, VirtualClock
+from hal.base import Health, Preview, VirtualClock
 from hal.can.backend import create
 from hal.can.node import SeatCanNode
 from hal.registry import BuildContext
 from regenctl.runtime import app
 from regenctl.runtime.config import Config
 from regenctl.runtime.control.mapping import Branch
+from regenctl.runtime.telemetry.schema import FAULT_AUX
 
-from .conftest import make_params
+from .conftest import make_params, make_preview_params
 from .test_bus_errors import RecordingLog
 
 PERIOD = 0.01
 
 
-def _publish(node: SeatCanNode, state: dict) -> None:
+def _publish(node: SeatCanNode, state: dict, **extra: object) -> None:
     """The seat of these tests: a 1.5 Hz sine, an ideal rheostat at the last command."""
     t = state["k"] * PERIOD
     w = 2 * math.pi * 1.5
@@ -33,6 +34,7 @@ def _publish(node: SeatCanNode, state: dict) -> None:
         current_a=0.1 + 0.05 * math.cos(w * t),
         voltage_v=2.0 + math.cos(w * t),
         rheostat_angle_deg=state["angle"],
+        **extra,  # type: ignore[arg-type]
     )
 
 
@@ -184,3 +186,68 @@ def test_loop_rides_out_a_bus_failure_and_recovers_without_restart() -> None:
     assert result.faults.get("write_error", 0) >= 1 or any(
         kw.get("fault") == "write_error" for _, e, kw in log.events
     ), result.faults
+
+
+def test_a_preview_gone_stale_mid_run_is_an_aux_fault_never_a_fail_safe_and_recovers() -> None:
+    """The preview sender falls silent for half a second: the loop counts an ``aux_channel``
+    fault (the preview's bit) in those cycles and logs it once, never fails safe for it, keeps
+    its rate, and the fault clears when the PREVIEW frames come back."""
+    cfg = Config()
+    params = make_preview_params()
+    clock = VirtualClock(0.0)
+    log = RecordingLog()
+    ctx = BuildContext(clock=clock, period_s=PERIOD, log=log)
+    sensors = create("sensors", params, ctx)
+    drive = create("rheostat", params, ctx)
+    node = SeatCanNode(params)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    state = {"angle": 100.0, "k": 0}
+    snaps = []
+    previews = []
+
+    def publish() -> None:
+        k = state["k"]
+        silent = ("preview",) if 150 <= k < 200 else ()
+        t = k * PERIOD
+        _publish(node, state, preview=Preview(0.2 * math.cos(9.4 * (t + 0.1)), 0.1), silent=silent)
+
+    def after_cycle(snap) -> None:
+        snaps.append(snap)
+        previews.append(sensors.session.receiver.sample(clock.now()).preview)
+        cmd = node.poll_command()
+        if cmd is not None:
+            state["angle"] = cmd
+        state["k"] += 1
+        publish()
+
+    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
+    loop.after_cycle = after_cycle
+    node.open()
+    sensors.open()
+    drive.open()
+    try:
+        publish()  # the E2E reference of each frame ...
+        sensors.read()
+        clock.advance(PERIOD)
+        publish()  # ... and its confirmation: the first cycle is healthy
+        result = loop.run(4.0)
+    finally:
+        drive.close()
+        sensors.close()
+        node.close()
+    assert result.cycles == 400 and result.missed_deadlines == 0
+    assert result.fail_safe_cycles == 0  # the preview is no control channel
+    assert not any(s.branch == Branch.FAIL_SAFE for s in snaps)
+    assert all(not any(s.health) for s in snaps)  # the control channels never paid for it
+    stale = snaps[155:199]
+    assert all("aux_channel" in s.active_faults and s.fault == FAULT_AUX for s in stale)
+    assert all(p is not None and p.health == Health.STALE for p in previews[155:199])
+    assert not any(s.active_faults for s in snaps[5:148] + snaps[205:])
+    assert all(p.health == Health.OK for p in previews[205:])
+    assert 45 <= result.faults["aux_channel"] <= 55
+    events = [(e, kw) for _, e, kw in log.events if e.startswith("fault")]
+    assert [(e, kw["fault"]) for e, kw in events] == [
+        ("fault", "aux_channel"),
+        ("fault_cleared", "aux_channel"),
+    ]
+    assert events[0][1]["channels"] == ["preview"]
