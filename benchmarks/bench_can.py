@@ -4,7 +4,8 @@ Prints figures, asserts nothing (speed goals live here, not in the unit tests).
 
 1. ``codec``: FrameCodec.encode / decode per frame (cantools + alive counter + CRC-8 J1850).
 2. ``read``: CanSensorSource.read() with one set of four sensor frames waiting on a python-can
-   ``virtual`` bus (drain + checks + Sample), and CanRheostatDrive.command_angle(); then the
+   ``virtual`` bus (drain + checks + Sample), and CanRheostatDrive.command_angle(), without and
+   with the preview channel (five frames, ``Sample.preview``); then the
    same read over ``udp_multicast`` (the bench's interface: a select and a recvmsg per frame,
    msgpack, the kernel's time stamps), the four frames sent by another process's node and all
    arrived before the read: the daemon's "drain the period's frames" on the bench.
@@ -38,11 +39,11 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hal.base import VirtualClock, WallClock  # noqa: E402
+from hal.base import Preview, VirtualClock, WallClock  # noqa: E402
 from hal.can.backend import create  # noqa: E402
 from hal.can.codec import FrameCodec  # noqa: E402
 from hal.can.node import SeatCanNode  # noqa: E402
-from hal.can.params import CanParams  # noqa: E402
+from hal.can.params import PREVIEW_SIGNAL, CanParams, CanSignalsParams  # noqa: E402
 from hal.registry import BuildContext  # noqa: E402
 
 DBC = str(ROOT / "config" / "seat.dbc")
@@ -90,9 +91,19 @@ def bench_codec(n: int) -> None:
     _line("decode IMU_ACCEL (DLC, CRC, E2E, signals)", dec)
 
 
-def bench_read(n: int) -> None:
-    print("backend on python-can virtual (per cycle):")
-    params = CanParams(interface="virtual", channel=f"bench-{os.getpid()}", bitrate=0, dbc=DBC)
+def bench_read(n: int, preview: bool = False) -> None:
+    """``preview``: the preview channel on, the PREVIEW frame sent and read with the others."""
+    what = " with the preview channel (PREVIEW sent too)" if preview else ""
+    print(f"backend on python-can virtual{what} (per cycle):")
+    signals = CanSignalsParams(preview=PREVIEW_SIGNAL if preview else "")
+    params = CanParams(
+        interface="virtual",
+        channel=f"bench-{os.getpid()}-{int(preview)}",
+        bitrate=0,
+        dbc=DBC,
+        signals=signals,
+    )
+    pv = Preview(0.1, 0.1) if preview else None
     clock = VirtualClock()
     ctx = BuildContext(clock=clock)
     sensors = create("sensors", params, ctx)
@@ -104,14 +115,14 @@ def bench_read(n: int) -> None:
     reads, cmds, empty = [], [], []
     perf = time.perf_counter
     for _ in range(2):  # the E2E reference of each frame, then its confirmation
-        node.publish(**VALUES)
+        node.publish(**VALUES, preview=pv)
         clock.advance(0.01)
         sensors.read()
     gc.collect()
     gc.freeze()  # as ControlLoop.run does: start-up objects are never scanned again
     try:
         for _ in range(n):
-            node.publish(**VALUES)
+            node.publish(**VALUES, preview=pv)
             clock.advance(0.01)
             t0 = perf()
             s = sensors.read()
@@ -121,7 +132,7 @@ def bench_read(n: int) -> None:
             sensors.read()
             t3 = perf()
             node.poll_command()
-            if not s.healthy:
+            if not s.healthy or (preview and s.preview.health):
                 raise SystemExit(f"unhealthy sample in the benchmark: {s}")
             reads.append(t1 - t0)
             cmds.append(t2 - t1)
@@ -130,7 +141,7 @@ def bench_read(n: int) -> None:
         drive.close()
         sensors.close()
         node.close()
-    _line("read(), 4 sensor frames waiting", reads)
+    _line(f"read(), 4 sensor frames{' + PREVIEW' if preview else ''} waiting", reads)
     _line("read(), nothing waiting", empty)
     _line("command_angle()", cmds)
 
@@ -300,6 +311,7 @@ def main() -> None:
     print(f"bench_can: python {sys.version.split()[0]}, pid {os.getpid()}")
     bench_codec(args.cycles * 5)
     bench_read(args.cycles)
+    bench_read(args.cycles, preview=True)
     bench_read_udp(args.cycles)
     bench_round_trip(args.cycles)
 
