@@ -135,11 +135,18 @@ def test_python_can_logger_records_the_bus_and_cantools_decodes_it(tmp_path) -> 
     pid = os.getpid()
     group, port = f"239.74.163.{150 + pid % 50}", 46000 + pid % 1000
     log_file = tmp_path / "bench.log"
+    # ``python -m can.logger``, with Python's Ctrl-C handler whatever this process inherited: a
+    # shell's background job (``cmd &``) ignores SIGINT, its children inherit that, and a Python
+    # started with SIGINT ignored installs no KeyboardInterrupt: can.logger would never stop
+    run_logger = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "sys.argv[0] = 'can.logger'; runpy.run_module('can.logger', run_name='__main__')"
+    )
     logger = subprocess.Popen(
         [
             sys.executable,
-            "-m",
-            "can.logger",
+            "-c",
+            run_logger,
             "-i",
             "udp_multicast",
             "-c",

@@ -90,9 +90,20 @@ def test_commands_reach_the_device_and_replies_become_feedback(device, drive_on)
     assert drive_on.at_target(99.99)
 
 
+def _read_status_retrying(drive, tries: int = 50):
+    """READ until one exchange succeeds (a VM stall may time out one: its 2 attempts of 3 ms
+    failed once in 10 runs of the process tests beside two busy loops at load 8)."""
+    for _ in range(tries):
+        try:
+            return drive.read_status(timeout_s=1.0)
+        except HalTimeout:
+            time.sleep(0.01)
+    raise AssertionError(f"no successful READ in {tries} tries: {drive.diagnostics()}")
+
+
 def test_read_status_does_not_move_the_rheostat(device, drive_on):
     device.motor.angle_deg = 33.0
-    reply = drive_on.read_status(timeout_s=1.0)
+    reply = _read_status_retrying(drive_on)
     assert reply.cmd == Command.READ and reply.angle_deg == pytest.approx(33.0)
     assert device.motor.targets == []
 
