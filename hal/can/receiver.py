@@ -23,7 +23,8 @@ and preview time, :class:`hal.base.Preview`) follows the same rules with its own
 (``hal.can.timeouts.preview``), apart from the channels: its frame is never one of the
 :attr:`ChannelReceiver.expected_frames` (a frame-driven cycle does not wait for it) and its
 faults never touch ``Sample.health``. A preview time that is SNA or outside its DBC range makes
-the preview INVALID. ``Sample.preview`` is None without a preview channel (the default).
+the preview INVALID; the lead given is the frame's preview time less the frame's age.
+``Sample.preview`` is None without a preview channel (the default).
 
 Used by the live backend (frames drained from the bus) and by the trace replay (frames read from
 a file), so both judge frames the same way.
@@ -226,16 +227,27 @@ class ChannelReceiver:
     def _preview_at(self, now: float) -> Preview:
         """The preview at ``now``: STALE (timeout, E2E INIT) or INVALID (E2E INVALID, SNA) as a
         channel; OUT_OF_RANGE for a floor velocity outside the DBC range; INVALID for a preview
-        time that is SNA or outside its DBC range (a preview of an unknown time is unusable)."""
+        time that is SNA or outside its DBC range (a preview of an unknown time is unusable).
+
+        The lead is the frame's preview time less the frame's age at ``now`` (taken at ``t``,
+        it told the floor at ``t + PreviewLead``, which is ``now + lead``): a frame not renewed
+        this period (one lost, within the timeout) still gives the floor at the time it meant,
+        not a period later. A frame whose preview time has passed is STALE."""
         hv = self.health(_PV, now)
         hl = self.health(_PL, now)
+        lead = self._value[_PL]
         if hv is _STALE or hl is _STALE:
             h = _STALE
         elif hl is not _OK:
             h = _INVALID
         else:
             h = hv
-        return Preview(self._value[_PV], self._value[_PL], h)
+            age = now - self._t[_PL]
+            if age > 0.0:
+                lead -= age
+                if lead < 0.0:
+                    h = _STALE
+        return Preview(self._value[_PV], lead, h)
 
     def angle(self, now: float) -> tuple[float, Health]:
         """The measured rheostat angle, deg, and its health (for ``RheostatDrive.feedback``)."""

@@ -266,3 +266,23 @@ def test_a_receive_filter_without_the_preview_frame_is_an_error() -> None:
         create("sensors", p, BuildContext(clock=VirtualClock(), period_s=PERIOD))
     p = make_preview_params(receive_ids=(0x110, 0x120, 0x130, 0x140, 0x150))
     create("sensors", p, BuildContext(clock=VirtualClock(), period_s=PERIOD))  # builds
+
+
+def test_a_preview_not_renewed_this_period_tells_the_floor_at_the_time_it_meant(
+    rig: Rig,
+) -> None:
+    s = rig.step()
+    assert s.preview.lead_s == pytest.approx(LEAD, abs=5e-4)
+    at = s.t_s + s.preview.lead_s  # the time its floor velocity is for
+    later = rig.step(preview=None)  # the sender's next frame is lost: within the timeout
+    assert later.preview.health == Health.OK
+    assert later.preview.floor_vel_mps == s.preview.floor_vel_mps
+    assert later.t_s + later.preview.lead_s == pytest.approx(at, abs=1e-9)  # not a period on
+    assert later.preview.lead_s == pytest.approx(LEAD - PERIOD, abs=5e-4)
+
+
+def test_a_frame_whose_preview_time_has_passed_is_stale(rig: Rig) -> None:
+    rig.step(preview=Preview(0.3, 0.015))
+    assert rig.step(preview=None).preview.health == Health.OK  # 5 ms ahead still
+    s = rig.step(preview=None)  # 20 ms after a frame for 15 ms ahead: in the past
+    assert s.preview.health == Health.STALE and s.healthy

@@ -480,7 +480,8 @@ def test_the_seats_preview_goes_out_on_can_and_its_faults_reach_the_daemon_as_st
     after = [s.preview.health for t, s in seen if t > 0.95]
     ok = [p for p in before if p.health == Health.OK]
     assert ok and Health.OK in after, [(round(t, 3), s.preview) for t, s in seen]
-    assert all(abs(p.floor_vel_mps) < 2.0 and p.lead_s == pytest.approx(0.15) for p in ok)
+    # the seat's lead, less the frame's age when read (within the 30 ms freshness timeout)
+    assert all(abs(p.floor_vel_mps) < 2.0 and 0.119 < p.lead_s <= 0.1505 for p in ok)
     assert during and Health.OK not in during, sorted(set(during))
     assert Health.STALE in during
     # the control channels carry on through the preview's fault
