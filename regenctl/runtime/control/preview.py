@@ -12,12 +12,11 @@ counts:
    F(R, h, h') of Eq. 24) with the previewed floor velocity of each period, not a held one.
 2. **At their end, in the value**: the LQ value of a state x with a known floor velocity w_i
    in the periods i = 0, 1, ... after it is x'Px + 2 x's (+ terms without x), with
-   s = sum_i (A_cl')^i P G_w w_i (the closed-loop transition A_cl = Phi - Gamma K, G_w the
-   floor velocity's column: the linear term of the discrete LQ value with a known disturbance,
-   as in optimal preview control). So the preview beyond the planned periods, up to
-   ``preview`` seconds, still weighs each trajectory's end state; it is what moves the choice
-   (planning over more periods with a hold-the-target trajectory family only makes it worse,
-   with or without preview: docs/preview.md).
+   s = sum_i (A_cl')^(i+1) P G_w w_i (the closed-loop transition A_cl = Phi - Gamma K, G_w
+   the floor velocity's column): the linear term of the discrete LQ value with a known
+   disturbance, from the recursion s_i = A_cl' (P G_w w_i + s_(i+1)), as in optimal preview
+   control (a test checks it against the exact cost-to-go). So the preview beyond the planned
+   periods, up to ``preview`` seconds, still weighs each trajectory's end state.
 
 The planned periods are short (about 70 ms): the family "move at full rate towards a target and
 hold it" describes what the rheostat will do only over a few periods, and the value's preview
@@ -298,9 +297,9 @@ class PreviewPlanLaw(PlannedLQLaw):
         acl_t = (d.phi - np.outer(gam, k)).T
         rows = np.empty((n_pv, len(gam)))
         v = p @ d.gam_w
-        for i in range(n_pv):  # s = sum_i (A_cl')^i P G_w w_i, row i of the sum
-            rows[i] = v
+        for i in range(n_pv):  # s = sum_i (A_cl')^(i+1) P G_w w_i, row i of the sum
             v = acl_t @ v
+            rows[i] = v
         object.__setattr__(self, "_sv", np.ascontiguousarray(rows.T))
         object.__setattr__(self, "_floor", FloorAhead(self.period_s))
         object.__setattr__(self, "_two", self._switching(len(self._targets), self._ahead))

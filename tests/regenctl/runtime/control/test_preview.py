@@ -267,3 +267,36 @@ def test_the_switching_trajectories_follow_the_rheostat() -> None:
     assert np.all(np.abs(steps) <= 7.5 + 1e-9)
     assert np.all((r >= 0.0) & (r <= 50.0))
     assert len({tuple(row) for row in np.round(r, 9)}) > 80  # mostly different plans
+
+
+def test_the_values_preview_term_is_the_lq_value_with_a_known_floor() -> None:
+    """s of x'Px + 2 x's is the linear term of the exact cost-to-go with the floor w_0..w_M-1
+    known (the optimal unconstrained inputs over M periods, then the LQ value x_M'P x_M)."""
+    law = PreviewPlanLaw(PreviewLawParams(preview_s=0.2))
+    d = law.design
+    a, b, g, q, nd, r, p = d.phi, d.gam, d.gam_w, d.qd, d.nd, d.rd, d.p
+    n, m = len(b), 20
+    w = np.random.default_rng(1).normal(0.0, 0.1, m)
+
+    def value(x0: np.ndarray) -> float:
+        xs, su = [x0], [np.zeros((n, m))]  # x_k = xs[k] + su[k] @ u
+        for k in range(m):
+            nxt = a @ su[-1]
+            nxt[:, k] += b
+            xs.append(a @ xs[-1] + g * w[k])
+            su.append(nxt)
+        h, f, c = np.zeros((m, m)), np.zeros(m), 0.0
+        for k in range(m + 1):
+            wq = p if k == m else q
+            h += su[k].T @ wq @ su[k]
+            f += su[k].T @ wq @ xs[k]
+            c += xs[k] @ wq @ xs[k]
+            if k < m:
+                e = np.eye(m)[k]
+                h += np.outer(su[k].T @ nd, e) + np.outer(e, su[k].T @ nd) + r * np.outer(e, e)
+                f += e * (nd @ xs[k])
+        return c - f @ np.linalg.solve(h, f)
+
+    eye = np.eye(n)
+    s_true = np.array([(value(eye[i]) - value(-eye[i])) / 4.0 for i in range(n)])
+    np.testing.assert_allclose(law._sv[:, :m] @ w, s_true, rtol=1e-6, atol=1e-9 * abs(s_true).max())
