@@ -35,13 +35,16 @@ varying, ``regenctl.runtime.control.estimator``). The previewed floor velocities
 that estimate's difference from the preview of now (low-passed over ``OFFSET_TAU_S``), so the
 relative velocity the planner starts from is the estimator's h'.
 
-**Falling back.** Where the preview does not reach (no preview channel, or stale: no healthy
-value received for as long as the lead), the law is the ``plan`` law with its own ``horizon``
-and ``tau`` (the same design: q, rho, friction), cycle for cycle the same command. A preview
-that went stale a moment ago still covers the next lead seconds with the values received before
-(the floor ahead does not change because the sensor stopped), and the planner uses what is left
-of it: the fallback is gradual. A fault of the channel is counted by the loop like any other
-channel's (``aux_channel``, the ``health`` column's preview bit).
+**Falling back.** Where the preview does not cover the planned periods (``ahead``, 80 ms by
+default: no preview channel, a lead shorter than that, or stale: no healthy value received for
+the last lead - ahead seconds), the law is the ``plan`` law with its own ``horizon`` and ``tau``
+(the same design: q, rho, friction), cycle for cycle the same command. A preview shorter than
+the planned periods is not used: planning over 8 periods with a 5-period preview held after it
+measured worse than the plan law without preview (docs/preview.md). A preview that went stale
+a moment ago still covers the next lead seconds with the values received before (the floor
+ahead does not change because the sensor stopped), and the planner uses them while they cover
+the planned periods. A fault of the channel is counted by the loop like any other channel's
+(``aux_channel``, the ``health`` column's preview bit).
 """
 
 from __future__ import annotations
@@ -337,33 +340,16 @@ class PreviewPlanLaw(PlannedLQLaw):
     ) -> float:
         """The resistance to command this cycle, Ohm (the plan law's where no preview is known),
         then one Wk filter step."""
-        got = self._floor.ahead(self._now, self._n_pv, self._pv_params.smooth)
+        got = self.floor_ahead(x2_mps - h_dot_mps)
         if got is None:
             return super().resistance(x1_m, x2_mps, h_dot_mps, re_now_ohm, step_ohm)
-        wv_all, v_now, known = got
-        w = x2_mps - h_dot_mps  # the estimator's floor velocity now
-        off = self._off
-        if v_now == v_now:  # the preview reaches back to now: the estimator's offset from it
-            e = w - v_now
-            o = off[0]
-            off[0] = e if o != o else o + self._off_gain * (e - o)
-        if off[0] == off[0]:
-            wv_all = wv_all + off[0]
+        wv_all, known = got
         m = self.model
         if re_now_ohm is None:
             re_now_ohm = min(max(self._comfort_re(x1_m, x2_mps, h_dot_mps), m.r_min), m.r_max)
         n_h = self._ahead
-        if known >= n_h:
-            wv = wv_all[:n_h]
-            s_end = self._sv[:, : known - n_h] @ wv_all[n_h:] if known > n_h else None
-        else:  # the preview ends inside the planned periods: held (decaying) after it
-            tau = self.params.floor_tau_s
-            wv = np.empty(n_h)
-            wv[:known] = wv_all
-            rest = np.arange(1, n_h - known + 1)
-            last = wv_all[-1]
-            wv[known:] = last * np.exp(-rest * self.period_s / tau) if tau > 0.0 else last
-            s_end = None
+        wv = wv_all[:n_h]
+        s_end = self._sv[:, : known - n_h] @ wv_all[n_h:] if known > n_h else None
         r0 = min(max(re_now_ohm, self._r_lo), self._r_hi)
         rtraj = self._trajectories_ahead(r0, step_ohm, n_h)
         f = np.asarray(self._f)
@@ -371,6 +357,27 @@ class PreviewPlanLaw(PlannedLQLaw):
         best = float(rtraj[int(np.argmin(cost)), 0])
         self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
         return best
+
+    def floor_ahead(self, w_now_mps: float) -> tuple[np.ndarray, int] | None:
+        """The floor velocity the law plans with, m/s, one a period from now (the preview's,
+        smoothed, shifted by the estimator's offset from it), and how many periods it covers;
+        None where it does not cover the planned periods (``ahead``): the law is then the plan
+        law. ``w_now_mps`` is the estimator's floor velocity now (zs' - h'); its offset from
+        the preview of now is low-passed here (call once a cycle)."""
+        got = self._floor.ahead(self._now, self._n_pv, self._pv_params.smooth)
+        if got is None:
+            return None
+        wv_all, v_now, known = got
+        off = self._off
+        if v_now == v_now:  # the preview reaches back to now: the estimator's offset from it
+            e = w_now_mps - v_now
+            o = off[0]
+            off[0] = e if o != o else o + self._off_gain * (e - o)
+        if known < self._ahead:
+            return None
+        if off[0] == off[0]:
+            wv_all = wv_all + off[0]
+        return wv_all, known
 
     def _switching(self, n_first: int, n: int) -> tuple[np.ndarray, ...] | None:
         """The index arrays of the switching trajectories over ``n`` periods: for each switch

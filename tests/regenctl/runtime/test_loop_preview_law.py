@@ -47,7 +47,8 @@ class Shadowed(PreviewPlanLaw):
         object.__setattr__(self, "calls", [])
 
     def resistance(self, x1_m, x2_mps, h_dot_mps, re_now_ohm, step_ohm):  # type: ignore[override]
-        fell_back = self._floor.ahead(self._now, self._n_pv, self._pv_params.smooth) is None
+        got = self._floor.ahead(self._now, self._n_pv, self._pv_params.smooth)
+        fell_back = got is None or got[2] < self._ahead  # covers fewer than the planned periods
         a = super().resistance(x1_m, x2_mps, h_dot_mps, re_now_ohm, step_ohm)
         b = self.shadow.resistance(x1_m, x2_mps, h_dot_mps, re_now_ohm, step_ohm)
         self.calls.append((self._now, a, b, fell_back))

@@ -190,6 +190,18 @@ def test_a_preview_changes_the_plan_and_after_a_lead_of_staleness_it_is_plan_aga
     assert same_after == 400 - 221
 
 
+@pytest.mark.parametrize("lead", [0.03, 0.07])
+def test_a_preview_shorter_than_the_planned_periods_is_not_used(lead: float) -> None:
+    law = PreviewPlanLaw(PreviewLawParams(ahead_periods=8))
+    plan = the_plan_of(law)
+    rng = np.random.default_rng(9)
+    for k in range(100):
+        law.observe(sample(k * T, Preview(floor(k * T + lead), lead)))
+        x1, x2, hd = rng.normal(0, 0.02), rng.normal(0, 0.2), rng.normal(0, 0.2)
+        r0 = float(rng.uniform(0, 50))
+        assert law.resistance(x1, x2, hd, r0, 7.5) == plan.resistance(x1, x2, hd, r0, 7.5)
+
+
 def test_reset_forgets_the_floor_ahead() -> None:
     law = PreviewPlanLaw()
     plan = the_plan_of(law)
