@@ -38,6 +38,24 @@ def _publish(node: SeatCanNode, state: dict, **extra: object) -> None:
     )
 
 
+def _run_confirmed(loop, node, sensors, drive, clock, publish, seconds: float = 4.0):
+    """Open the seat node and the daemon's CAN side, publish each frame's E2E reference and its
+    confirmation a period later (so the first cycle is healthy), run the loop, close all."""
+    node.open()
+    sensors.open()
+    drive.open()
+    try:
+        publish()  # the E2E reference of each frame ...
+        sensors.read()
+        clock.advance(PERIOD)
+        publish()  # ... and its confirmation: the first cycle is healthy
+        return loop.run(seconds)
+    finally:
+        drive.close()
+        sensors.close()
+        node.close()
+
+
 def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
     cfg = Config()
     params = make_params()
@@ -68,19 +86,7 @@ def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
 
     loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
     loop.after_cycle = after_cycle
-    node.open()
-    sensors.open()
-    drive.open()
-    try:
-        publish()  # the E2E reference of each frame ...
-        sensors.read()
-        clock.advance(PERIOD)
-        publish()  # ... and its confirmation: the first cycle is healthy
-        result = loop.run(4.0)
-    finally:
-        drive.close()
-        sensors.close()
-        node.close()
+    result = _run_confirmed(loop, node, sensors, drive, clock, publish)
     assert result.cycles == 400 and result.missed_deadlines == 0
     fault = [s for s in snaps[150:175] if s.branch == Branch.FAIL_SAFE]
     assert len(fault) >= 15
@@ -222,19 +228,7 @@ def test_a_preview_gone_stale_mid_run_is_an_aux_fault_never_a_fail_safe_and_reco
 
     loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
     loop.after_cycle = after_cycle
-    node.open()
-    sensors.open()
-    drive.open()
-    try:
-        publish()  # the E2E reference of each frame ...
-        sensors.read()
-        clock.advance(PERIOD)
-        publish()  # ... and its confirmation: the first cycle is healthy
-        result = loop.run(4.0)
-    finally:
-        drive.close()
-        sensors.close()
-        node.close()
+    result = _run_confirmed(loop, node, sensors, drive, clock, publish)
     assert result.cycles == 400 and result.missed_deadlines == 0
     assert result.fail_safe_cycles == 0  # the preview is no control channel
     assert not any(s.branch == Branch.FAIL_SAFE for s in snaps)
