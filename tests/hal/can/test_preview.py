@@ -20,16 +20,8 @@ from hal.can.params import PREVIEW_SIGNAL, CanParams, CanSignalsParams
 from hal.registry import BuildContext
 
 from .conftest import DBC, make_params, make_preview_params
+from .test_backend import PERIOD, VALUES
 
-PERIOD = 0.01
-VALUES = dict(
-    deflection_m=-0.0151,
-    seat_acc_mps2=0.75,
-    base_acc_mps2=-2.5,
-    current_a=0.42,
-    voltage_v=12.5,
-    rheostat_angle_deg=37.2,
-)
 LEAD = 0.12
 
 
