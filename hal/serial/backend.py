@@ -2,9 +2,13 @@
 
 Timing contract. :meth:`SerialRheostatDrive.command_angle` sends a SET_ANGLE request and waits
 for the reply with the same sequence number at most ``reply_timeout_s``; after a timeout it sends
-a fresh request (new seq), at most ``retries`` times and only while a whole attempt still fits
-inside ``cycle_budget_s`` counted from the call. It therefore returns within ``cycle_budget_s``
-(plus one ``select`` wake-up) whatever the line does, and never sleeps.
+a fresh request (new seq), at most ``retries`` times, while the rest of ``cycle_budget_s``
+(counted from the call) still holds one exchange on the line plus a 0.1 ms margin
+(:func:`hal.serial.params.min_attempt_s`, 1.84 ms at 115200 baud). Each attempt waits until
+``reply_timeout_s`` after its start or the end of the budget, whichever is first, so the call
+returns within ``cycle_budget_s`` (plus one ``select`` wake-up) whatever the line does, and never
+sleeps. A late reply to an earlier attempt that arrives during a later one carries the old seq:
+it is counted as stale and discarded.
 
 Failures, decided here:
 
@@ -39,7 +43,7 @@ from typing import Any
 import serial
 
 from hal.base import HalInitError, HalIOError, HalTimeout, Health, RheostatDrive
-from hal.serial.params import SerialParams
+from hal.serial.params import SerialParams, min_attempt_s
 from hal.serial.protocol import (
     FAULT_BITS,
     REPLY_LEN,
@@ -354,10 +358,11 @@ class SerialRheostatDrive(RheostatDrive):
                 f"{self.params.reconnect_interval_s:g} s ({self._last_error})"
             )
         p = self.params
+        least = min_attempt_s(p.baudrate)  # a further attempt needs this much of the budget
         attempts = 0
         while True:
             now = self._now()
-            if attempts and (attempts > p.retries or now + p.reply_timeout_s > deadline):
+            if attempts and (attempts > p.retries or deadline - now < least):
                 break
             if attempts:
                 self.retries += 1
@@ -375,7 +380,7 @@ class SerialRheostatDrive(RheostatDrive):
         self._last_error = f"no valid reply in {attempts} attempt(s)"
         raise HalTimeout(
             f"serial rheostat {p.url!r}: no valid reply to {Command(cmd).name} in "
-            f"{attempts} attempt(s) of {p.reply_timeout_s * 1e3:g} ms"
+            f"{attempts} attempt(s) of at most {p.reply_timeout_s * 1e3:g} ms"
         )
 
     def _attempt(self, cmd: int, angle_deg: float, until: float) -> Reply | None:

@@ -17,9 +17,24 @@ EXCHANGE_BYTES = 8 + 12
 BITS_PER_BYTE = 10
 
 
+#: What a further attempt needs beyond the line time, s: the host's own part of an exchange
+#: (encode and write the request, wake on the reply, read and check it). A pty round trip on this
+#: VM takes 58 us at p50 and 119 us at p99 (platform-facts.md), a USB serial adapter adds its
+#: 125 us-1 ms polling, and the device's turnaround comes on top; the bench's shortest command
+#: took the line time + 0.35 ms. An attempt left less than the line time + this has practically
+#: no chance; a larger margin would start skipping attempts a fast device answers in time.
+ATTEMPT_MARGIN_S = 100e-6
+
+
 def line_time_s(baudrate: int, n_bytes: int = EXCHANGE_BYTES) -> float:
     """Time ``n_bytes`` take on an 8N1 line at ``baudrate``, s."""
     return n_bytes * BITS_PER_BYTE / baudrate
+
+
+def min_attempt_s(baudrate: int) -> float:
+    """The least budget left in which a further attempt is started, s: one exchange on the line
+    at ``baudrate`` plus :data:`ATTEMPT_MARGIN_S` (1.84 ms at 115200 baud)."""
+    return line_time_s(baudrate) + ATTEMPT_MARGIN_S
 
 
 @dataclass(frozen=True)
@@ -28,9 +43,14 @@ class SerialParams:
 
     One :meth:`~hal.serial.backend.SerialRheostatDrive.command_angle` sends a SET_ANGLE request
     and waits at most ``reply_timeout_s`` for its reply; after a timeout it tries again, at most
-    ``retries`` times, but only while a whole attempt still fits in ``cycle_budget_s`` from the
-    call. It never takes longer than ``cycle_budget_s``, which must stay inside the control
-    period.
+    ``retries`` times, while the rest of ``cycle_budget_s`` (counted from the call) still holds
+    one exchange on the line plus a 0.1 ms margin (:func:`min_attempt_s`: 1.84 ms at 115200
+    baud). A further attempt waits for its reply until ``reply_timeout_s`` after it starts or
+    the end of the budget, whichever comes first, so the command never takes longer than
+    ``cycle_budget_s``, which must stay inside the control period. With the bench's 4 ms timeout
+    and 8 ms budget the retry gets the last 4 ms less the first attempt's overrun. A ``retries``
+    that could never run (less than :func:`min_attempt_s` left after one ``reply_timeout_s``)
+    is refused.
     """
 
     url: str = param(
@@ -45,7 +65,13 @@ class SerialParams:
         lo=1e-4,
         hi=0.1,
     )
-    retries: int = param(1, doc="further attempts after a timeout, within the budget", lo=0, hi=5)
+    retries: int = param(
+        1,
+        doc="further attempts after a timeout, each started while the rest of cycle_budget_s "
+        "holds one exchange on the line + 0.1 ms, and cut short at the budget's end",
+        lo=0,
+        hi=5,
+    )
     cycle_budget_s: float = param(
         0.0065,
         unit="s",
@@ -95,4 +121,14 @@ class SerialParams:
                 f"reply_timeout_s ({self.reply_timeout_s:g} s) is shorter than one exchange on "
                 f"the line at {self.baudrate} baud ({need * 1e3:.2f} ms for {EXCHANGE_BYTES} "
                 f"bytes): raise baudrate or reply_timeout_s"
+            )
+        least = min_attempt_s(self.baudrate)
+        if self.retries > 0 and self.cycle_budget_s - self.reply_timeout_s < least:
+            raise ValueError(
+                f"retries ({self.retries}) could never be used: a first attempt that times out "
+                f"after reply_timeout_s ({self.reply_timeout_s:g} s) leaves less of "
+                f"cycle_budget_s ({self.cycle_budget_s:g} s) than a further attempt needs "
+                f"({least * 1e3:.2f} ms: one exchange on the line at {self.baudrate} baud + "
+                f"{ATTEMPT_MARGIN_S * 1e3:g} ms): set retries to 0, or raise cycle_budget_s or "
+                f"lower reply_timeout_s"
             )

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from hal.serial.params import SerialParams
-from hal.serial.protocol import Status
+from hal.serial.protocol import Status, decode_request, encode_reply
 from hal.serial.server import PtyMaster, RheostatServer, open_pty_pair
 
 
@@ -67,17 +67,36 @@ def params(url: str, **kw) -> SerialParams:
 
 
 class FakeClock:
-    """Monotonic time that moves only by ``step_s`` per call (deterministic deadlines)."""
+    """Monotonic time that moves only by ``step_s`` per call (deterministic deadlines).
+
+    :meth:`stall` makes it jump once, as the VM does when it pauses. ``looks`` lists every
+    value returned.
+    """
 
     def __init__(self, step_s: float = 1e-3) -> None:
         self.t = 1000.0
         self.step_s = step_s
         self.calls = 0
+        self.looks: list[float] = []
+        self._stalls: list[tuple[float, float]] = []
+
+    def stall(self, at: float, to: float) -> None:
+        """The first call at or after ``at`` returns ``to`` instead (a pause until ``to``)."""
+        self._stalls.append((at, to))
 
     def __call__(self) -> float:
         self.calls += 1
         self.t += self.step_s
+        for stall in list(self._stalls):
+            if self.t >= stall[0]:
+                self._stalls.remove(stall)
+                self.t = max(self.t, stall[1])
+        self.looks.append(self.t)
         return self.t
+
+    def look_before(self, t: float) -> float:
+        """The value returned just before the look that returned ``t``."""
+        return self.looks[self.looks.index(t) - 1]
 
 
 class ScriptedPort:
@@ -111,3 +130,35 @@ class ScriptedPort:
 
     def close(self) -> None:
         self.closed = True
+
+
+class TimedPort(ScriptedPort):
+    """A device on a fake clock: the reply to request ``i`` can be read ``delays_s[i]`` after the
+    request was written (never for None or past the end of the list).
+
+    Reply ``i`` reports the measured angle ``100 + i``, so a test sees which reply was taken.
+    """
+
+    def __init__(self, clock: FakeClock, delays_s: list[float | None]) -> None:
+        super().__init__()
+        self.clock = clock
+        self.delays_s = list(delays_s)
+        self.t_written: list[float] = []
+        self._due: list[tuple[float, bytes]] = []
+
+    def write(self, data: bytes) -> int:
+        i = len(self.written)
+        self.written.append(bytes(data))
+        self.t_written.append(self.clock.t)
+        delay = self.delays_s[i] if i < len(self.delays_s) else None
+        if delay is not None:
+            r = decode_request(data)
+            reply = encode_reply(r.seq, r.cmd, 100.0 + i, r.angle_deg, int(Status.REACHED))
+            self._due.append((self.clock.t + delay, reply))
+        return len(data)
+
+    def read(self, n: int) -> bytes:
+        now = self.clock.t
+        self._rx += b"".join(reply for due, reply in self._due if due <= now)
+        self._due = [(due, reply) for due, reply in self._due if due > now]
+        return super().read(n)

@@ -14,13 +14,19 @@ import subprocess
 import sys
 import threading
 import time
+from types import SimpleNamespace
+from unittest import mock
 
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hal.base import HalInitError, HalIOError, HalTimeout, Health, VirtualClock
 from hal.registry import BuildContext, create
+from hal.serial import backend
 from hal.serial.backend import SerialRheostatDrive
+from hal.serial.params import min_attempt_s
 from hal.serial.protocol import (
     REPLY_LEN,
     REPLY_SOF,
@@ -34,7 +40,7 @@ from hal.serial.protocol import (
 )
 from hal.serial.server import RheostatServer, byte_time_s, open_pty_pair
 
-from .conftest import FakeClock, Motor, ScriptedPort, params, start_device
+from .conftest import FakeClock, Motor, ScriptedPort, TimedPort, params, start_device
 
 #: A hang guard, not a speed check: the budget is 6.5 ms; a blocking read would wait 1 s or more.
 HANG_GUARD_S = 1.0
@@ -258,21 +264,141 @@ def test_a_device_one_reply_behind_is_never_believed():
     assert drive.feedback()[1] == Health.MISSING
 
 
-def test_command_time_is_bounded_by_the_budget_on_a_fake_clock():
-    """A port that answers nothing: every read returns nothing, time moves 0.7 ms per look."""
-    clock = FakeClock(step_s=0.7e-3)
-    port = ScriptedPort()
-    p = params("unused://", reply_timeout_s=0.002, retries=5, cycle_budget_s=0.0065)
+#: A further attempt needs one exchange on the line at 115200 baud (1.74 ms) + 0.1 ms.
+LEAST_S = min_attempt_s(115200)
+
+
+@pytest.mark.parametrize(
+    ("retries", "budget_s", "attempts"),
+    [
+        # attempt k (from 0) starts about k * 3.03 ms into the budget, while >= 1.84 ms remain
+        (5, 0.0075, 2),  # 1.44 ms left at 6.06 ms: no third
+        (5, 0.0080, 3),  # 1.94 ms left at 6.06 ms: a third, cut short at the budget's end
+        (5, 0.0110, 4),  # 1.91 ms left at 9.09 ms: a fourth
+        (2, 0.0110, 3),  # room for a fourth, but retries 2
+    ],
+)
+def test_command_time_is_bounded_by_the_budget_on_a_fake_clock(retries, budget_s, attempts):
+    """A port that answers nothing: every read returns nothing, time moves 10 us per look."""
+    clock = FakeClock(step_s=10e-6)
+    port = TimedPort(clock, [])
+    p = params("unused://", reply_timeout_s=0.003, retries=retries, cycle_budget_s=budget_s)
     drive = SerialRheostatDrive(p, monotonic=clock, open_port=lambda _p: port)
     drive.open()
     t0 = clock.t
-    with pytest.raises(HalTimeout):
+    with pytest.raises(HalTimeout, match=f"in {attempts} attempt"):
         drive.command_angle(1.0)
-    elapsed = clock.t - t0
-    assert elapsed <= p.cycle_budget_s + 3 * clock.step_s
-    # only attempts that fit wholly in the budget were started
-    assert 2 <= len(port.written) <= 1 + int(p.cycle_budget_s / p.reply_timeout_s)
-    assert drive.diagnostics()["retries"] == len(port.written) - 1
+    # the budget, plus the fake clock's own looks: the command's first, the last poll's
+    # overshoot of the deadline (under one step), the deadline check and the final timing look
+    assert clock.t - t0 <= p.cycle_budget_s + 4 * clock.step_s
+    assert len(port.written) == attempts
+    deadline = t0 + clock.step_s + p.cycle_budget_s  # the command's first look at the clock
+    # each further attempt was started (one look before its write) with LEAST_S still left
+    assert all(deadline - (t - clock.step_s) >= LEAST_S for t in port.t_written[1:])
+    diag = drive.diagnostics()
+    assert diag["retries"] == attempts - 1 and diag["timeouts"] == attempts
+
+
+def test_a_reply_later_than_the_timeout_is_retried_within_the_budget():
+    """The bench's setting: 4 ms timeout, 8 ms budget, 1 retry. The first reply is 0.5 ms late;
+    the retry's comes in 2 ms. The retry is made, the late first reply (the old seq) arrives
+    during it and is discarded, and the command succeeds with the retry's reply."""
+    clock = FakeClock(step_s=10e-6)
+    port = TimedPort(clock, [4.5e-3, 2.0e-3])
+    p = params("unused://", reply_timeout_s=0.004, retries=1, cycle_budget_s=0.008)
+    drive = SerialRheostatDrive(p, monotonic=clock, open_port=lambda _p: port)
+    drive.open()
+    t0 = clock.t
+    drive.command_angle(20.0)
+    assert clock.t - t0 <= p.cycle_budget_s
+    diag = drive.diagnostics()
+    assert (diag["requests"], diag["timeouts"], diag["retries"]) == (2, 1, 1)
+    assert diag["stale_replies"] == 1 and diag["replies"] == 1 and diag["commands_failed"] == 0
+    assert drive.feedback() == (pytest.approx(101.0), Health.OK)  # the second request's reply
+
+
+@pytest.mark.parametrize(
+    ("left_s", "retried"),
+    [
+        (1.70e-3, False),  # less than one exchange on the line (1.74 ms)
+        (1.80e-3, False),  # the line time, but not the 0.1 ms margin
+        (1.95e-3, True),  # enough: a retry shorter than reply_timeout_s, which succeeds
+    ],
+)
+def test_no_further_attempt_without_one_exchange_on_the_line_left(left_s, retried):
+    """The VM pauses during the first attempt until ``left_s`` of the budget remain (measured
+    at the retry decision, two looks at the clock after the pause)."""
+    clock = FakeClock(step_s=10e-6)
+    port = TimedPort(clock, [None, 1.80e-3])  # the retry's reply: line time + 60 us
+    p = params("unused://", reply_timeout_s=0.003, retries=1, cycle_budget_s=0.0065)
+    drive = SerialRheostatDrive(p, monotonic=clock, open_port=lambda _p: port)
+    drive.open()
+    t0 = clock.t
+    deadline = t0 + clock.step_s + p.cycle_budget_s
+    clock.stall(at=t0 + 1e-3, to=deadline - left_s - 2 * clock.step_s)
+    if retried:
+        drive.command_angle(30.0)
+        assert drive.feedback() == (pytest.approx(101.0), Health.OK)
+    else:
+        with pytest.raises(HalTimeout, match="in 1 attempt"):
+            drive.command_angle(30.0)
+    assert len(port.written) == 1 + retried
+    assert drive.diagnostics()["retries"] == int(retried)
+    assert clock.t - t0 <= p.cycle_budget_s + 4 * clock.step_s  # as in the test above
+
+
+_NO_WAIT = SimpleNamespace(sleep=lambda _s: None)  # the fake clock moves; no real poll sleeps
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    timeout_ms=st.floats(1.8, 6.0),
+    extra_ms=st.floats(0.001, 8.0),
+    retries=st.integers(0, 5),
+    delays_ms=st.lists(st.none() | st.floats(0.0, 12.0), max_size=6),
+    stall=st.none() | st.tuples(st.floats(0.1, 8.0), st.floats(0.0, 8.0)),
+)
+def test_retry_rule_holds_for_any_timing(timeout_ms, extra_ms, retries, delays_ms, stall):
+    """Any timeout, budget, retries, reply delays and one VM pause: the command ends within the
+    budget; every further attempt started with a whole exchange on the line (+ margin) left; it
+    gave up only out of retries or out of room; a taken reply is the newest request's."""
+    least_ms = LEAST_S * 1e3
+    budget_ms = timeout_ms + (least_ms if retries else 0.0) + extra_ms
+    clock = FakeClock(step_s=20e-6)
+    port = TimedPort(clock, [None if d is None else d * 1e-3 for d in delays_ms])
+    p = params(
+        "unused://",
+        reply_timeout_s=timeout_ms * 1e-3,
+        retries=retries,
+        cycle_budget_s=budget_ms * 1e-3,
+    )
+    drive = SerialRheostatDrive(p, monotonic=clock, open_port=lambda _p: port)
+    drive.open()
+    t0 = clock.t
+    deadline = t0 + clock.step_s + p.cycle_budget_s
+    if stall is not None:
+        clock.stall(at=t0 + stall[0] * 1e-3, to=t0 + (stall[0] + stall[1]) * 1e-3)
+    with mock.patch.object(backend, "time", _NO_WAIT):
+        try:
+            drive.command_angle(40.0)
+            ok = True
+        except HalTimeout:
+            ok = False
+    n = len(port.written)
+    assert 1 <= n <= 1 + retries
+    # a pause between the decision and the look that ends the command comes on top
+    assert clock.t - t0 <= p.cycle_budget_s + 4 * clock.step_s + (stall or (0, 0))[1] * 1e-3
+    # the decision is the look before the request's time stamp
+    assert all(deadline - clock.look_before(t) >= LEAST_S for t in port.t_written[1:])
+    diag = drive.diagnostics()
+    assert diag["retries"] == n - 1
+    if ok:
+        assert drive.feedback()[0] == pytest.approx(100.0 + n - 1)  # never a stale reply
+        assert diag["replies"] == 1 and diag["timeouts"] == n - 1
+    else:
+        assert diag["replies"] == 0 and diag["timeouts"] == n
+        # out of retries, or out of room at the last decision (the look before the final one)
+        assert n == 1 + retries or deadline - (clock.t - clock.step_s) < LEAST_S
 
 
 def test_loop_port_echo_is_discarded_not_taken_as_a_reply():
@@ -420,6 +546,24 @@ def test_budget_not_inside_the_period_is_refused(device):
 def test_params_reject_a_timeout_shorter_than_the_line_time():
     with pytest.raises(ValueError, match="baud"):
         params("loop://", baudrate=9600, reply_timeout_s=0.003)
+
+
+def test_params_reject_retries_that_could_never_be_used():
+    """4 ms timeout in a 5.5 ms budget leaves 1.5 ms after a first attempt: no retry fits."""
+    with pytest.raises(ValueError, match=r"retries \(1\) could never be used.*1\.84 ms"):
+        params("loop://", reply_timeout_s=0.004, cycle_budget_s=0.0055, retries=1)
+    assert params("loop://", reply_timeout_s=0.004, cycle_budget_s=0.0055, retries=0).retries == 0
+    assert params("loop://", reply_timeout_s=0.004, cycle_budget_s=0.008).retries == 1  # bench
+
+
+def test_bench_config_leaves_room_for_its_retry():
+    from hal.params import build, load_yaml
+    from hal.serial.params import SerialParams
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    section = load_yaml(os.path.join(root, "config", "bench.yaml"))["hal"]["serial"]
+    p = build(SerialParams, section, "hal.serial")
+    assert p.retries >= 1 and p.cycle_budget_s - p.reply_timeout_s >= LEAST_S
 
 
 def test_params_module_does_not_import_pyserial():
