@@ -29,7 +29,9 @@ hal:
     url: /tmp/regenctl-bench/rheostat   # the plant's pty, symlinked here
     baudrate: 115200
     reply_timeout_s: 0.004    # 1.74 ms on the line at 115200 8N1; the rest is the shared VM's
-    retries: 1                #   scheduling (the plant's motor controller is a thread)
+                              #   scheduling (the plant's motor controller is a thread)
+    retries: 1                # started while >= 1.84 ms (line time + 0.1 ms) of the budget is
+                              #   left: after a 4 ms timeout the retry gets the last ~4 ms
     cycle_budget_s: 0.008     # a command never holds the 10 ms cycle longer than this
   sim:                        # the seat the plant simulates: as config/sim.yaml
     plant: integrated
