@@ -5,13 +5,19 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench clean ext
 
-$(STAMP): pyproject.toml
+# The editable install also compiles the planners' kernel (regenctl/runtime/control/_planner.c)
+# in place; a changed C source reinstalls.
+$(STAMP): pyproject.toml regenctl/runtime/control/_planner.c
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# Rebuild the compiled kernel in place (after editing _planner.c, or in a fresh source tree).
+ext: $(STAMP)
+	$(PY) -m pip install --quiet --no-deps -e .
 
 run: $(STAMP)
 	$(VENV)/bin/regenctl run --config config/sim.yaml $(ARGS)
@@ -33,3 +39,4 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+	find regenctl -name '*.so' -delete

@@ -22,7 +22,15 @@ p99 well under 1 ms for every law at 100 Hz.
 4. ``tune``: the row-tuned plan laws of the table (``TUNED``), found again (about 2 minutes
    per row on 2 cores).
 
-Usage: .venv/bin/python benchmarks/bench_laws.py [cost] [table] [tune] [--calls N] [--seconds S]
+5. ``kernel``: the planning laws (``plan``, ``preview``, with and without friction) with their
+   compiled trajectory cost and trajectories (``regenctl.runtime.control._planner``) against the
+   same law on the numpy form of both (what runs where the kernel is not built), interleaved
+   call by call in one run so that the ratio holds on a VM whose speed drifts; the same
+   decisions checked (every call's resistance equal to 1e-9 Ohm). Beside them the VM's speed
+   now: ``sum(range(1000))``, 26-29 us on this VM when it runs fast and about 42 us when slow.
+
+Usage: .venv/bin/python benchmarks/bench_laws.py [cost] [table] [tune] [kernel] [--calls N]
+[--seconds S]
 """
 
 from __future__ import annotations
@@ -199,15 +207,85 @@ def tune_rows() -> None:
             print(f"    {label!r}: {r.best.spec!r},  # {r.best.objective:.4f}", flush=True)
 
 
+#: The planning laws of the ``kernel`` section.
+PLANNERS = ("plan", "plan:friction=60", "preview", "preview:friction=60")
+
+
+def _numpy_twin(law):
+    """The same law with the numpy form of the planner's cost and trajectories."""
+    from regenctl.runtime.control.planner import CondensedPlan, TrajectoryFamily
+
+    twin = parse_controller(law.spec())
+    for name in ("_cplan", "_condensed"):
+        plan = getattr(twin, name, None)
+        if plan is not None:
+            object.__setattr__(twin, name, CondensedPlan(twin.design, plan.n, kernel=False))
+    for name in ("_family", "_family_ahead"):
+        fam = getattr(twin, name, None)
+        if fam is not None:
+            numpy_fam = TrajectoryFamily(fam._targets[:-1], fam.n, fam._switch, kernel=False)
+            object.__setattr__(twin, name, numpy_fam)
+    return twin
+
+
+def _vm_speed_us() -> float:
+    """``sum(range(1000))``, best of 5 x 2000 calls, us (the VM's speed now)."""
+    import timeit
+
+    return min(timeit.repeat("sum(range(1000))", number=2000, repeat=5)) / 2000 * 1e6
+
+
+def kernel_vs_numpy(n: int) -> None:
+    from hal.base import ALL_OK, Preview, Sample
+
+    print(f"5. planners, compiled kernel against numpy, {n} calls each, interleaved")
+    print(f"   VM speed: sum(range(1000)) {_vm_speed_us():.1f} us")
+    rng = np.random.default_rng(0)
+    states = rng.normal(0.0, [0.02, 0.2, 0.2], size=(n, 3))
+    r0 = rng.uniform(0.0, 50.0, size=n)
+    floor = rng.normal(0.0, 0.09, size=n)
+    for spec in PLANNERS:
+        fast = parse_controller(spec)
+        slow = _numpy_twin(fast)
+        assert fast._cplan.kernel == "compiled" and slow._cplan.kernel == "numpy"
+        us = {"compiled": np.empty(n), "numpy": np.empty(n)}
+        worst = 0.0
+        gc.collect()
+        gc.disable()
+        try:
+            for i in range(n):
+                x1, x2, hd = states[i]
+                got = {}
+                for name, law in (("compiled", fast), ("numpy", slow)):
+                    if law.observes_sample:
+                        pv = Preview(float(floor[i]), PREVIEW_LEAD_S)
+                        law.observe(Sample(i * 0.01, x1, 0.0, 0.0, 0.0, 0.0, 50.0, ALL_OK, pv))
+                    c0 = time.thread_time_ns()
+                    got[name] = law.resistance(x1, x2, hd, r0[i], 7.5)
+                    us[name][i] = (time.thread_time_ns() - c0) / 1e3
+                worst = max(worst, abs(got["compiled"] - got["numpy"]))
+        finally:
+            gc.enable()
+        ratio = np.percentile(us["numpy"], 50) / np.percentile(us["compiled"], 50)
+        print(f"  {spec:<22} compiled CPU {_stats(us['compiled'])}")
+        print(f"  {'':<22} numpy    CPU {_stats(us['numpy'])}")
+        print(f"  {'':<22} numpy / compiled p50 {ratio:.2f}; largest difference {worst:.2g} Ohm")
+    print(f"   VM speed: sum(range(1000)) {_vm_speed_us():.1f} us")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("sections", nargs="*", choices=("cost", "table", "tune"), default=["cost"])
+    ap.add_argument(
+        "sections", nargs="*", choices=("cost", "table", "tune", "kernel"), default=["cost"]
+    )
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--seconds", type=float, default=30.0)
     args = ap.parse_args()
     if "cost" in args.sections:
         law_calls(args.calls)
         in_cycle(args.seconds)
+    if "kernel" in args.sections:
+        kernel_vs_numpy(min(args.calls, 5000))
     if "tune" in args.sections:
         tune_rows()
     if "table" in args.sections:

@@ -24,6 +24,7 @@ and what is wrong, e.g. ``config/sim.yaml: control.gains: expected 2 numbers, go
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import os
 from dataclasses import dataclass
 
@@ -271,6 +272,13 @@ class Config:
         usually a slip, so every one is reported: the CLI prints them, the daemon logs them.
         """
         out: list[str] = []
+        compiled = laws.kind(self.control.law).compiled
+        if compiled and importlib.util.find_spec(compiled) is None:
+            out.append(
+                f"control.law is {self.control.law} but its compiled part ({compiled}) is not "
+                "built: the law runs in numpy, 3-5 times slower (pip install the project, or "
+                "`make ext` in a source tree; docs/performance.md)"
+            )
         if "sim" not in self.hal.backends:
             return out
         sim, ctl = self.hal.sim, self.control

@@ -52,6 +52,7 @@ import numpy as np
 from regenctl.runtime.control.laws.base import Law
 from regenctl.runtime.control.laws.lq import LQParams
 from regenctl.runtime.control.model import SeatModel
+from regenctl.runtime.control.planner import CondensedPlan, TrajectoryFamily
 
 
 def wk_velocity_filter() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -316,14 +317,24 @@ class PlannedLQLaw(LQLaw):
     right side: it can only dissipate), the floor velocity held at its present estimate
     zv' = zs' - h'; the cost is the LQ stage cost (a_w^2 + q h^2 + rho (u/m)^2) summed over the
     horizon plus the LQ value x'Px at its end. The first step of the cheapest trajectory is
-    the command. All trajectories run at once as numpy arrays (about 0.1 ms per cycle).
+    the command. The trajectories and their costs are
+    :mod:`regenctl.runtime.control.planner`'s (compiled; about 50 us a cycle here).
 
     Needs the rheostat's present resistance and its step per period: the controller calls
     :meth:`resistance` (not :meth:`force`) for a law with ``plans_resistance`` set. The energy
     blend does not apply to the planner (its cost is comfort only).
     """
 
-    __slots__ = ("_decay", "_horizon", "_phit", "_r_hi", "_r_lo", "_steps", "_targets")
+    __slots__ = (
+        "_cplan",
+        "_decay",
+        "_family",
+        "_fv",
+        "_horizon",
+        "_r_hi",
+        "_r_lo",
+        "_targets",
+    )
 
     plans_resistance = True
 
@@ -344,11 +355,12 @@ class PlannedLQLaw(LQLaw):
         object.__setattr__(self, "_r_lo", m.r_min)
         object.__setattr__(self, "_r_hi", m.r_max)
         n_max = self._max_periods()
-        object.__setattr__(self, "_steps", np.arange(1, n_max + 1, dtype=float))
         tau = self.params.floor_tau_s
         decay = math.exp(-self.period_s / tau) if tau > 0.0 else 1.0
         object.__setattr__(self, "_decay", decay ** np.arange(n_max))
-        object.__setattr__(self, "_phit", np.ascontiguousarray(self.design.phi.T))
+        object.__setattr__(self, "_cplan", CondensedPlan(self.design, self._horizon))
+        object.__setattr__(self, "_fv", np.zeros(len(self._f)))  # the filter state, as numpy
+        object.__setattr__(self, "_family", TrajectoryFamily(self._targets, self._horizon))
 
     def resistance(
         self,
@@ -373,20 +385,13 @@ class PlannedLQLaw(LQLaw):
         n_h = self._horizon
         wv = w * self._decay[:n_h] if tau > 0.0 else np.full(n_h, w)  # floor velocity, each step
         r0 = min(max(re_now_ohm, self._r_lo), self._r_hi)
-        best = self._plan(x1_m, x2_mps, self._trajectories(r0, step_ohm, n_h), wv)
+        best = self._cheapest(self._cplan, x1_m, x2_mps, self._family(r0, step_ohm), wv)
         self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
         return best
 
-    def _trajectories(self, r0_ohm: float, step_ohm: float, n: int) -> np.ndarray:
-        """The resistance trajectories the rheostat can follow from ``r0_ohm`` over ``n``
-        periods, Ohm, one a row: at full rate (``step_ohm`` a period) towards each target,
-        then held there; the last row stays at ``r0_ohm``."""
-        targets = np.append(self._targets, r0_ohm)
-        reach = step_ohm * self._steps[:n]  # (N,) furthest move after j + 1 periods
-        return r0_ohm + np.clip((targets - r0_ohm)[:, None], -reach[None, :], reach[None, :])
-
-    def _plan(
+    def _cheapest(
         self,
+        plan: CondensedPlan,
         x1_m: float,
         x2_mps: float,
         rtraj: np.ndarray,
@@ -395,42 +400,13 @@ class PlannedLQLaw(LQLaw):
     ) -> float:
         """The first resistance of the cheapest of the trajectories ``rtraj`` (Ohm, one a row,
         column j the resistance over period j), for the floor velocity ``wv[j]`` (m/s) over
-        period j (held over the period).
-
-        The cost of the state x at the horizon's end is the LQ value x'Px, plus 2 x's_end when
-        ``s_end`` is given: the linear term of the value with a known floor beyond the horizon
-        (:mod:`regenctl.runtime.control.preview`)."""
-        m = self.model
-        d = self.design
-        n_h = len(wv)
-        dk = m.ak / (m.bk + rtraj) + m.ck  # (P, N)
-        dc = m.ac / (m.bc + rtraj) + m.cc
-        n_p, n_x = len(rtraj), len(d.gam)
-        dcw = dc * wv  # the floor's share of -dc h' = -dc (zs' - zv')
-        wgam = wv[:, None] * d.gam_w
-        x = np.empty((n_p, n_x))
-        x[:, 0] = x1_m
-        x[:, 1] = x2_mps
-        x[:, 2:] = self._f
-        xs = np.empty((n_h, n_p, n_x))
-        us = np.empty((n_h, n_p))
-        phit = self._phit
-        gam = d.gam
-        f0 = self.params.friction_n
-        for j in range(n_h):
-            xs[j] = x
-            u = dcw[:, j] - dk[:, j] * x[:, 0] - dc[:, j] * x[:, 1]
-            us[j] = u
-            if f0 > 0.0:  # Coulomb friction on the relative motion, smoothed over 5 mm/s
-                u = u - f0 * np.tanh((x[:, 1] - wv[j]) * 200.0)
-            x = x @ phit + u[:, None] * gam + wgam[j]
-        # stage costs x'Qd x + 2 x'Nd u + Rd u^2 over the horizon, then the value x'Px
-        cost = ((xs @ d.qd) * xs).sum(axis=(0, 2))
-        cost += 2.0 * ((xs @ d.nd) * us).sum(axis=0) + d.rd * (us * us).sum(axis=0)
-        cost += ((x @ d.p) * x).sum(axis=1)
-        if s_end is not None:
-            cost += 2.0 * (x @ s_end)
-        return float(rtraj[int(np.argmin(cost)), 0])
+        period j: the LQ cost over the periods plus the value x'Px at their end (plus 2 x's_end
+        with a known floor beyond them: :mod:`regenctl.runtime.control.preview`), condensed to
+        the seat's states (:class:`~regenctl.runtime.control.planner.CondensedPlan`)."""
+        fv = self._fv
+        fv[:] = self._f
+        cost = plan.costs(self.model, x1_m, x2_mps, fv, rtraj, wv, self.params.friction_n, s_end)
+        return float(rtraj[int(cost.argmin()), 0])
 
     def _max_periods(self) -> int:
         """The longest trajectory the law plans, periods (its horizon)."""

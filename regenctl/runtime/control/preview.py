@@ -60,6 +60,7 @@ from regenctl.runtime.control.laws.lq import LQParams
 from regenctl.runtime.control.laws.preview import MAX_PREVIEW_S, PreviewLawParams
 from regenctl.runtime.control.lq import PlannedLQLaw
 from regenctl.runtime.control.model import SeatModel
+from regenctl.runtime.control.planner import CondensedPlan, TrajectoryFamily
 
 _OK = Health.OK
 #: Time constant of the low-pass on the estimator's floor-velocity offset from the preview, s.
@@ -78,7 +79,7 @@ class FloorAhead:
         max_lead_s: the longest lead accepted, s; values further ahead are ignored.
     """
 
-    __slots__ = ("_cap", "_max_lead", "_now", "_period", "_t", "_v")
+    __slots__ = ("_cap", "_max_lead", "_now", "_offsets", "_period", "_t", "_v", "_windows")
 
     def __init__(self, period_s: float, max_lead_s: float = MAX_PREVIEW_S) -> None:
         self._period = float(period_s)
@@ -89,6 +90,8 @@ class FloorAhead:
         self._t: list[float] = []
         self._v: list[float] = []
         self._now = -math.inf
+        self._offsets = (np.arange(self._cap) + 0.5) * self._period
+        self._windows: dict[int, np.ndarray] = {}
 
     def reset(self) -> None:
         """Forget every value."""
@@ -136,117 +139,32 @@ class FloorAhead:
         period = self._period
         if not t or t[-1] < now_s + 0.5 * period:
             return None
-        ts = np.asarray(t)
-        vs = np.asarray(self._v)
-        if smooth > 1 and len(vs) > 1:
-            padded = np.pad(vs, ((smooth - 1) // 2, smooth // 2), mode="edge")
-            vs = np.convolve(padded, np.full(smooth, 1.0 / smooth), mode="valid")
+        v = self._v
+        if smooth > 1 and len(v) > 1:  # a moving average, the ends repeated
+            window = self._windows.get(smooth)
+            if window is None:
+                window = self._windows[smooth] = np.full(smooth, 1.0 / smooth)
+            padded = [v[0]] * ((smooth - 1) // 2) + v + [v[-1]] * (smooth // 2)
+            vs = np.convolve(padded, window, mode="valid")
+        else:
+            vs = np.array(v)
         known = min(n, int((t[-1] - now_s) / period + 0.5))
-        mid = now_s + (np.arange(known) + 0.5) * period
-        v_now = float(np.interp(now_s, ts, vs)) if t[0] <= now_s else math.nan
-        return np.interp(mid, ts, vs), v_now, known
+        mid = self._mids(known)
+        mid += now_s
+        v_now = math.nan
+        if t[0] <= now_s:  # np.interp's arithmetic, at one point (t rises strictly)
+            i = bisect.bisect_right(t, now_s) - 1
+            slope = (vs[i + 1] - vs[i]) / (t[i + 1] - t[i])
+            v_now = float(slope * (now_s - t[i]) + vs[i])
+        return np.interp(mid, t, vs), v_now, known
 
-
-class CondensedPlan:
-    """The planner's cost over ``n`` periods as one quadratic form of each trajectory's seat
-    motion: the same cost as :meth:`~regenctl.runtime.control.lq.PlannedLQLaw._plan` (to
-    rounding, up to a constant the same for every trajectory), in about two thirds of its time
-    for the preview law's 144 trajectories.
-
-    The LQ design's discrete model is block lower triangular: the seat's two states (h, zs') do
-    not depend on the Wk filter's six, so only they are stepped through the periods, for every
-    trajectory at once (with the device's force u = F(R_j, h, h') of Eq. 24 and the planner's
-    friction term fr, per period); the filter's states, and with them every stage cost and the
-    value at the end (with its preview term s), are linear in the trajectory's
-    v = [h_j, zs'_j, u_j, fr_j] (j = 0..n), the filter's state now and the floor velocities.
-    The quadratic form (M, K, E) is built once, for the design and ``n``.
-
-    Args:
-        design: the LQ design (:class:`~regenctl.runtime.control.lq.LQDesign`).
-        n: the periods planned.
-    """
-
-    __slots__ = ("_b", "_e_end", "_gw2", "_k", "_m", "n")
-
-    def __init__(self, design: Any, n: int) -> None:
-        d = design
-        phi, gam, gw = d.phi, d.gam, d.gam_w
-        nx = len(gam)
-        nf = nx - 2
-        nv = 4 * (n + 1)  # [h, zs', u, fr] per period, the last period's u and fr unused
-        nt = nv + nf + n  # then the filter's state now and the floor velocities
-        e = np.zeros((nx, nt))  # x_j = e [v; c]
-        e[0, 0] = e[1, 1] = 1.0
-        e[2:, nv : nv + nf] = np.eye(nf)
-        g = np.zeros((nt, nt))
-        for j in range(n):
-            eu = np.zeros(nt)
-            eu[4 * j + 2] = 1.0
-            ne = e.T @ d.nd
-            g += e.T @ d.qd @ e + np.outer(ne, eu) + np.outer(eu, ne) + d.rd * np.outer(eu, eu)
-            nxt = np.zeros((nx, nt))
-            nxt[0, 4 * (j + 1)] = nxt[1, 4 * (j + 1) + 1] = 1.0
-            force = np.zeros(nt)  # the force on the seat: the device's and the friction's
-            force[4 * j + 2] = force[4 * j + 3] = 1.0
-            floor = np.zeros(nt)
-            floor[nv + nf + j] = 1.0
-            nxt[2:] = (
-                phi[2:, 2:] @ e[2:]
-                + np.outer(phi[2:, 0], e[0])
-                + np.outer(phi[2:, 1], e[1])
-                + np.outer(gam[2:], force)
-                + np.outer(gw[2:], floor)
-            )
-            e = nxt
-        g += e.T @ d.p @ e
-        b = np.zeros((4, 2))  # [h, zs', u, fr] @ b: the seat's states a period later
-        b[:2] = phi[:2, :2].T
-        b[2] = b[3] = gam[:2]
-        self.n = n
-        self._m = np.ascontiguousarray(g[:nv, :nv])
-        self._k = np.ascontiguousarray(g[:nv, nv:])
-        self._e_end = np.ascontiguousarray(e[:, :nv].T)
-        self._b = b
-        self._gw2 = gw[:2].copy()
-
-    def costs(
-        self,
-        model: SeatModel,
-        x1_m: float,
-        x2_mps: float,
-        filter_state: np.ndarray,
-        rtraj: np.ndarray,
-        wv: np.ndarray,
-        friction_n: float,
-        s_end: np.ndarray | None,
-    ) -> np.ndarray:
-        """Each trajectory's cost (up to a common constant): ``rtraj`` (Ohm, one a row, ``n``
-        periods), the floor velocity ``wv`` (m/s, each period), the planner's Coulomb
-        friction ``friction_n`` (N, smoothed over 5 mm/s) and the value's preview term
-        ``s_end`` (or None)."""
-        m = model
-        n = self.n
-        rt = rtraj.T
-        dk = m.ak / (m.bk + rt) + m.ck  # (n, P)
-        dc = m.ac / (m.bc + rt) + m.cc
-        dcw = dc * wv[:, None]
-        cw = wv[:, None] * self._gw2
-        y = np.zeros((n + 1, len(rtraj), 4))
-        y[0, :, 0] = x1_m
-        y[0, :, 1] = x2_mps
-        b = self._b
-        for j in range(n):
-            yj = y[j]
-            z = yj[:, 1]
-            yj[:, 2] = dcw[j] - dk[j] * yj[:, 0] - dc[j] * z
-            if friction_n > 0.0:
-                yj[:, 3] = -friction_n * np.tanh((z - wv[j]) * 200.0)
-            y[j + 1, :, :2] = yj @ b + cw[j]
-        v = y.transpose(1, 0, 2).reshape(len(rtraj), -1)
-        lin = self._k @ np.concatenate((filter_state, wv))
-        if s_end is not None:
-            lin += self._e_end @ s_end
-        return ((v @ self._m) * v).sum(axis=1) + 2.0 * (v @ lin)
+    def _mids(self, k: int) -> np.ndarray:
+        """The middles of the next ``k`` periods from 0, s (a new array)."""
+        offs = self._offsets
+        if len(offs) < k:
+            offs = (np.arange(k) + 0.5) * self._period
+            self._offsets = offs
+        return offs[:k].copy()
 
 
 class PreviewPlanLaw(PlannedLQLaw):
@@ -262,6 +180,7 @@ class PreviewPlanLaw(PlannedLQLaw):
     __slots__ = (
         "_ahead",
         "_condensed",
+        "_family_ahead",
         "_floor",
         "_n_pv",
         "_now",
@@ -269,7 +188,6 @@ class PreviewPlanLaw(PlannedLQLaw):
         "_off_gain",
         "_pv_params",
         "_sv",
-        "_two",
     )
 
     observes_sample = True
@@ -305,7 +223,9 @@ class PreviewPlanLaw(PlannedLQLaw):
             rows[i] = v
         object.__setattr__(self, "_sv", np.ascontiguousarray(rows.T))
         object.__setattr__(self, "_floor", FloorAhead(self.period_s))
-        object.__setattr__(self, "_two", self._switching(len(self._targets), self._ahead))
+        switch = self._switching(len(self._targets), self._ahead)
+        family = TrajectoryFamily(self._targets, self._ahead, switch)
+        object.__setattr__(self, "_family_ahead", family)
         object.__setattr__(self, "_condensed", CondensedPlan(d, self._ahead))
         object.__setattr__(self, "_now", 0.0)
         object.__setattr__(self, "_off", [math.nan])
@@ -351,10 +271,8 @@ class PreviewPlanLaw(PlannedLQLaw):
         wv = wv_all[:n_h]
         s_end = self._sv[:, : known - n_h] @ wv_all[n_h:] if known > n_h else None
         r0 = min(max(re_now_ohm, self._r_lo), self._r_hi)
-        rtraj = self._trajectories_ahead(r0, step_ohm, n_h)
-        f = np.asarray(self._f)
-        cost = self._condensed.costs(m, x1_m, x2_mps, f, rtraj, wv, self.params.friction_n, s_end)
-        best = float(rtraj[int(np.argmin(cost)), 0])
+        rtraj = self._family_ahead(r0, step_ohm)
+        best = self._cheapest(self._condensed, x1_m, x2_mps, rtraj, wv, s_end)
         self.force(x1_m, x2_mps, h_dot_mps)  # advances the Wk filter (the force is unused)
         return best
 
@@ -379,11 +297,14 @@ class PreviewPlanLaw(PlannedLQLaw):
             wv_all = wv_all + off[0]
         return wv_all, known
 
-    def _switching(self, n_first: int, n: int) -> tuple[np.ndarray, ...] | None:
-        """The index arrays of the switching trajectories over ``n`` periods: for each switch
-        period k of :data:`SWITCH_PERIODS` below ``n``, each first target, each second target
-        (:data:`SECOND_TARGETS`, evenly over [r_min, r_max]): the row of the first target, k,
-        the second target, the periods since the switch (0 before it) and before-the-switch."""
+    def _switching(self, n_first: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The preview plan's switching trajectories over ``n`` periods, as
+        :class:`~regenctl.runtime.control.planner.TrajectoryFamily` takes them: for each switch
+        period k of :data:`SWITCH_PERIODS` below ``n``, each first target (a row of the plan
+        law's family), each second target (:data:`SECOND_TARGETS`, evenly over [r_min, r_max]).
+        Over a known floor the choice between going soft now and hard in 30 ms (or the reverse)
+        is what the preview buys, and one target held over the planned periods cannot express
+        it."""
         ks = [k for k in SWITCH_PERIODS if k < n]
         if not ks:
             return None
@@ -392,25 +313,13 @@ class PreviewPlanLaw(PlannedLQLaw):
         k, first, t2 = (
             a.ravel() for a in np.meshgrid(ks, np.arange(n_first), second, indexing="ij")
         )
-        j = np.arange(n)[None, :]
-        since = np.maximum(j - k[:, None] + 1, 0).astype(float)
-        return first, k - 1, t2[:, None], since, j < k[:, None]
+        return first.astype(float), k.astype(float), t2
 
-    def _trajectories_ahead(self, r0_ohm: float, step_ohm: float, n: int) -> np.ndarray:
-        """The plan law's trajectories (towards a target, then held) and the switching ones:
-        each target's for k periods of :data:`SWITCH_PERIODS`, then at full rate towards a
-        second target and held there; Ohm, a trajectory a row. Over a known floor the choice
-        between going soft now and hard in 30 ms (or the reverse) is what the preview buys,
-        and one target held over the planned periods cannot express it."""
-        first = self._trajectories(r0_ohm, step_ohm, n)
-        two = self._two
-        if two is None:
-            return first
-        rows, at, t2, since, before = two
-        r1 = first[rows, at][:, None]  # where each is at the switch
-        reach = since * step_ohm
-        then = r1 + np.minimum(np.maximum(t2 - r1, -reach), reach)
-        return np.concatenate((first, np.where(before, first[rows], then)))
+    def _trajectories_ahead(self, r0_ohm: float, step_ohm: float) -> np.ndarray:
+        """The trajectories of the preview plan from ``r0_ohm`` (Ohm) at ``step_ohm`` (Ohm a
+        period), a trajectory a row: the plan law's (towards a target, then held) and the
+        switching ones (:meth:`_switching`), over the planned periods (``ahead``)."""
+        return self._family_ahead(r0_ohm, step_ohm)
 
     def spec(self) -> str:
         p = self._pv_params

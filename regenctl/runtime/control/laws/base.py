@@ -108,6 +108,11 @@ class SpecKey:
 Builder = Callable[[Any, "SeatModel", float], Law] | str
 
 
+#: The planners' compiled trajectory cost (:mod:`regenctl.runtime.control.planner`), used by
+#: the ``plan`` and ``preview`` laws.
+PLANNER_KERNEL = "regenctl.runtime.control._planner"
+
+
 @dataclass(frozen=True)
 class LawKind:
     """Everything the program knows about one law (module docstring).
@@ -132,6 +137,8 @@ class LawKind:
         check: ``check(params, model)`` raises ValueError (``<field>: <what>``) when the
             parameters do not fit the controller's seat model; run for the config and for a
             command-line form alike.
+        compiled: the compiled module the law's implementation uses where it is built (and
+            runs slower without: numpy); the config warns where it is not importable.
     """
 
     name: str
@@ -146,6 +153,7 @@ class LawKind:
     space: Mapping[str, tuple[float, float, bool]] = field(default_factory=dict)
     tune_keys: tuple[str, ...] = ()
     check: Callable[[Any, SeatModel], None] | None = None
+    compiled: str = ""
 
     def __post_init__(self) -> None:
         fields = {f.name for f in dataclasses.fields(self.params)}

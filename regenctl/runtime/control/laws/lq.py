@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 from hal.params import param
-from regenctl.runtime.control.laws.base import LawKind, SpecKey
+from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
 
 #: Defaults of the LQ weights: deflection weight (1/s^4) and control weight (dimensionless,
 #: u / m against a_w). From ``regenctl tune`` on the standard random scenario
@@ -171,6 +171,7 @@ PLAN = LawKind(
         "tau": (0.0, 0.3, False),
     },
     tune_keys=("q", "rho", "horizon", "friction", "tau"),
+    compiled=PLANNER_KERNEL,
 )
 
 LAWS = (LQ, PLAN)

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 from hal.params import param
-from regenctl.runtime.control.laws.base import LawKind, SpecKey
+from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
 
 #: The longest preview the law accepts, s: a value further ahead is ignored (and a longer
 #: ``preview_s`` refused). Two seconds is 28 m of road at 50 km/h, beyond any cab or axle
@@ -149,6 +149,7 @@ PREVIEW = LawKind(
         "ahead": (2.0, 12.0, False),
         "preview": (0.05, 0.4, False),
     },
+    compiled=PLANNER_KERNEL,
 )
 
 LAW = PREVIEW

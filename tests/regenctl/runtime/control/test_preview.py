@@ -239,41 +239,9 @@ def test_a_preview_law_on_a_simulated_seat_without_preview_is_warned(tmp_path) -
     assert load_config(path).warnings() == []
 
 
-@pytest.mark.parametrize("friction", [0.0, 60.0])
-def test_the_condensed_cost_is_the_planners_cost_up_to_a_constant(friction: float) -> None:
-    from regenctl.runtime.control import lq as lq_module
-    from regenctl.runtime.control.preview import CondensedPlan
-
-    law = PreviewPlanLaw(PreviewLawParams(friction_n=friction))
-    cp = CondensedPlan(law.design, 8)
-    rng = np.random.default_rng(7)
-    for _ in range(5):
-        law._f[:] = rng.normal(0.0, 0.1, 6)
-        rtraj = law._trajectories_ahead(float(rng.uniform(0, 50)), 7.5, 8)
-        wv = rng.normal(0.0, 0.05, 8)
-        s_end = rng.normal(0.0, 1.0, 8)
-        x1, x2 = rng.normal(0.0, 0.02), rng.normal(0.0, 0.2)
-        got = cp.costs(law.model, x1, x2, np.array(law._f), rtraj, wv, friction, s_end)
-        seen = {}
-        argmin = np.argmin
-
-        def spy(c, seen=seen, argmin=argmin):
-            seen["cost"] = np.array(c)
-            return argmin(c)
-
-        lq_module.np.argmin = spy
-        try:
-            PlannedLQLaw._plan(law, x1, x2, rtraj, wv, s_end)
-        finally:
-            lq_module.np.argmin = argmin
-        diff = got - seen["cost"]
-        assert np.ptp(diff) <= 1e-8 * np.ptp(seen["cost"])
-        assert np.argmin(got) == np.argmin(seen["cost"])
-
-
 def test_the_switching_trajectories_follow_the_rheostat() -> None:
     law = PreviewPlanLaw()
-    r = law._trajectories_ahead(20.0, 7.5, 8)
+    r = law._trajectories_ahead(20.0, 7.5)
     assert r.shape == (12 + 2 * 11 * 6, 8)
     steps = np.diff(np.concatenate((np.full((len(r), 1), 20.0), r), axis=1), axis=1)
     assert np.all(np.abs(steps) <= 7.5 + 1e-9)
