@@ -83,6 +83,7 @@ def law_calls(n: int) -> None:
         observes = law.observes_sample
         out = np.empty(n)
         cpu = np.empty(n)
+        cmd = np.empty(n)
         gc.collect()
         gc.disable()
         try:
@@ -94,15 +95,17 @@ def law_calls(n: int) -> None:
                 c0 = time.thread_time_ns()
                 t0 = time.perf_counter_ns()
                 if planner:
-                    law.resistance(x1, x2, hd, r0[i], 7.5)
+                    cmd[i] = law.resistance(x1, x2, hd, r0[i], 7.5)
                 else:
-                    law.force(x1, x2, hd)
+                    cmd[i] = law.force(x1, x2, hd)
                 out[i] = (time.perf_counter_ns() - t0) / 1e3
                 cpu[i] = (time.thread_time_ns() - c0) / 1e3
         finally:
             gc.enable()
         print(f"  {spec:<28} wall {_stats(out)}")
         print(f"  {'':<28} CPU  {_stats(cpu)}")
+        unit = "Ohm" if planner else "N"
+        print(f"  {'':<28} sum of the commands {cmd.sum():.6f} {unit} (compare versions)")
 
 
 def in_cycle(seconds: float) -> None:
