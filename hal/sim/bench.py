@@ -53,6 +53,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import gc
 import math
 import os
 import signal
@@ -95,7 +96,7 @@ SWITCH_INTERVAL_S = 0.0005
 #: s: its frames must be in before the grid point, within the half period a cycle may start
 #: early; publishing takes 0.2-1.3 ms on this VM (p90 at load average 4).
 FRAME_DRIVEN_LEAD_S = 0.002
-#: Rows buffered before they are written.
+#: Rows written between flushes of the record files to the OS.
 _RECORD_BATCH = 100
 #: CAN rheostat status codes (config/seat.dbc, RHEO_STATUS.RheoSt_Status).
 _CAN_OK, _CAN_NO_COMMAND, _CAN_MOTOR_FAULT = 0, 1, 2
@@ -434,13 +435,37 @@ class BenchPlant:
         end = math.inf if duration_s is None else now + duration_s
         can_rheostat = self.serial is None
         deg_per_ohm = self.sim.rheostat.deg_per_ohm
-        pending: list[Any] | None = None
         if p.realtime_priority > 0:
             from hal.serial.server import set_fifo
 
             set_fifo(p.realtime_priority, self.log, "plant")
         if self.log is not None:
             self.log.info("plant_loop_start", period_s=period, phase_s=p.phase_s, lead_s=p.lead_s)
+        # The collector as in the daemon's loop: start-up objects frozen out of it, automatic
+        # collections off (a full one stalled this process 14 ms, with the motor controller's
+        # serial replies behind it: the daemon's write errors), the young generations collected
+        # once a second right after a publish, in the period's slack.
+        gc.collect()
+        gc.freeze()
+        gc_was_on = gc.isenabled()
+        gc.disable()
+        per_second = max(1, round(1.0 / period))
+        try:
+            self._loop(k, end, can_rheostat, deg_per_ohm, per_second)
+        finally:
+            gc.unfreeze()
+            if gc_was_on:
+                gc.enable()
+        return self.summary()
+
+    def _loop(
+        self, k: int, end: float, can_rheostat: bool, deg_per_ohm: float, per_second: int
+    ) -> None:
+        """:meth:`run`'s periods, from period ``k`` until ``end`` (wall time) or a stop."""
+        p = self.plant
+        period = p.period_s
+        wall = self._wall
+        pending: list[Any] | None = None
         while not self._stop.is_set():
             deadline = k * period + p.phase_s - p.lead_s
             if deadline >= end:
@@ -457,8 +482,6 @@ class BenchPlant:
             if pending is not None:
                 pending[13] = self._cmd_rx
                 self._rows.append(tuple(pending))
-                if len(self._rows) >= _RECORD_BATCH:
-                    self._flush_rows()
             with self._lock:
                 sample = self.seat.read()
                 truth = self.seat.truth
@@ -505,27 +528,35 @@ class BenchPlant:
                     self.commands,
                     missed,
                 ]
+            # the previous period's row, formatted now that the frames are out (a batch of 100
+            # formatted before the publish held the frames and the serial replies 3-6 ms once
+            # a second); the file is flushed to the OS every _RECORD_BATCH rows
+            self._flush_rows(to_os=self.cycles % _RECORD_BATCH == 0)
+            if self.cycles % per_second == 0:
+                gc.collect(1)
             k += 1
         if pending is not None:
             pending[13] = self._cmd_rx
             self._rows.append(tuple(pending))
         self._flush_rows()
-        return self.summary()
 
     def _sensor_faults(self, sample: Any) -> tuple[list[str], list[str]]:
         return sensor_faults(sample, self.sim.faults)
 
-    def _flush_rows(self) -> None:
+    def _flush_rows(self, to_os: bool = True) -> None:
+        """Write the queued record and request rows; ``to_os``: flush the files' buffers too."""
         if self._writer is not None and self._rows:
             self._writer.writerows(self._rows)
-            self._record_file.flush()
+            if to_os:
+                self._record_file.flush()
             self.rows_written += len(self._rows)
         self._rows.clear()
         if self._requests_writer is not None and self._request_rows:
             q = self._request_rows
             rows = [q.popleft() for _ in range(len(q))]
             self._requests_writer.writerows(rows)
-            self._requests_file.flush()
+            if to_os:
+                self._requests_file.flush()
 
     def summary(self) -> dict[str, Any]:
         """Counts of the run (plain values)."""
