@@ -441,10 +441,11 @@ class BenchPlant:
             set_fifo(p.realtime_priority, self.log, "plant")
         if self.log is not None:
             self.log.info("plant_loop_start", period_s=period, phase_s=p.phase_s, lead_s=p.lead_s)
-        # The collector as in the daemon's loop: start-up objects frozen out of it, automatic
-        # collections off (a full one stalled this process 14 ms, with the motor controller's
-        # serial replies behind it: the daemon's write errors), the young generations collected
-        # once a second right after a publish, in the period's slack.
+        # The collector as in the daemon's loop: start-up objects frozen out of it (a full
+        # collection over this process's ~66,000 objects after numba and cantools took 41 ms,
+        # 0.01 ms after the freeze), automatic collections off (one would hold the frames and
+        # the motor controller's serial replies), the young generations collected once a
+        # second right after a publish, in the period's slack.
         gc.collect()
         gc.freeze()
         gc_was_on = gc.isenabled()
