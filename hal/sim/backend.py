@@ -18,7 +18,7 @@ from typing import Any
 from hal.registry import BuildContext
 from hal.sim.excitation import Excitation, make_excitation
 from hal.sim.params import ExcitationParams, SimSeatParams
-from hal.sim.seat import SimulatedSeat
+from hal.sim.seat import SimulatedSeat, warm_kernels
 
 
 def build_excitation(params: SimSeatParams, override: Any = None) -> Excitation:
@@ -33,6 +33,7 @@ def create(role: str, params: SimSeatParams, ctx: BuildContext) -> SimulatedSeat
     """The simulated seat (the same object for ``sensors`` and ``rheostat``)."""
     seat = ctx.shared.get("sim")
     if seat is None:
+        warm_kernels(params, ctx.log)  # before the first cycle, not in it
         excitation = build_excitation(params, ctx.options.get("sim.excitation"))
         seat = SimulatedSeat(params, excitation, ctx.clock, record_truth=ctx.record_truth)
         ctx.shared["sim"] = seat

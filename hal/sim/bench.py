@@ -253,21 +253,14 @@ class BenchPlant:
     # --- lifecycle --------------------------------------------------------------------------
     def open(self) -> None:
         """Build the seat, open the CAN node, serve the rheostat; HalInitError on failure."""
-        from hal.base import VirtualClock
         from hal.sim.backend import build_excitation
-        from hal.sim.seat import SimulatedSeat
+        from hal.sim.seat import SimulatedSeat, warm_kernels
 
         # Load (or compile) the plant and sensor kernels now, before the daemon can connect:
         # the first call costs 0.5 s from numba's cache and several seconds without it, which
         # would otherwise stall the first cycles after the first command (stale frames, serial
         # timeouts: the two-process test lost up to a third of its run that way).
-        warm_clock = VirtualClock()
-        warm = SimulatedSeat(self.sim, build_excitation(self.sim), warm_clock)
-        warm.open()
-        warm_clock.advance(0.02)
-        warm.command_angle(10.0)
-        warm.read()
-        warm.close()
+        warm_kernels(self.sim, self.log)
 
         self.seat = SimulatedSeat(self.sim, build_excitation(self.sim), self._clock)
         self.seat.open()

@@ -239,3 +239,42 @@ def test_simplified_stroke_must_fit_the_integrated_geometry() -> None:
     wide = SimplifiedParams(end_stops=EndStopParams(lo_m=-0.3, hi_m=0.3))
     with pytest.raises(ValueError, match=r"simplified\.end_stops"):
         SimSeatParams(plant="simplified", simplified=wide)
+
+
+class _Log:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict]] = []
+
+    def info(self, event: str, **kw) -> None:
+        self.events.append((event, kw))
+
+
+def test_the_kernels_are_warmed_once_per_plant_and_a_slow_load_is_announced(monkeypatch) -> None:
+    """The first cycle must not pay numba's load (or a cold compile): the backend warms the
+    kernels on a throwaway seat before the real one exists, once per process and plant, and
+    says so while a load lasts longer than COMPILE_NOTICE_S."""
+    from hal import registry
+    from hal.sim import seat as seat_mod
+
+    monkeypatch.setattr(seat_mod, "_WARM", set())
+    monkeypatch.setattr(seat_mod, "COMPILE_NOTICE_S", 0.0)  # every load counts as slow
+    log = _Log()
+    params = SimSeatParams()
+    took = seat_mod.warm_kernels(params, log)
+    assert took > 0.0 and params.plant in seat_mod._WARM
+    names = [e for e, _ in log.events]
+    assert names[-1] == "sim_kernels_ready" and log.events[-1][1]["plant"] == "integrated"
+    assert seat_mod.warm_kernels(params, log) == 0.0  # once
+    assert len(log.events) == len(names)
+    calls: list[str] = []
+    monkeypatch.setattr(seat_mod, "_WARM", set())
+    real = seat_mod.warm_kernels
+    monkeypatch.setattr(
+        "hal.sim.backend.warm_kernels", lambda p, lg: calls.append(p.plant) or real(p, lg)
+    )
+    ctx = registry.BuildContext(clock=VirtualClock(), log=None)
+    sensors = registry.create("sensors", "sim", params, ctx)
+    assert registry.create("rheostat", "sim", params, ctx) is sensors
+    assert calls == ["integrated"]  # one seat, one warm-up, before it was built
+    sensors.open()
+    assert sensors.steps == 0  # the throwaway's steps are not the real seat's
