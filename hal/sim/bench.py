@@ -253,8 +253,8 @@ class BenchPlant:
     # --- lifecycle --------------------------------------------------------------------------
     def open(self) -> None:
         """Build the seat, open the CAN node, serve the rheostat; HalInitError on failure."""
-        from hal.sim.backend import build_excitation
-        from hal.sim.seat import SimulatedSeat, warm_kernels
+        from hal.sim.backend import build_excitation, warm_kernels
+        from hal.sim.seat import SimulatedSeat
 
         # Load (or compile) the plant and sensor kernels now, before the daemon can connect:
         # the first call costs 0.5 s from numba's cache and several seconds without it, which

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -76,64 +76,6 @@ class SeatTruth(NamedTuple):
 
 if SeatTruth._fields != OUT_COLUMNS:
     raise ImportError("SeatTruth fields out of step with hal.sim.plant.OUT_COLUMNS")
-
-
-#: The plants (``SimSeatParams.plant``) whose kernels this process has loaded.
-_WARM: set[str] = set()
-#: :func:`warm_kernels` says it is compiling when loading takes longer than this, s.
-COMPILE_NOTICE_S = 2.0
-
-
-def warm_kernels(params: SimSeatParams, log: Any = None) -> float:
-    """Load the numba kernels a seat with ``params`` runs, or compile them on the first run
-    after an install, before the real seat's first read needs them.
-
-    The first call of a kernel loads it from numba's cache (about 0.5 s) or, with the cache
-    empty, compiles it: 9-50 s, which inside the first cycle of ``regenctl run`` skipped 298
-    periods of a 3 s run. This runs a throwaway seat for two periods of virtual time instead,
-    once per process and plant. ``log`` (structlog-style, or None) gets
-    ``sim_kernels_compiling`` when the wait exceeds :data:`COMPILE_NOTICE_S` (from a timer
-    thread, while it lasts) and ``sim_kernels_ready`` with the seconds after such a wait.
-    Returns the seconds taken (0.0 when already loaded).
-    """
-    if params.plant in _WARM:
-        return 0.0
-    import threading
-    import time
-
-    from hal.base import VirtualClock
-    from hal.sim.backend import build_excitation
-
-    t0 = time.monotonic()
-    notice = None
-    if log is not None:
-        notice = threading.Timer(
-            COMPILE_NOTICE_S,
-            lambda: log.info(
-                "sim_kernels_compiling",
-                plant=params.plant,
-                detail="numba compiles the simulated seat on its first run after an install "
-                "(10-60 s, once; later starts load it from the cache)",
-            ),
-        )
-        notice.daemon = True
-        notice.start()
-    try:
-        clock = VirtualClock()
-        seat = SimulatedSeat(params, build_excitation(params), clock)
-        seat.open()
-        clock.advance(0.02)
-        seat.command_angle(10.0)
-        seat.read()
-        seat.close()
-    finally:
-        if notice is not None:
-            notice.cancel()
-    took = time.monotonic() - t0
-    _WARM.add(params.plant)
-    if log is not None and took > COMPILE_NOTICE_S:
-        log.info("sim_kernels_ready", plant=params.plant, seconds=round(took, 1))
-    return took
 
 
 class SimulatedSeat(SensorSource, RheostatDrive):

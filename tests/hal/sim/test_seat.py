@@ -254,7 +254,7 @@ def test_the_kernels_are_warmed_once_per_plant_and_a_slow_load_is_announced(monk
     kernels on a throwaway seat before the real one exists, once per process and plant, and
     says so while a load lasts longer than COMPILE_NOTICE_S."""
     from hal import registry
-    from hal.sim import seat as seat_mod
+    from hal.sim import backend as seat_mod
 
     monkeypatch.setattr(seat_mod, "_WARM", set())
     monkeypatch.setattr(seat_mod, "COMPILE_NOTICE_S", 0.0)  # every load counts as slow
