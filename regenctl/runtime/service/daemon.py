@@ -18,7 +18,11 @@ the status server and the reload run in their own threads, and a reload reaches 
 sd_notify (systemd's protocol, written here in a few lines: one datagram per message to the
 ``NOTIFY_SOCKET`` path, ``@`` for the abstract namespace):
 
-* ``READY=1`` after the first good cycle (no fault, not fail-safe);
+* ``READY=1`` after the first good cycle: not fail-safe, and no fault but ``aux_channel`` (a
+  channel the law can do without: current, voltage, rheostat angle, the preview), which the
+  ``STATUS=`` line names. A broken current sensor or a preview sender that never came must not
+  keep a controlling daemon from starting: without READY, systemd would fail the start and
+  restart it, and the seat would get no control at all;
 * ``WATCHDOG=1`` from the loop's own thread every ``WATCHDOG_USEC / 4`` while cycles complete
   and no overrun storm is active (a stuck or starved loop lets ``WatchdogSec=`` fire); only
   when ``WATCHDOG_PID`` is unset or this process;
@@ -57,6 +61,7 @@ from regenctl.runtime.service.realtime import (
     realtime_undo,
 )
 from regenctl.runtime.service.status import StatusServer, default_status_path
+from regenctl.runtime.telemetry.schema import FAULT_AUX, FAULT_NAMES
 
 #: First wait before a missing device is tried again, s (doubled up to daemon.device_retry_max_s).
 DEVICE_RETRY_FIRST_S = 0.5
@@ -119,6 +124,14 @@ _MODES = {int(Branch.FAIL_SAFE): "fail_safe", int(Branch.FIXED): "fixed"}
 
 
 # --- the daemon -----------------------------------------------------------------------------
+_AUX_NAME = FAULT_NAMES[FAULT_AUX]
+
+
+def _only_aux(snap: LoopSnapshot) -> bool:
+    """True when the cycle had no fault, or only channels the law can do without."""
+    return snap.fault in (0, FAULT_AUX) and all(f == _AUX_NAME for f in snap.active_faults)
+
+
 class Daemon:
     """Attaches the service concerns to a built loop; use :meth:`attached` around the run.
 
@@ -185,7 +198,7 @@ class Daemon:
                 self._signals.running(self._request_stop, self._reload_event.set)
             dc = self.cfg_started.loop
             self.rt = realtime_setup(dc.realtime_priority, dc.cpu, self.log, self.rt)
-        if not self.ready and snap.fault == 0 and snap.branch != Branch.FAIL_SAFE:
+        if not self.ready and snap.branch != Branch.FAIL_SAFE and _only_aux(snap):
             self.ready = True
             self.notify.send("READY=1", f"STATUS={self._summary(snap)}")
             self.log.info("ready", cycle=snap.cycle, notify=self.notify.enabled)

@@ -322,3 +322,47 @@ def test_a_can_interface_or_can_stack_not_there_yet_counts_as_missing():
                 raise HalInitError("cannot open CAN bus interface='socketcan'") from cause
         except HalInitError as exc:
             assert device_missing(exc)
+
+
+@pytest.mark.parametrize(
+    "fault, active, ready",
+    [
+        (0, (), True),
+        (7, ("aux_channel",), True),  # a channel the law can do without: controlling, degraded
+        (0, ("aux_channel",), True),  # the episode lasts, this cycle's row is clean
+        (2, ("unhealthy_sample",), False),  # a control channel
+        (7, ("aux_channel", "rheostat_tracking"), False),
+        (3, ("write_error",), False),
+    ],
+)
+def test_ready_waits_for_a_cycle_with_no_fault_but_an_aux_channel(
+    tmp_path, listener, fault, active, ready
+):
+    """A current sensor that is broken, or a preview sender that never came, must not keep a
+    controlling daemon from READY (systemd would fail the start and restart it in a loop);
+    the STATUS line names the fault."""
+    cfg, loop = sim_loop(tmp_path)
+    env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock")}
+    d = make_daemon(cfg, loop, Notifier(env=env))
+    snap = loop_snapshot_like(storm=False)._replace(fault=fault, active_faults=active)
+    d._after_cycle(snap)
+    msgs = received(listener)
+    assert d.ready is ready
+    if ready:
+        assert msgs[0].startswith("READY=1\nSTATUS=control")
+        assert ("faults: " + (",".join(active) or "none")) in msgs[0]
+    else:
+        assert not any(m.startswith("READY=1") for m in msgs)
+        d._after_cycle(loop_snapshot_like(storm=False))  # the next clean cycle
+        assert d.ready and received(listener)[-1].startswith("READY=1")
+    realtime_undo(d.rt)
+
+
+def test_fail_safe_is_never_ready(tmp_path, listener):
+    from regenctl.runtime.control.mapping import Branch
+
+    cfg, loop = sim_loop(tmp_path)
+    d = make_daemon(cfg, loop, Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "notify.sock")}))
+    d._after_cycle(loop_snapshot_like(storm=False)._replace(branch=int(Branch.FAIL_SAFE)))
+    assert not d.ready
+    realtime_undo(d.rt)
