@@ -395,6 +395,14 @@ def main() -> None:
             f"{can['rx_to_tx_p50_us']:.0f} us, p99 {can['rx_to_tx_p99_us']:.0f} us "
             f"(over the last {min(4096, can['rx_to_tx_n'])} commands)"
         )
+    drive = (status.get("hal") or {}).get("rheostat") or {}
+    if "retries" in drive:  # the serial drive's counters (at the late status: 90 % of the run)
+        print(
+            f"serial drive, at cycle {status.get('cycles')}: commands {drive['commands']}, "
+            f"failed {drive['commands_failed']}, timeouts {drive['timeouts']}, retries "
+            f"{drive['retries']} (a retry after a timeout that answered in the budget is no "
+            f"write error), stale replies {drive['stale_replies']}"
+        )
     if not args.keep:
         import shutil
 
