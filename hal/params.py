@@ -253,6 +253,31 @@ def check(obj: Any, prefix: str = "") -> Any:
     return build(type(obj), to_plain(obj), prefix)
 
 
+def check_numbers(obj: Any) -> None:
+    """Check each number field of dataclass ``obj`` against its :func:`param` declaration as a
+    file's value would be checked: a number, finite (unless declared infinite), whole for an
+    ``int`` field, inside ``lo`` / ``hi``. ValueError ``<field>: <what>`` for the first that is
+    not.
+
+    For a parameter dataclass's ``__post_init__``: an instance built in code (a command-line
+    form, ``dataclasses.replace``, ``regenctl tune``) then meets the bounds its fields declare,
+    and the bounds are written once, in the declaration. Cross-field checks stay in
+    ``__post_init__`` (:func:`require`).
+    """
+    hints = _hints(type(obj))
+    for f in dataclasses.fields(obj):
+        kind = hints.get(f.name)
+        if kind not in (int, float) or "unit" not in f.metadata:  # not a param() number
+            continue
+        value = getattr(obj, f.name)
+        if kind is int and not (isinstance(value, int) and not isinstance(value, bool)):
+            raise ValueError(f"{f.name}: expected a whole number, got {_describe(value)}")
+        try:
+            _number(f.name, value, kind, f.metadata)
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
+
+
 def _fields(obj: Any) -> Iterator[tuple[str, Any, Mapping[str, Any]]]:
     """(name, value, metadata) of a dataclass's fields, a ``sections`` mapping flattened."""
     for f in dataclasses.fields(obj):

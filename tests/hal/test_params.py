@@ -6,7 +6,16 @@ from dataclasses import dataclass
 
 import pytest
 
-from hal.params import ConfigError, build, iter_params, param, render, section, to_plain
+from hal.params import (
+    ConfigError,
+    build,
+    check_numbers,
+    iter_params,
+    param,
+    render,
+    section,
+    to_plain,
+)
 
 
 @dataclass(frozen=True)
@@ -74,3 +83,49 @@ def test_plain_and_iter_round_trip():
     assert build(Outer, to_plain(cfg)) == cfg
     keys = [k for k, _v, _m in iter_params(cfg)]
     assert keys == ["gains", "law", "on", "inner.r_ohm", "inner.n"]
+
+
+@dataclass(frozen=True)
+class Checked:
+    r_ohm: float = param(5.0, unit="Ohm", lo=0.0, hi=50.0)
+    n: int = param(3, lo=1, hi=10)
+    t_s: float = param(float("inf"), lo=0.0)  # an infinite default: infinity allowed
+    free: float = param(1.0)  # no bounds declared: any finite float, as a file would take
+    name: str = param("a", choices=("a", "b"))
+
+    def __post_init__(self) -> None:
+        check_numbers(self)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (dict(r_ohm=-1.0), "r_ohm: -1.0 is below the minimum 0.0 Ohm"),
+        (dict(r_ohm=51.0), "r_ohm: 51.0 is above the maximum 50.0 Ohm"),
+        (dict(r_ohm=float("nan")), "r_ohm: expected a number, got NaN"),
+        (dict(r_ohm=float("inf")), "r_ohm: expected a finite number"),
+        (dict(r_ohm="5"), "r_ohm: expected a number, got string '5'"),
+        (dict(n=3.0), "n: expected a whole number, got number 3.0"),
+        (dict(n=True), "n: expected a whole number, got boolean True"),
+        (dict(n=11), "n: 11 is above the maximum 10"),
+        (dict(t_s=-1.0), "t_s: -1.0 is below the minimum 0.0"),
+        (dict(free=float("nan")), "free: expected a number, got NaN"),
+    ],
+)
+def test_check_numbers_holds_an_instance_built_in_code_to_its_declared_bounds(
+    changes, message
+) -> None:
+    with pytest.raises(ValueError) as err:
+        Checked(**changes)
+    assert str(err.value).startswith(message)
+
+
+def test_check_numbers_accepts_what_the_declaration_allows() -> None:
+    ok = Checked(r_ohm=50.0, n=10, t_s=float("inf"), free=-1e300)
+    assert ok.n == 10 and ok.t_s == float("inf")
+    # built from a file, the same check names the file's key
+    with pytest.raises(ConfigError, match=r"^x\.yaml: r_ohm: 60.0 is above the maximum"):
+        try:
+            build(Checked, {"r_ohm": 60.0})
+        except ConfigError as exc:
+            raise exc.with_source("x.yaml") from None

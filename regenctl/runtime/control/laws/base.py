@@ -235,7 +235,8 @@ class LawKind:
     def with_values(self, values: Mapping[str, float], base: Any = None) -> Any:
         """The parameters with the spec keys' ``values`` set over ``base`` (default: the
         defaults); whole-number parameters rounded. Runs the parameters' own checks
-        (``__post_init__``: ValueError), not their config bounds (:func:`hal.params.check`)."""
+        (``__post_init__``: ValueError; the laws that call :func:`hal.params.check_numbers`
+        there also check their declared bounds)."""
         params = self.params() if base is None else base
         changes: dict[str, Any] = {}
         for key, value in values.items():

@@ -12,10 +12,9 @@ a help text does not pay for them.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from hal.params import param
+from hal.params import check_numbers, param
 from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
 
 #: Defaults of the LQ weights: deflection weight (1/s^4) and control weight (dimensionless,
@@ -100,34 +99,7 @@ class LQParams:
     )
 
     def __post_init__(self) -> None:
-        for name in (
-            "q_defl",
-            "rho",
-            "energy",
-            "harvest_ohm",
-            "lead_s",
-            "friction_n",
-            "floor_tau_s",
-        ):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-        if self.q_defl < 0.0:
-            raise ValueError(f"q_defl must be >= 0, got {self.q_defl}")
-        if not self.rho > 0.0:
-            raise ValueError(f"rho must be > 0, got {self.rho}")
-        if not 0.0 <= self.energy <= 1.0:
-            raise ValueError(f"energy must be in [0, 1], got {self.energy}")
-        if self.harvest_ohm < 0.0:
-            raise ValueError(f"harvest_ohm must be >= 0, got {self.harvest_ohm}")
-        if not 0.0 <= self.lead_s <= 0.2:
-            raise ValueError(f"lead_s must be in [0, 0.2] s, got {self.lead_s}")
-        if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 50):
-            raise ValueError(f"horizon must be an integer in [1, 50], got {self.horizon!r}")
-        if self.friction_n < 0.0:
-            raise ValueError(f"friction_n must be >= 0, got {self.friction_n}")
-        if self.floor_tau_s < 0.0:
-            raise ValueError(f"floor_tau_s must be >= 0, got {self.floor_tau_s}")
+        check_numbers(self)  # finite, whole where an int, inside the declared bounds
 
 
 #: The spec keys of both forms and the :class:`LQParams` field each sets.

@@ -14,10 +14,9 @@ The law itself (numpy) is in :mod:`regenctl.runtime.control.preview`, imported w
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from hal.params import param
+from hal.params import check_numbers, param
 from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
 
 #: The longest preview the law accepts, s: a value further ahead is ignored (and a longer
@@ -99,26 +98,7 @@ class PreviewLawParams:
     )
 
     def __post_init__(self) -> None:
-        for name in ("q_defl", "rho", "preview_s", "floor_tau_s", "friction_n"):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-        if self.q_defl < 0.0:
-            raise ValueError(f"q_defl must be >= 0, got {self.q_defl}")
-        if not self.rho > 0.0:
-            raise ValueError(f"rho must be > 0, got {self.rho}")
-        for name, hi in (("ahead_periods", 50), ("horizon", 50), ("smooth", 25)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= hi):
-                raise ValueError(f"{name} must be an integer in [1, {hi}], got {v!r}")
-        if not 0.01 <= self.preview_s <= MAX_PREVIEW_S:
-            raise ValueError(
-                f"preview_s must be in [0.01, {MAX_PREVIEW_S:g}] s, got {self.preview_s}"
-            )
-        if self.floor_tau_s < 0.0:
-            raise ValueError(f"floor_tau_s must be >= 0, got {self.floor_tau_s}")
-        if self.friction_n < 0.0:
-            raise ValueError(f"friction_n must be >= 0, got {self.friction_n}")
+        check_numbers(self)  # finite, whole where an int, inside the declared bounds
 
 
 PREVIEW = LawKind(
