@@ -118,7 +118,7 @@ class CondensedPlan:
         order += [4 * j + 2 for j in range(n)] + [4 * j + 3 for j in range(n)]
         r = np.asarray(order)
         mm = g[np.ix_(r, r)]
-        mm = 0.5 * (mm + mm.T)  # v'Mv unchanged; the kernel sums one triangle
+        mm = 0.5 * (mm + mm.T)  # v'Mv unchanged; both forms then compute the same matrix
         # l = L [h_0, zs'_0, filter state now, floor velocities, preview term s]: the state
         # now's cross terms with v, the filter's and the floor's, and x_n's 2 x_n's
         lin_map = np.hstack((g[np.ix_(r, [0, 1])], g[r, nv:], e[:, r].T))
