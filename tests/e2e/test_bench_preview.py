@@ -1,0 +1,94 @@
+"""The preview channel end to end on the bench: ``regenctl plant`` sends the simulated seat's
+preview in the PREVIEW frame (config/seat.dbc) and ``regenctl run`` with the preview law reads it
+over CAN, as two processes on a copy of config/bench.yaml with ``hal.can.signals.preview`` set.
+
+* **With a sender** (``hal.sim.preview.enabled: true``, lead 0.4 s: the law's preview): after
+  the first 0.5 s, at least 95 % of the rows have the preview healthy (the telemetry health
+  column's preview bit clear), no cycle is fail-safe, and the seat is controlled.
+* **Without one** (the plant's seat gives no preview, so it sends no PREVIEW frame: a vehicle
+  whose preview sensor is missing): the daemon still reaches READY (an ``aux_channel`` fault
+  does not hold it back, or systemd would fail the start and restart it in a loop), its
+  status names the fault, every row after the start has the preview bit set, none is
+  fail-safe, and the law controls as the plan law.
+
+About 10 s each on a quiet machine (3 s of control plus both processes' start-up).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from regenctl.runtime.control.mapping import Branch
+from regenctl.runtime.telemetry.schema import PREVIEW_BIT
+
+from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl
+
+ROOT = Path(__file__).resolve().parents[2]
+CYCLES = 300  # 3 s at 100 Hz
+SETTLE_ROWS = 50  # the first 0.5 s: the preview's E2E reference and the law's floor ahead fill
+
+
+def _config(tmp: Path, sender: bool) -> Path:
+    """config/bench.yaml with a private pty, multicast group/port and status socket, the
+    preview channel on CAN, the preview law, and the seat's preview on or off."""
+    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
+    doc = yaml.safe_load((ROOT / "config" / "bench.yaml").read_text())
+    doc["loop"]["realtime_priority"] = FIFO_PRIORITY
+    doc["control"]["law"] = "preview"
+    hal = doc["hal"]
+    hal["serial"]["url"] = str(tmp / "rheostat")
+    hal["can"]["channel"] = f"239.74.164.{rnd.randint(100, 199)}"
+    hal["can"]["bus_options"] = [f"port={rnd.randint(44000, 44799)}"]
+    hal["can"]["signals"] = {"preview": "PREVIEW.PreviewFloorVel"}
+    hal["sim"]["preview"] = {"enabled": sender, "lead_s": 0.4}
+    doc.setdefault("daemon", {})["status_socket"] = str(tmp / "status.sock")
+    path = tmp / "bench-preview.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize("sender", [True, False], ids=["sender", "no-sender"])
+def test_the_preview_reaches_the_law_over_can_and_a_missing_sender_still_starts(
+    tmp_path, sender: bool
+):
+    cfg = _config(tmp_path, sender)
+    plant = Proc(
+        "plant",
+        regenctl("plant", "--config", str(cfg), "--realtime-priority", str(FIFO_PRIORITY)),
+        tmp_path,
+    )
+    run: Daemon | None = None
+    try:
+        plant.wait_event("plant_loop_start")
+        run = Daemon(tmp_path, cfg, telemetry=tmp_path / "t.csv")
+        run.wait_ready()
+        status = run.wait_cycles(CYCLES)
+        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
+    finally:
+        if run is not None:
+            run.kill()
+            run.notify.close()
+        plant.stop(signal.SIGINT)
+        plant.kill()
+    assert status["law"].startswith("preview"), status
+    summary = run.summary
+    rows = run.rows()[SETTLE_ROWS:]
+    assert len(rows) >= CYCLES - SETTLE_ROWS - 10
+    stale = sum(1 for r in rows if int(r["health"]) & PREVIEW_BIT)
+    assert summary["fail_safe_cycles"] == 0, summary
+    assert all(int(r["branch"]) != Branch.FAIL_SAFE for r in rows)
+    re_cmd = {round(float(r["re_cmd_ohm"]), 2) for r in rows}
+    assert len(re_cmd) >= 10, sorted(re_cmd)  # controlled, not parked
+    if sender:
+        assert stale <= 0.05 * len(rows), (stale, len(rows), summary["faults"])
+    else:
+        assert stale == len(rows)
+        assert summary["faults"].get("aux_channel", 0) >= 1, summary
+        assert "aux_channel" in status["active_faults"], status
