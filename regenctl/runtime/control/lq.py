@@ -354,10 +354,9 @@ class PlannedLQLaw(LQLaw):
         object.__setattr__(self, "_targets", np.linspace(m.r_min, m.r_max, int(targets)))
         object.__setattr__(self, "_r_lo", m.r_min)
         object.__setattr__(self, "_r_hi", m.r_max)
-        n_max = self._max_periods()
         tau = self.params.floor_tau_s
         decay = math.exp(-self.period_s / tau) if tau > 0.0 else 1.0
-        object.__setattr__(self, "_decay", decay ** np.arange(n_max))
+        object.__setattr__(self, "_decay", decay ** np.arange(self._horizon))
         object.__setattr__(self, "_cplan", CondensedPlan(self.design, self._horizon))
         object.__setattr__(self, "_fv", np.zeros(len(self._f)))  # the filter state, as numpy
         object.__setattr__(self, "_family", TrajectoryFamily(self._targets, self._horizon))
@@ -407,10 +406,6 @@ class PlannedLQLaw(LQLaw):
         fv[:] = self._f
         cost = plan.costs(self.model, x1_m, x2_mps, fv, rtraj, wv, self.params.friction_n, s_end)
         return float(rtraj[int(cost.argmin()), 0])
-
-    def _max_periods(self) -> int:
-        """The longest trajectory the law plans, periods (its horizon)."""
-        return self._horizon
 
     def _comfort_re(self, x1_m: float, x2_mps: float, h_dot_mps: float) -> float:
         from regenctl.runtime.control.mapping import map_force

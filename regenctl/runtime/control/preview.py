@@ -236,9 +236,6 @@ class PreviewPlanLaw(PlannedLQLaw):
         """The law's own parameters (``control.preview``)."""
         return self._pv_params
 
-    def _max_periods(self) -> int:
-        return max(self._horizon, self._ahead)
-
     def reset(self) -> None:
         """Clear the Wk filter and forget the floor ahead."""
         super().reset()
