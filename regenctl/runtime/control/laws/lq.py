@@ -13,6 +13,7 @@ a help text does not pay for them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from hal.params import check_numbers, param
 from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
@@ -26,6 +27,30 @@ DEFAULT_RHO: float = 0.05
 DEFAULT_HARVEST_OHM: float = 5.0
 
 
+def q_defl_param(default: float) -> Any:
+    """The deflection weight's declaration (``[q]``), shared by the LQ-cost laws' parameters."""
+    return param(
+        default,
+        unit="1/s^4",
+        lo=0.0,
+        hi=1e7,
+        live=True,
+        doc="[q] weight on the deflection h^2 against a_w^2 (keeps the seat off its stops)",
+    )
+
+
+def rho_param(default: float) -> Any:
+    """The control weight's declaration (``[rho]``), shared by the LQ-cost laws' parameters."""
+    return param(
+        default,
+        unit="",
+        lo=1e-9,
+        hi=1e6,
+        live=True,
+        doc="[rho] weight on (u / m)^2 against a_w^2; larger is gentler",
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class LQParams:
     """Weights of the lq and plan laws (regenctl tune).
@@ -33,22 +58,8 @@ class LQParams:
     ``control.lq`` in the config; the spec's keys in brackets. Declared once here, with units
     and bounds; all live (a new law at a cycle boundary)."""
 
-    q_defl: float = param(
-        DEFAULT_Q_DEFL,
-        unit="1/s^4",
-        lo=0.0,
-        hi=1e7,
-        live=True,
-        doc="[q] weight on the deflection h^2 against a_w^2 (keeps the seat off its stops)",
-    )
-    rho: float = param(
-        DEFAULT_RHO,
-        unit="",
-        lo=1e-9,
-        hi=1e6,
-        live=True,
-        doc="[rho] weight on (u / m)^2 against a_w^2; larger is gentler",
-    )
+    q_defl: float = q_defl_param(DEFAULT_Q_DEFL)
+    rho: float = rho_param(DEFAULT_RHO)
     energy: float = param(
         0.0,
         unit="",

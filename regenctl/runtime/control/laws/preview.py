@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from hal.params import check_numbers, param
 from regenctl.runtime.control.laws.base import PLANNER_KERNEL, LawKind, SpecKey
+from regenctl.runtime.control.laws.lq import q_defl_param, rho_param
 
 #: The longest preview the law accepts, s: a value further ahead is ignored (and a longer
 #: ``preview_s`` refused). Two seconds is 28 m of road at 50 km/h, beyond any cab or axle
@@ -30,22 +31,8 @@ class PreviewLawParams:
     """Weights, horizons and reach of the preview law (``control.preview``; spec keys in
     brackets). All live: a new law at a cycle boundary."""
 
-    q_defl: float = param(
-        850.0,
-        unit="1/s^4",
-        lo=0.0,
-        hi=1e7,
-        live=True,
-        doc="[q] weight on the deflection h^2 against a_w^2 (keeps the seat off its stops)",
-    )
-    rho: float = param(
-        0.002,
-        unit="",
-        lo=1e-9,
-        hi=1e6,
-        live=True,
-        doc="[rho] weight on (u / m)^2 against a_w^2; larger is gentler",
-    )
+    q_defl: float = q_defl_param(850.0)
+    rho: float = rho_param(0.002)
     ahead_periods: int = param(
         8,
         unit="periods",
