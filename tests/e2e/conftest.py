@@ -399,6 +399,41 @@ class Daemon(Proc):
         return wait_until(check, f"telemetry rows with {what}", proc=self)
 
 
+def run_bench(
+    tmp: Path,
+    config: Path,
+    cycles: int,
+    telemetry: Path,
+    record: Path | None = None,
+    before_stop: Callable[[Daemon], Any] | None = None,
+) -> tuple[Daemon, dict[str, Any]]:
+    """The bench as two processes on ``config``: ``regenctl plant`` (at FIFO_PRIORITY, its
+    record at ``record`` if given), then, once it publishes, ``regenctl run``; the daemon gets
+    SIGTERM once its status shows ``cycles`` cycles after READY (and ``before_stop(daemon)``
+    has returned) and must exit 0, the plant SIGINT (it finishes its record) and must exit 0.
+    Returns the stopped daemon and its status at ``cycles``."""
+    rec = ["--record", str(record)] if record is not None else []
+    argv = regenctl("plant", "--config", str(config), *rec)
+    plant = Proc("plant", [*argv, "--realtime-priority", str(FIFO_PRIORITY)], tmp)
+    run: Daemon | None = None
+    try:
+        plant.wait_event("plant_loop_start")  # serving the pty and publishing on CAN
+        run = Daemon(tmp, config, telemetry=telemetry)
+        run.wait_ready()
+        status = run.wait_cycles(cycles)
+        if before_stop is not None:
+            before_stop(run)
+        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
+    finally:
+        if run is not None:
+            run.kill()
+            run.notify.close()
+        plant.stop(signal.SIGINT)  # the plant finishes its record on SIGINT
+        plant.kill()
+    assert plant.returncode == 0, plant.log_tail()
+    return run, status
+
+
 @pytest.fixture
 def daemon(tmp_path: Path) -> Iterator[Callable[..., Daemon]]:
     """``daemon(*args, config=..., telemetry=..., watchdog_usec=..., name=...)`` starts a

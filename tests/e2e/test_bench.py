@@ -36,13 +36,12 @@ import json
 import math
 import os
 import random
-import signal
 import time
 from pathlib import Path
 
 import yaml
 
-from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl, wait_until
+from .conftest import FIFO_PRIORITY, run_bench, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 CYCLES = 1000  # 10 s at 100 Hz
@@ -109,39 +108,19 @@ def _analyze(capsys, tel: Path, cfg: Path) -> dict:
 def test_daemon_and_plant_as_two_processes_match_the_simulation(tmp_path, capsys):
     bench_cfg, sim_cfg = _configs(tmp_path)
     record = tmp_path / "plant.csv"
-    plant = Proc(
-        "plant",
-        regenctl(
-            "plant",
-            "--config",
-            str(bench_cfg),
-            "--record",
-            str(record),
-            "--realtime-priority",
-            str(FIFO_PRIORITY),
-        ),
+    run, _status = run_bench(
         tmp_path,
-    )
-    run: Daemon | None = None
-    try:
-        plant.wait_event("plant_loop_start")  # serving the pty and publishing on CAN
-        run = Daemon(tmp_path, bench_cfg, telemetry=tmp_path / "bench-telemetry.csv")
-        run.wait_ready()
-        run.wait_cycles(CYCLES)
-        wait_until(
+        bench_cfg,
+        CYCLES,
+        telemetry=tmp_path / "bench-telemetry.csv",
+        record=record,
+        before_stop=lambda run: wait_until(
             lambda: _evaluated_s(run.telemetry) >= EVALUATED_S,
             "6 s to evaluate",
             proc=run,
             interval_s=1.0,
-        )
-        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
-    finally:
-        if run is not None:
-            run.kill()
-            run.notify.close()
-        plant.stop(signal.SIGINT)  # the plant finishes its record on SIGINT
-        plant.kill()
-    assert plant.returncode == 0, plant.log_tail()
+        ),
+    )
     summary = run.summary
     tel = run.telemetry
 

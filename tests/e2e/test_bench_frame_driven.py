@@ -14,10 +14,9 @@ speed is asserted (benchmarks/bench_hil_latency.py --frame-driven measures it).
 from __future__ import annotations
 
 import bisect
-import signal
 from pathlib import Path
 
-from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl
+from .conftest import run_bench
 from .test_bench import _configs, _csv
 
 CYCLES = 500  # 5 s at 100 Hz
@@ -33,33 +32,9 @@ def test_a_frame_driven_bench_keeps_its_rate_and_starts_cycles_on_their_frames(t
         )
     )
     record = tmp_path / "plant.csv"
-    plant = Proc(
-        "plant",
-        regenctl(
-            "plant",
-            "--config",
-            str(bench_cfg),
-            "--record",
-            str(record),
-            "--realtime-priority",
-            str(FIFO_PRIORITY),
-        ),
-        tmp_path,
+    run, status = run_bench(
+        tmp_path, bench_cfg, CYCLES, telemetry=tmp_path / "telemetry.csv", record=record
     )
-    run: Daemon | None = None
-    try:
-        plant.wait_event("plant_loop_start")  # serving the pty and publishing on CAN
-        run = Daemon(tmp_path, bench_cfg, telemetry=tmp_path / "telemetry.csv")
-        run.wait_ready()
-        status = run.wait_cycles(CYCLES)
-        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
-    finally:
-        if run is not None:
-            run.kill()
-            run.notify.close()
-        plant.stop(signal.SIGINT)  # the plant finishes its record on SIGINT
-        plant.kill()
-    assert plant.returncode == 0, plant.log_tail()
     summary = run.summary
     assert summary["cycles"] + summary["missed_deadlines"] == summary["periods"]
     assert summary["telemetry_rows"] == summary["cycles"]

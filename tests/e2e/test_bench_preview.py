@@ -16,10 +16,6 @@ About 10 s each on a quiet machine (3 s of control plus both processes' start-up
 
 from __future__ import annotations
 
-import os
-import random
-import signal
-import time
 from pathlib import Path
 
 import pytest
@@ -28,28 +24,22 @@ import yaml
 from regenctl.runtime.control.mapping import Branch
 from regenctl.runtime.telemetry.schema import PREVIEW_BIT
 
-from .conftest import FIFO_PRIORITY, Daemon, Proc, regenctl
+from .conftest import run_bench
+from .test_bench import _configs
 
-ROOT = Path(__file__).resolve().parents[2]
 CYCLES = 300  # 3 s at 100 Hz
 SETTLE_ROWS = 50  # the first 0.5 s: the preview's E2E reference and the law's floor ahead fill
 
 
 def _config(tmp: Path, sender: bool) -> Path:
-    """config/bench.yaml with a private pty, multicast group/port and status socket, the
-    preview channel on CAN, the preview law, and the seat's preview on or off."""
-    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
-    doc = yaml.safe_load((ROOT / "config" / "bench.yaml").read_text())
-    doc["loop"]["realtime_priority"] = FIFO_PRIORITY
+    """The bench config of tests/e2e/test_bench.py (a private pty, multicast group/port and
+    status socket) with the preview channel on CAN, the preview law, and the seat's preview on
+    or off."""
+    path, _sim = _configs(tmp)
+    doc = yaml.safe_load(path.read_text())
     doc["control"]["law"] = "preview"
-    hal = doc["hal"]
-    hal["serial"]["url"] = str(tmp / "rheostat")
-    hal["can"]["channel"] = f"239.74.164.{rnd.randint(100, 199)}"
-    hal["can"]["bus_options"] = [f"port={rnd.randint(44000, 44799)}"]
-    hal["can"]["signals"] = {"preview": "PREVIEW.PreviewFloorVel"}
-    hal["sim"]["preview"] = {"enabled": sender, "lead_s": 0.4}
-    doc.setdefault("daemon", {})["status_socket"] = str(tmp / "status.sock")
-    path = tmp / "bench-preview.yaml"
+    doc["hal"]["can"]["signals"] = {"preview": "PREVIEW.PreviewFloorVel"}
+    doc["hal"]["sim"]["preview"] = {"enabled": sender, "lead_s": 0.4}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -59,24 +49,7 @@ def test_the_preview_reaches_the_law_over_can_and_a_missing_sender_still_starts(
     tmp_path, sender: bool
 ):
     cfg = _config(tmp_path, sender)
-    plant = Proc(
-        "plant",
-        regenctl("plant", "--config", str(cfg), "--realtime-priority", str(FIFO_PRIORITY)),
-        tmp_path,
-    )
-    run: Daemon | None = None
-    try:
-        plant.wait_event("plant_loop_start")
-        run = Daemon(tmp_path, cfg, telemetry=tmp_path / "t.csv")
-        run.wait_ready()
-        status = run.wait_cycles(CYCLES)
-        assert run.stop(signal.SIGTERM) == 0, run.log_tail()
-    finally:
-        if run is not None:
-            run.kill()
-            run.notify.close()
-        plant.stop(signal.SIGINT)
-        plant.kill()
+    run, status = run_bench(tmp_path, cfg, CYCLES, telemetry=tmp_path / "t.csv")
     assert status["law"].startswith("preview"), status
     summary = run.summary
     rows = run.rows()[SETTLE_ROWS:]
