@@ -38,6 +38,22 @@ def _publish(node: SeatCanNode, state: dict, **extra: object) -> None:
     )
 
 
+def _rig(params, options=None):
+    """The daemon's CAN side (the sensors and rheostat backends of ``params``, built with the
+    context ``options``), the seat's node, and a loop with the default controller over them
+    in virtual time with a recording log: (clock, log, sensors, drive, node, loop)."""
+    cfg = Config()
+    clock = VirtualClock(0.0)
+    log = RecordingLog()
+    ctx = BuildContext(clock=clock, period_s=PERIOD, log=log, options=options or {})
+    sensors = create("sensors", params, ctx)
+    drive = create("rheostat", params, ctx)
+    node = SeatCanNode(params)
+    controller = app.build_controller(cfg, app.build_law(cfg))
+    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
+    return clock, log, sensors, drive, node, loop
+
+
 def _run_confirmed(loop, node, sensors, drive, clock, publish, seconds: float = 4.0):
     """Open the seat node and the daemon's CAN side, publish each frame's E2E reference and its
     confirmation a period later (so the first cycle is healthy), run the loop, close all."""
@@ -57,15 +73,7 @@ def _run_confirmed(loop, node, sensors, drive, clock, publish, seconds: float = 
 
 
 def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
-    cfg = Config()
-    params = make_params()
-    clock = VirtualClock(0.0)
-    log = RecordingLog()
-    ctx = BuildContext(clock=clock, period_s=PERIOD, log=log)
-    sensors = create("sensors", params, ctx)
-    drive = create("rheostat", params, ctx)
-    node = SeatCanNode(params)
-    controller = app.build_controller(cfg, app.build_law(cfg))
+    clock, log, sensors, drive, node, loop = _rig(make_params())
     state = {"angle": 100.0, "k": 0}
     snaps = []
     commands = []
@@ -84,7 +92,6 @@ def test_loop_fails_safe_on_corrupted_frames_and_resumes() -> None:
             node.inject("IMU_ACCEL", "corrupt", count=20)
         publish()
 
-    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
     loop.after_cycle = after_cycle
     result = _run_confirmed(loop, node, sensors, drive, clock, publish)
     assert result.cycles == 400 and result.missed_deadlines == 0
@@ -135,20 +142,8 @@ class FlakyVirtualBus(can.BusABC):
 
 
 def test_loop_rides_out_a_bus_failure_and_recovers_without_restart() -> None:
-    cfg = Config()
-    params = make_params(recovery_interval_s=0.2)
-    clock = VirtualClock(0.0)
-    log = RecordingLog()
-    ctx = BuildContext(
-        clock=clock,
-        period_s=PERIOD,
-        log=log,
-        options={"can.bus_factory": lambda interface, channel, **kw: FlakyVirtualBus(channel)},
-    )
-    sensors = create("sensors", params, ctx)
-    drive = create("rheostat", params, ctx)
-    node = SeatCanNode(params)
-    controller = app.build_controller(cfg, app.build_law(cfg))
+    flaky = {"can.bus_factory": lambda interface, channel, **kw: FlakyVirtualBus(channel)}
+    _clock, log, sensors, drive, node, loop = _rig(make_params(recovery_interval_s=0.2), flaky)
     state = {"angle": 100.0, "k": 0}
     snaps = []
 
@@ -165,7 +160,6 @@ def test_loop_rides_out_a_bus_failure_and_recovers_without_restart() -> None:
         sensors.session.link.wait_reopen()  # a re-open attempt finishes within the cycle
         _publish(node, state)
 
-    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
     loop.after_cycle = after_cycle
     FlakyVirtualBus.fail = False
     node.open()
@@ -198,15 +192,7 @@ def test_a_preview_gone_stale_mid_run_is_an_aux_fault_never_a_fail_safe_and_reco
     """The preview sender falls silent for half a second: the loop counts an ``aux_channel``
     fault (the preview's bit) in those cycles and logs it once, never fails safe for it, keeps
     its rate, and the fault clears when the PREVIEW frames come back."""
-    cfg = Config()
-    params = make_preview_params()
-    clock = VirtualClock(0.0)
-    log = RecordingLog()
-    ctx = BuildContext(clock=clock, period_s=PERIOD, log=log)
-    sensors = create("sensors", params, ctx)
-    drive = create("rheostat", params, ctx)
-    node = SeatCanNode(params)
-    controller = app.build_controller(cfg, app.build_law(cfg))
+    clock, log, sensors, drive, node, loop = _rig(make_preview_params())
     state = {"angle": 100.0, "k": 0}
     snaps = []
     previews = []
@@ -226,7 +212,6 @@ def test_a_preview_gone_stale_mid_run_is_an_aux_fault_never_a_fail_safe_and_reco
         state["k"] += 1
         publish()
 
-    loop = app.build_loop(cfg, sensors, drive, controller, clock, None, log, realtime=False)
     loop.after_cycle = after_cycle
     result = _run_confirmed(loop, node, sensors, drive, clock, publish)
     assert result.cycles == 400 and result.missed_deadlines == 0
